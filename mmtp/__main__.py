@@ -1,0 +1,3 @@
+from mmtp.cli import main
+
+raise SystemExit(main())

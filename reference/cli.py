@@ -1,0 +1,45 @@
+"""`mmtp params`: the parameter count, layer by layer, of the reference or the torch model."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .config import PAPER_PARAMETER_COUNT, Config
+from .params import count_by_layer
+from .weights import parameter_shapes
+
+
+def load_config(path: str | None) -> Config:
+    """The default (paper) configuration, or one read from a JSON file."""
+    if path is None:
+        return Config()
+    return Config.from_json(Path(path).read_text())
+
+
+def _params(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    if args.impl == "reference":
+        counts = count_by_layer(parameter_shapes(config))
+    else:
+        from mmtp.torch_impl.model import MultiModalTransformer  # torch only when asked
+
+        counts = MultiModalTransformer(config).parameter_counts()
+    width = max(len(name) for name in counts)
+    print(f"{'layer':<{width}}  {'parameters':>12}")
+    for name, n in counts.items():
+        print(f"{name:<{width}}  {n:>12,}")
+    total = sum(counts.values())
+    print(f"{'total':<{width}}  {total:>12,}")
+    if config == Config():
+        verdict = "matches" if total == PAPER_PARAMETER_COUNT else "DIFFERS FROM"
+        print(f"({args.impl}: {verdict} the paper's {PAPER_PARAMETER_COUNT:,})")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("params", help="print the parameter count, layer by layer")
+    p.add_argument("--impl", choices=("reference", "torch"), default="reference",
+                   help="count the reference's canonical weights or the torch model's parameters")
+    p.add_argument("--config", metavar="FILE.json", help="a configuration (default: the paper's)")
+    p.set_defaults(func=_params)

@@ -1,0 +1,25 @@
+"""Agent encoder (paper Fig. 2, left): Conv1d over time, then an LSTM; shared by all agents."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..layers import conv1d, dropout, elu, lstm
+
+
+def agent_encoder(agents: np.ndarray, params: dict[str, np.ndarray], rate: float = 0.0,
+                  rng: np.random.Generator | None = None) -> np.ndarray:
+    """a_n = LSTM(ELU(Conv1d(s_n)))_T   -- the LSTM's last output is agent n's feature.
+
+    Args:
+        agents: (B, N, T_h, S) agent histories (padded slots already zero)
+        params: "conv.weight" (k, S, C), "conv.bias" (C,), "lstm.input_weight" (C, 4E),
+            "lstm.recurrent_weight" (E, 4E), "lstm.bias" (4E,)
+
+    Returns:
+        (B, N, E) one feature per agent (padded agents get a feature too; it is masked later).
+    """
+    x = conv1d(agents, params["conv.weight"], params["conv.bias"])  # [B, N, T_h, S] -> [B, N, T_h - k + 1, C]
+    x = dropout(elu(x), rate, rng)
+    _, last = lstm(x, params["lstm.input_weight"], params["lstm.recurrent_weight"], params["lstm.bias"])
+    return last  # [B, N, E]
