@@ -27,7 +27,9 @@ INTERMEDIATE_KEYS = (
     "agent_features",  # (B, N, E) agent encoder
     "waypoint_features",  # (B, L, W, E) map encoder
     "interaction",  # (B, E) agent-agent encoder
+    "map_heads",  # (B, M, E) multi-modal attention head outputs, one per mode
     "mode_features",  # (B, M, E) agent-map encoder
+    "decoder_input",  # (B, M, 3E) [target feature, interaction, mode feature]
 )
 
 
@@ -61,7 +63,7 @@ def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config,
         agent_features, x["agents_mask"], subtree(w, "agent_agent"), config.num_heads,
         config.layer_norm_eps, rate, rng,
     )  # [B, E], [B, H, N]
-    mode_features, map_attention = agent_map_encoder(
+    mode_features, map_attention, map_heads = agent_map_encoder(
         interaction, waypoint_features, x["lanes_mask"], subtree(w, "agent_map"), config.num_modes,
         config.layer_norm_eps, rate, rng,
     )  # [B, M, E], [B, M, L, W]
@@ -86,5 +88,7 @@ def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config,
         "agent_features": agent_features,
         "waypoint_features": waypoint_features,
         "interaction": interaction,
+        "map_heads": map_heads,
         "mode_features": mode_features,
+        "decoder_input": decoder_input,
     }
