@@ -166,7 +166,10 @@ def load_weights(path: str | os.PathLike, config: Config | None = None) -> tuple
         if "__config__" not in names:
             raise ValueError(f"load_weights: {os.fspath(path)!r} has no '__config__' entry")
         stored = Config.from_json(str(archive["__config__"]))
-        weights = {n: archive[n] for n in names if n not in _META_KEYS}
+        try:
+            weights = {n: archive[n] for n in names if n not in _META_KEYS}
+        except ValueError as exc:  # object arrays: refused rather than unpickled
+            raise ValueError(f"load_weights: {os.fspath(path)!r} holds an entry that would need pickle ({exc})") from exc
     if config is not None and config != stored:
         diff = {k: (v, stored.to_dict()[k]) for k, v in config.to_dict().items() if stored.to_dict()[k] != v}
         raise ValueError(f"load_weights: the file's configuration differs from the one given: {diff} (given, file)")
