@@ -1,1 +1,24 @@
-"""placeholder"""
+"""The production PyTorch model: the reference's function as a trainable, deployable `nn.Module`.
+
+    from mmtp.reference import Config, init_weights
+    from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors, loss, evaluate
+
+    model = MultiModalTransformer(Config()).load_canonical(init_weights(Config(), seed=0)).eval()
+    x = batch_to_tensors(batch)                       # NumPy batch -> tensors
+    out = model(x["agents"], x["agents_mask"], x["lanes"], x["lane_attributes"], x["lanes_mask"])
+    terms = loss(out["trajectories"], out["scores"], x["future"])
+    metrics = evaluate(out["trajectories"], x["future"], out["probabilities"])
+
+Modules: `layers` (attention in its literal and fast formulations, multi-modal attention, the
+single-bias LSTM, FFN, encoder block, MLP), `model` (the encoders, decoders and the whole
+model), `bridge` (canonical weights <-> state_dict), `loss`, `metrics`, `batch`.
+"""
+
+from .batch import batch_to_tensors
+from .bridge import canonical_to_state_dict, state_dict_to_canonical
+from .loss import loss
+from .metrics import evaluate
+from .model import MultiModalTransformer
+
+__all__ = ["MultiModalTransformer", "batch_to_tensors", "canonical_to_state_dict", "evaluate", "loss",
+           "state_dict_to_canonical"]

@@ -1,0 +1,72 @@
+"""The training objective (paper, Sec. III-C): L = L_score + alpha * L_traj, in torch."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ._checks import as_float_tensor, check_finite, check_trajectories_future
+
+
+def final_displacement_errors(trajectories: Tensor, future: Tensor) -> Tensor:
+    """FDE_m = || Y_m[T] - Y_gt[T] ||_2 for every mode: (B, M, T, 2), (B, T, 2) -> (B, M)."""
+    return torch.linalg.vector_norm(trajectories[:, :, -1, :] - future[:, None, -1, :], dim=-1)
+
+
+def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = 0.5, beta: float = 1.0,
+         *, validate: bool = True) -> dict[str, Tensor]:
+    """L = L_score + alpha * L_traj, with exactly the reference's reductions
+    (`mmtp.reference.loss.loss`):
+
+        FDE_bm    = || Y_bm[T_f] - Y_gt,b[T_f] ||_2
+        j*_b      = argmin_m FDE_bm                      (first index on ties)
+        L_traj    = 1/B sum_b 1/(2 T_f) sum_{t, c} SmoothL1_beta(Y_b,j*_b[t, c] - Y_gt,b[t, c])
+        p_gt,b    = softmax_m(-FDE_bm)                   a label: computed without gradient
+        L_score   = 1/B sum_b ( - sum_m p_gt,bm log p_bm ),  log p = log_softmax(scores)
+
+    Winner takes all: L_traj reads the trajectories only at the best mode (a gather), so its
+    gradient is exactly zero for every other mode's trajectory, and hence for everything that
+    feeds only that mode (its attention head, its decoder input). FDE, j* and p_gt are
+    computed from detached trajectories.
+
+    Args:
+        trajectories: (B, M, T_f, 2); scores: (B, M) logits (the model's "scores");
+        future: (B, T_f, 2) (cast to the trajectories' dtype and device);
+        alpha: weight of L_traj (0.5); beta: smooth-L1 transition (1.0 m);
+        validate: check that the inputs are finite (one device sync; turn off in a compiled loop).
+
+    Returns:
+        "loss", "score_loss", "trajectory_loss": 0-d tensors in the autograd graph;
+        "best_mode" (B,) int64, "soft_targets" (B, M), "final_displacement_errors" (B, M):
+        tensors without gradient.
+    """
+    trajectories = as_float_tensor("trajectories", trajectories)
+    future = as_float_tensor("future", future, like=trajectories)
+    scores = as_float_tensor("scores", scores, like=None)
+    check_trajectories_future(trajectories, future, need_batch=False)
+    b, m = trajectories.shape[:2]
+    if tuple(scores.shape) != (b, m):
+        raise ValueError(f"scores: expected shape ({b}, {m}) to match trajectories, got {tuple(scores.shape)}")
+    if validate:
+        for name, x in (("trajectories", trajectories), ("future", future), ("scores", scores)):
+            check_finite(name, x)
+    with torch.no_grad():
+        fde = final_displacement_errors(trajectories.detach(), future)  # [B, M]
+        j = torch.argmin(fde, dim=1)  # [B], the first minimum on ties
+        soft_targets = torch.softmax(-fde, dim=1)  # [B, M]
+    best = trajectories[torch.arange(b, device=trajectories.device), j]  # [B, T_f, 2]: only mode j* is read
+    trajectory_loss = F.smooth_l1_loss(best, future, reduction="mean", beta=beta)  # mean over B, T_f, 2
+    log_p = torch.log_softmax(scores, dim=1)  # [B, M]
+    score_loss = (-(soft_targets.to(log_p.dtype) * log_p).sum(dim=1)).mean()
+    return {
+        "loss": score_loss + alpha * trajectory_loss,
+        "score_loss": score_loss,
+        "trajectory_loss": trajectory_loss,
+        "best_mode": j,
+        "soft_targets": soft_targets,
+        "final_displacement_errors": fde,
+    }
+
+
+__all__ = ["final_displacement_errors", "loss"]
