@@ -1,1 +1,35 @@
-"""placeholder"""
+"""The conformance suite: any implementation of the model, put through the same named checks.
+
+    from mmtp.conformance import run_suite
+    report = run_suite("mypkg.port:make_adapter", profile="ci")   # or "reference", "torch", "torch64"
+    print(report.table())
+    assert report.passed
+
+Modules: `adapter` (the protocol an implementation plugs in through, built-in names),
+`adapters` (the reference and torch adapters), `strategies` (hypothesis strategies for
+valid batches and predictions), `batches` (seeded NumPy batches), `compare` (comparisons
+and their reports), `tolerances` (the one tolerance table), `brute_force` (the loss and
+metrics as loops), `checks` (one module per section), `runner` (profiles, the report),
+`cli` (`mmtp conform`), `test_conformance` (the suite as pytest: MMTP_IMPL=... pytest
+--pyargs mmtp.conformance.test_conformance). See docs/conformance.md.
+
+Importing this package imports neither torch nor hypothesis; `run_suite` needs hypothesis.
+"""
+
+from __future__ import annotations
+
+from .adapter import BUILTINS, CAPABILITIES, Adapter, NotSupported, load_adapter
+
+_LAZY = {"run_suite": "runner", "Report": "runner", "PROFILES": "runner", "all_checks": "checks"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["Adapter", "BUILTINS", "CAPABILITIES", "NotSupported", "PROFILES", "Report", "all_checks", "load_adapter",
+           "run_suite"]

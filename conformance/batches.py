@@ -39,3 +39,100 @@ def random_batch(config: Config, batch_size: int = 4, seed: int = 0, *, num_agen
     future = np.cumsum(rng.normal(0.5, 1.0, (batch_size, config.future_steps, 2)), axis=1)
     return {"agents": agents, "agents_mask": agents_mask, "lanes": lanes, "lane_attributes": attributes,
             "lanes_mask": lanes_mask, "future": future}
+
+
+# ---- scenes with a documented structure, for the hypothesis strategies -------------------------
+
+SCALES = ("realistic", "tiny", "zero", "far")
+"""Coordinate regimes of `build_batch`:
+
+    realistic   metres in the target frame: neighbours within 30 m at the current step,
+                speeds up to ~30 m/s, lanes within ~80 m, headings and directions in [-pi, pi]
+    tiny        the realistic scene times 1e-4 (everything within centimetres of the target)
+    zero        every present value exactly 0 (a parked target, degenerate lanes): ties everywhere
+    far         positions and speeds times 100 (kilometres: a frame that was never centred)
+"""
+
+_SCALE_FACTOR = {"realistic": 1.0, "tiny": 1e-4, "zero": 0.0, "far": 100.0}
+
+
+def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: int, waypoints: int | None = None,
+                agent_padding: float = 0.3, lane_padding: float = 0.3, scale: str = "realistic",
+                partial_histories: bool = True, seed: int = 0, future: bool = True) -> dict[str, np.ndarray]:
+    """A valid batch of `batch_size` scenes with `num_agents` agent slots (slot 0 the target,
+    always present) and `num_lanes` lane slots of `waypoints` waypoints (default: the config's).
+
+    Each neighbour slot is padded with probability `agent_padding`, each lane slot with
+    `lane_padding` (1.0 pads every neighbour / every lane). Padded slots hold zeros (the
+    masking checks overwrite them). With `partial_histories`, each present agent's history
+    starts at a random step (earlier steps zero, as the data encodes missing steps); the
+    target's current step is always present and at the origin with heading 0.
+    Everything is drawn from `numpy.random.default_rng(seed)`, so the arguments reproduce
+    the batch exactly.
+    """
+    if scale not in _SCALE_FACTOR:
+        raise ValueError(f"scale: expected one of {SCALES}, got {scale!r}")
+    if num_agents < 1 or batch_size < 1 or num_lanes < 0:
+        raise ValueError(f"expected batch_size >= 1, num_agents >= 1, num_lanes >= 0, got "
+                         f"{batch_size}, {num_agents}, {num_lanes}")
+    rng = np.random.default_rng(seed)
+    b, n, l = batch_size, num_agents, num_lanes
+    w = config.waypoints_per_lane if waypoints is None else waypoints
+    t_h, s, d = config.history_steps, config.agent_state_dim, config.waypoint_dim
+    dt = 0.1
+    factor = _SCALE_FACTOR[scale]
+
+    # agents: constant-velocity tracks with noise, ending at their current positions
+    current = rng.uniform(-1.0, 1.0, (b, n, 2)) * 30.0 / np.sqrt(2.0)  # inside the 30 m radius
+    current[:, 0] = 0.0
+    speed = rng.uniform(0.0, 30.0, (b, n))
+    heading = rng.uniform(-np.pi, np.pi, (b, n))
+    heading[:, 0] = 0.0  # the target's current heading is +x
+    velocity = speed[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)  # [B, N, 2]
+    back = (np.arange(t_h) - (t_h - 1)) * dt  # [T_h], <= 0
+    positions = current[:, :, None, :] + back[None, None, :, None] * velocity[:, :, None, :]
+    positions = positions + rng.normal(0.0, 0.05, positions.shape) * (back[None, None, :, None] != 0)
+    velocities = velocity[:, :, None, :] + rng.normal(0.0, 0.3, (b, n, t_h, 2))
+    headings = heading[:, :, None] + rng.normal(0.0, 0.02, (b, n, t_h))
+    headings[:, 0, -1] = 0.0
+    agents = np.zeros((b, n, t_h, s))
+    agents[..., 0:2] = positions * factor
+    agents[..., 2:4] = velocities[..., : max(0, min(2, s - 2))] * factor if s > 2 else agents[..., 2:4]
+    if s > 4:
+        agents[..., 4] = np.where(factor == 0.0, 0.0, np.arctan2(np.sin(headings), np.cos(headings)))
+    if s > 5:
+        agents[..., 5:] = rng.normal(0.0, 1.0, (b, n, t_h, s - 5)) * factor
+    if partial_histories:
+        first = rng.integers(0, t_h, (b, n))  # first present step
+        agents[np.arange(t_h)[None, None, :] < first[..., None]] = 0.0
+    agents_mask = rng.random((b, n)) >= agent_padding
+    agents_mask[:, 0] = True
+    agents[~agents_mask] = 0.0
+
+    # lanes: gently curving polylines, waypoint features (x, y, direction of travel)
+    start = rng.uniform(-60.0, 60.0, (b, l, 1, 2))
+    theta0 = rng.uniform(-np.pi, np.pi, (b, l, 1))
+    theta = theta0 + np.cumsum(rng.normal(0.0, 0.05, (b, l, w)), axis=-1)  # [B, L, W]
+    step = rng.uniform(1.0, 5.0, (b, l, 1, 1))
+    offsets = np.cumsum(np.stack([np.cos(theta), np.sin(theta)], axis=-1) * step, axis=-2)  # [B, L, W, 2]
+    lanes = np.zeros((b, l, w, d))
+    lanes[..., 0:2] = (start + offsets) * factor
+    if d > 2:
+        lanes[..., 2] = np.where(factor == 0.0, 0.0, np.arctan2(np.sin(theta), np.cos(theta)))
+    if d > 3:
+        lanes[..., 3:] = rng.normal(0.0, 1.0, (b, l, w, d - 3)) * factor
+    lanes_mask = rng.random((b, l)) >= lane_padding
+    lanes[~lanes_mask] = 0.0
+    attributes = np.stack([rng.integers(-1, c, (b, l)) for c in config.lane_attribute_classes], axis=-1)
+    attributes = attributes.reshape(b, l, len(config.lane_attribute_classes)).astype(np.int64)
+    attributes[~lanes_mask] = -1
+
+    out = {"agents": agents, "agents_mask": agents_mask, "lanes": lanes, "lane_attributes": attributes,
+           "lanes_mask": lanes_mask}
+    if future:
+        ahead = np.arange(1, config.future_steps + 1) * dt  # [T_f]
+        turn = rng.normal(0.0, 0.3, (b, 1))
+        path = np.stack([np.cos(turn * ahead), np.sin(turn * ahead)], axis=-1)  # [B, T_f, 2]
+        out["future"] = (speed[:, :1, None] * ahead[None, :, None] * path
+                         + rng.normal(0.0, 0.1, (b, config.future_steps, 2))) * factor
+    return out

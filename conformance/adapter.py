@@ -1,0 +1,182 @@
+"""The adapter protocol: how the suite drives an implementation under test.
+
+An implementation plugs in through a factory, named `module:callable` on the command line
+(`mmtp conform --impl mypkg.port:make_adapter`) or by the `MMTP_IMPL` environment variable
+under pytest. The factory takes the model's configuration and returns an adapter:
+
+    factory(config: mmtp.reference.Config) -> Adapter
+
+An adapter is any object with these attributes (subclassing `Adapter` is a convenience,
+not a requirement):
+
+    name: str                     shown in the report ("torch float32 (fast)")
+    version: str                  the implementation's version, recorded in the report
+    dtype: numpy dtype            the precision it computes in (float32 or float64); it
+                                  selects the tolerance column
+    capabilities: set of str      what it can do, from CAPABILITIES below
+    load_weights(weights)         canonical weights (`mmtp.reference.weights`, float64
+                                  NumPy arrays by canonical name); cast as you need
+    forward(batch) -> dict        inference (dropout off) on a NumPy batch
+                                  (`mmtp.reference.batch`): "trajectories", "probabilities",
+                                  "scores"; with "attention" also "agent_attention" and
+                                  "map_attention"; with "intermediates" any of
+                                  mmtp.reference.INTERMEDIATE_KEYS it has. NumPy arrays out.
+                                  Padded slots may hold NaN or inf: handling that is the
+                                  implementation's job, and a check.
+    loss(trajectories, scores, future, alpha, beta) -> dict          ("loss")
+        the keys of `mmtp.reference.loss`: "loss", "score_loss", "trajectory_loss",
+        "best_mode", "soft_targets", "final_displacement_errors"
+    metrics(trajectories, future, probabilities, k, miss_threshold) -> dict   ("metrics")
+        Argoverse 1 semantics, the keys of `mmtp.reference.evaluate`: per sample "min_ade",
+        "min_fde", "miss", "best_mode" and, with probabilities, "brier_min_fde",
+        "best_probability"; the means "minADE", "minFDE", "MR", "brier-minFDE"
+    loss_gradients(trajectories, scores, future, alpha, beta) -> dict  ("loss_gradients")
+        {term: {"trajectories": dterm/dY, "scores": dterm/ds}} for term in
+        "loss", "score_loss", "trajectory_loss"
+    model_gradients(batch, alpha, beta) -> dict                      ("model_gradients")
+        gradients through the model in inference mode (dropout off) on a batch with a
+        "future": {term: {"map_heads": ..., "decoder_input": ..., "trajectories": ...,
+        "scores": ...}} for the same three terms, w.r.t. those named tensors of the graph
+
+A method of a capability the adapter does not declare is never called: the checks that
+need it are reported as "not supported". An adapter may also raise `NotSupported` from a
+method at run time (say, an exported graph without attention outputs); the check is then
+reported as "not supported" too, never as passed.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from mmtp.reference.config import Config
+
+CAPABILITIES = {
+    "forward": "inference on a NumPy batch: trajectories, probabilities, scores",
+    "attention": "forward also returns agent_attention (B, H, N) and map_attention (B, M, L, W)",
+    "intermediates": "forward also returns named intermediates (mmtp.reference.INTERMEDIATE_KEYS)",
+    "loss": "the training loss and its parts on given predictions",
+    "metrics": "minADE, minFDE, miss rate and brier-minFDE (Argoverse 1)",
+    "loss_gradients": "gradients of the loss terms w.r.t. trajectories and scores",
+    "model_gradients": "gradients of the loss terms w.r.t. the model's map_heads, decoder_input, outputs",
+}
+
+# Built-in implementations: name -> "module:factory".
+BUILTINS = {
+    "reference": "mmtp.conformance.adapters.reference:make_adapter",
+    "torch": "mmtp.conformance.adapters.pytorch:make_float32",
+    "torch32": "mmtp.conformance.adapters.pytorch:make_float32",
+    "torch64": "mmtp.conformance.adapters.pytorch:make_float64",
+    "torch-literal": "mmtp.conformance.adapters.pytorch:make_literal_float32",
+    "torch64-literal": "mmtp.conformance.adapters.pytorch:make_literal_float64",
+}
+
+
+class NotSupported(Exception):
+    """Raised by an adapter (or the suite) when a capability is missing."""
+
+
+@runtime_checkable
+class AdapterProtocol(Protocol):
+    name: str
+    version: str
+    dtype: Any
+    capabilities: Any
+
+    def load_weights(self, weights: Mapping[str, np.ndarray]) -> None: ...
+
+    def forward(self, batch: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]: ...
+
+
+class Adapter:
+    """Convenience base class. Override what you support and list it in `capabilities`."""
+
+    name = "unnamed implementation"
+    version = "unknown"
+    dtype = np.float64
+    capabilities: frozenset[str] = frozenset({"forward"})
+
+    def __init__(self, config: Config):
+        self.config = config
+
+    def load_weights(self, weights: Mapping[str, np.ndarray]) -> None:
+        raise NotImplementedError
+
+    def forward(self, batch: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def loss(self, trajectories, scores, future, alpha=0.5, beta=1.0) -> dict[str, np.ndarray]:
+        raise NotSupported("loss")
+
+    def metrics(self, trajectories, future, probabilities=None, k=6, miss_threshold=2.0) -> dict[str, Any]:
+        raise NotSupported("metrics")
+
+    def loss_gradients(self, trajectories, scores, future, alpha=0.5, beta=1.0) -> dict[str, dict[str, np.ndarray]]:
+        raise NotSupported("loss_gradients")
+
+    def model_gradients(self, batch, alpha=0.5, beta=1.0) -> dict[str, dict[str, np.ndarray]]:
+        raise NotSupported("model_gradients")
+
+
+def validate_adapter(adapter: Any) -> None:
+    """Refuse an adapter that lacks the protocol's attributes, with a message naming them."""
+    problems = []
+    for attr in ("name", "version", "dtype", "capabilities", "load_weights", "forward"):
+        if not hasattr(adapter, attr):
+            problems.append(f"missing attribute {attr!r}")
+    if not problems:
+        caps = set(adapter.capabilities)
+        unknown = sorted(caps - set(CAPABILITIES))
+        if unknown:
+            problems.append(f"unknown capabilities {unknown}; known are {sorted(CAPABILITIES)}")
+        if "forward" not in caps:
+            problems.append("capabilities must include 'forward'")
+        for cap in sorted(caps & {"loss", "metrics", "loss_gradients", "model_gradients"}):
+            if not callable(getattr(adapter, cap, None)):
+                problems.append(f"declares {cap!r} but has no method {cap}()")
+        if np.dtype(adapter.dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
+            problems.append(f"dtype must be float32 or float64, got {adapter.dtype!r}")
+    if problems:
+        raise TypeError(f"not a conformance adapter ({type(adapter).__name__}): " + "; ".join(problems))
+
+
+def resolve_factory(spec: str) -> tuple[str, Callable[[Config], Any]]:
+    """A built-in name or "package.module:callable" -> (the resolved "module:callable", the factory)."""
+    target = BUILTINS.get(spec, spec)
+    if ":" not in target:
+        raise ValueError(f"--impl {spec!r}: expected one of {sorted(BUILTINS)} or 'package.module:factory'")
+    module_name, _, attr = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"--impl {spec!r}: cannot import {module_name!r} ({exc})") from exc
+    factory = module
+    for part in attr.split("."):
+        if not hasattr(factory, part):
+            raise ValueError(f"--impl {spec!r}: module {module_name!r} has no attribute {attr!r}")
+        factory = getattr(factory, part)
+    if not callable(factory):
+        raise ValueError(f"--impl {spec!r}: {target} is not callable")
+    return target, factory
+
+
+def load_adapter(impl: Any, config: Config) -> Any:
+    """Build an adapter from a built-in name, a "module:callable" string, a factory, or pass one through."""
+    if isinstance(impl, str):
+        _, factory = resolve_factory(impl)
+        adapter = factory(config)
+    elif isinstance(impl, AdapterProtocol) and not isinstance(impl, type):
+        adapter = impl
+    elif callable(impl):
+        adapter = impl(config)
+    else:
+        raise TypeError(f"impl: expected a name, 'module:callable', a factory or an adapter, got {impl!r}")
+    validate_adapter(adapter)
+    return adapter
+
+
+__all__ = ["Adapter", "AdapterProtocol", "BUILTINS", "CAPABILITIES", "NotSupported", "load_adapter",
+           "resolve_factory", "validate_adapter"]

@@ -1,0 +1,130 @@
+"""The torch model (`mmtp.torch_impl`) as an implementation under test.
+
+    mmtp conform --impl torch            float32, the fast attention formulation
+    mmtp conform --impl torch64          float64, fast
+    mmtp conform --impl torch-literal    float32, the literal formulation (and torch64-literal)
+
+Inference runs under `torch.no_grad()` with the model in eval mode (dropout off). The loss
+and the metrics are `mmtp.torch_impl.loss` / `evaluate` on tensors of the adapter's dtype;
+gradients come from autograd: w.r.t. the loss's inputs (`loss_gradients`) and w.r.t. the
+model's named intermediates `map_heads` and `decoder_input` and its outputs
+(`model_gradients`), still in eval mode.
+
+This is the only module of `mmtp.conformance` that imports torch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+
+import mmtp
+from mmtp.reference.config import Config
+
+from ..adapter import Adapter
+
+_TERMS = ("loss", "score_loss", "trajectory_loss")
+
+
+def _numpy(value):
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu().numpy()
+    return value
+
+
+class TorchAdapter(Adapter):
+    capabilities = frozenset({"forward", "attention", "intermediates", "loss", "metrics", "loss_gradients",
+                              "model_gradients"})
+
+    def __init__(self, config: Config, dtype: torch.dtype = torch.float32, attention: str = "fast"):
+        super().__init__(config)
+        from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors, evaluate, loss
+
+        self.torch_dtype = dtype
+        self.dtype = np.float32 if dtype == torch.float32 else np.float64
+        self.attention = attention
+        self.name = f"torch {str(dtype).replace('torch.', '')} ({attention})"
+        self.version = f"mmtp {getattr(mmtp, '__version__', 'unknown')} torch_impl, torch {torch.__version__}"
+        self.model = MultiModalTransformer(config, attention=attention).to(dtype=dtype).eval()
+        self._to_tensors = batch_to_tensors
+        self.loss_fn = loss  # subclasses (tests' broken adapters) may replace it
+        self.evaluate_fn = evaluate
+
+    # ---- weights and inference ---------------------------------------------------------------
+    def load_weights(self, weights: Mapping[str, np.ndarray]) -> None:
+        self.model.load_canonical(weights)
+
+    def _inputs(self, batch: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        return self._to_tensors(batch, dtype=self.torch_dtype)
+
+    def _run(self, x: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return self.model(x["agents"], x["agents_mask"], x["lanes"], x["lane_attributes"], x["lanes_mask"])
+
+    def forward(self, batch: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        self.model.eval()
+        with torch.no_grad():
+            out = self._run(self._inputs(batch))
+        return {k: _numpy(v) for k, v in out.items()}
+
+    # ---- loss and metrics ------------------------------------------------------------------------
+    def _tensor(self, a) -> torch.Tensor:
+        return torch.tensor(np.asarray(a), dtype=self.torch_dtype)
+
+    def loss(self, trajectories, scores, future, alpha=0.5, beta=1.0):
+        with torch.no_grad():
+            out = self.loss_fn(self._tensor(trajectories), self._tensor(scores), self._tensor(future),
+                               alpha=alpha, beta=beta)
+        return {k: _numpy(v) for k, v in out.items()}
+
+    def metrics(self, trajectories, future, probabilities=None, k=6, miss_threshold=2.0):
+        p = None if probabilities is None else self._tensor(probabilities)
+        with torch.no_grad():
+            out = self.evaluate_fn(self._tensor(trajectories), self._tensor(future), p, k=k,
+                                   miss_threshold=miss_threshold)
+        return {key: _numpy(v) for key, v in out.items()}
+
+    # ---- gradients -------------------------------------------------------------------------------
+    @staticmethod
+    def _grads(terms: dict, wrt: dict[str, torch.Tensor]) -> dict[str, dict[str, np.ndarray]]:
+        names, tensors = list(wrt), list(wrt.values())
+        out = {}
+        for term in _TERMS:
+            grads = torch.autograd.grad(terms[term], tensors, retain_graph=True, allow_unused=True)
+            out[term] = {n: (np.zeros(tuple(t.shape), dtype=_numpy(t).dtype) if g is None else _numpy(g))
+                         for n, g, t in zip(names, grads, tensors)}
+        return out
+
+    def loss_gradients(self, trajectories, scores, future, alpha=0.5, beta=1.0):
+        y = self._tensor(trajectories).requires_grad_(True)
+        s = self._tensor(scores).requires_grad_(True)
+        terms = self.loss_fn(y, s, self._tensor(future), alpha=alpha, beta=beta)
+        return self._grads(terms, {"trajectories": y, "scores": s})
+
+    def model_gradients(self, batch, alpha=0.5, beta=1.0):
+        if "future" not in batch:
+            raise ValueError("model_gradients: the batch needs a 'future'")
+        self.model.eval()  # gradients of the inference function: dropout off
+        x = self._inputs(batch)
+        with torch.enable_grad():
+            out = self._run(x)
+            terms = self.loss_fn(out["trajectories"], out["scores"], x["future"], alpha=alpha, beta=beta)
+            wrt = {k: out[k] for k in ("map_heads", "decoder_input", "trajectories", "scores")}
+            return self._grads(terms, wrt)
+
+
+def make_float32(config: Config) -> TorchAdapter:
+    return TorchAdapter(config, torch.float32, "fast")
+
+
+def make_float64(config: Config) -> TorchAdapter:
+    return TorchAdapter(config, torch.float64, "fast")
+
+
+def make_literal_float32(config: Config) -> TorchAdapter:
+    return TorchAdapter(config, torch.float32, "literal")
+
+
+def make_literal_float64(config: Config) -> TorchAdapter:
+    return TorchAdapter(config, torch.float64, "literal")

@@ -1,0 +1,29 @@
+"""The checks, one module per section of the contract.
+
+    interface           outputs present, shaped, float, finite
+    equivalence         weight for weight with the reference: outputs, attention, intermediates
+    masking             padded agent / lane slots change nothing, whatever they hold
+    permutation         neighbours, lanes and waypoints within a lane are sets
+    batch_independence  a sample depends on itself only, not on the batch or its size
+    normalisation       probabilities and attention weights are distributions
+    loss_metrics        the loss and the metrics against brute-force definitions and their properties
+    winner_take_all     only the best mode gets the trajectory loss's gradient; soft targets are labels
+    determinism         the same inputs give the same outputs; inputs are not modified
+
+`all_checks()` lists them in this order.
+"""
+
+from __future__ import annotations
+
+from . import (  # noqa: F401  (registration happens on import, in this order)
+    interface, equivalence, masking, permutation, batch_independence, normalisation, loss_metrics,
+    winner_take_all, determinism,
+)
+from .base import REGISTRY, Check, Context, Example, register
+
+
+def all_checks() -> list[Check]:
+    return list(REGISTRY.values())
+
+
+__all__ = ["Check", "Context", "Example", "REGISTRY", "all_checks", "register"]

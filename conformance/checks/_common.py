@@ -1,0 +1,59 @@
+"""Helpers shared by the check modules: which outputs to compare, and where."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mmtp.reference.model.forward import INTERMEDIATE_KEYS
+
+from ..compare import Comparison, compare, missing
+from .base import Context
+
+PREDICTIONS = ("trajectories", "probabilities", "scores")
+ATTENTION = ("agent_attention", "map_attention")
+
+
+def compared_keys(ctx: Context, out: dict) -> list[str]:
+    """The outputs a check compares: predictions, attention (if declared), the intermediates it returns."""
+    keys = list(PREDICTIONS)
+    if ctx.has("attention"):
+        keys += list(ATTENTION)
+    if ctx.has("intermediates"):
+        keys += [k for k in INTERMEDIATE_KEYS if k in out]
+    return keys
+
+
+def present_where(key: str, batch: dict) -> np.ndarray | None:
+    """Where an output is part of the contract: features of padded slots are not."""
+    if key == "agent_features":
+        return np.asarray(batch["agents_mask"])[:, :, None]
+    if key == "waypoint_features":
+        return np.asarray(batch["lanes_mask"])[:, :, None, None]
+    return None
+
+
+def compare_outputs(ctx: Context, kind: str, actual: dict, expected: dict, batch: dict, keys=None,
+                    suffix: str = "") -> list[Comparison]:
+    """Compare outputs by name; intermediates of padded slots are left out."""
+    keys = compared_keys(ctx, actual) if keys is None else keys
+    out = []
+    for key in keys:
+        name = key + suffix
+        if key not in actual:
+            out.append(missing(name, ctx.tol(kind, key)))
+            continue
+        where = present_where(key, batch)
+        a, e = np.asarray(actual[key]), np.asarray(expected[key])
+        if where is not None and a.shape != e.shape:
+            where = None  # the shape mismatch is reported
+        out.append(compare(name, a, e, ctx.tol(kind, key), where=where))
+    return out
+
+
+def take_samples(batch: dict, index) -> dict:
+    """The samples `index` (a list of ints) of a batch or of a dict of outputs."""
+    return {k: np.asarray(v)[index] for k, v in batch.items()}
+
+
+def concat_batches(parts: list[dict]) -> dict:
+    return {k: np.concatenate([np.asarray(p[k]) for p in parts], axis=0) for k in parts[0]}

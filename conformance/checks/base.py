@@ -1,0 +1,132 @@
+"""What a check is, the registry of checks, and the context a check runs in.
+
+A check is a named property with a hypothesis strategy for its examples, optional explicit
+examples (run first, always), the capabilities it needs, and a body that takes one example
+and returns its comparisons (`mmtp.conformance.compare`). The runner turns each check into
+a hypothesis test; pytest and the CLI share the same checks.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mmtp.reference import forward as reference_forward
+from mmtp.reference import init_weights
+from mmtp.reference.config import Config
+
+from ..adapter import NotSupported
+from ..compare import Comparison
+from ..tolerances import Tolerance, tolerance
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str  # "section.property"
+    doc: str  # one line: what must hold
+    body: Callable[["Context", Any], list[Comparison]]
+    strategy: Callable[["Context"], Any]  # context -> hypothesis strategy
+    requires: tuple[str, ...] = ("forward",)
+    examples: Callable[["Context"], list] | None = None  # context -> explicit examples
+    budget: float = 1.0  # multiplies the profile's number of examples
+    uses_model: bool = True  # False: depends on no configuration (loss and metrics on arrays)
+
+    @property
+    def section(self) -> str:
+        return self.name.split(".")[0]
+
+
+REGISTRY: dict[str, Check] = {}
+
+
+def register(name: str, doc: str, *, strategy, requires=("forward",), examples=None, budget=1.0,
+             uses_model=True):
+    """Decorator: register `body(ctx, example) -> list[Comparison]` as the check `name`."""
+
+    def wrap(body):
+        if name in REGISTRY:
+            raise ValueError(f"check {name!r} registered twice")
+        REGISTRY[name] = Check(name, doc, body, strategy, tuple(requires), examples, budget, uses_model)
+        return body
+
+    return wrap
+
+
+class Context:
+    """Everything a check body needs: the adapter, the configuration, weights, the oracle, tolerances."""
+
+    def __init__(self, adapter, config: Config, weight_seeds=(0, 1, 2)):
+        self.adapter = adapter
+        self.config = config
+        self.dtype = np.dtype(adapter.dtype)
+        self.weight_seeds = tuple(weight_seeds)
+        self._weights: dict[int, dict[str, np.ndarray]] = {}
+        self._loaded: int | None = None
+
+    # ---- capabilities and tolerances -------------------------------------------------------
+    def has(self, capability: str) -> bool:
+        return capability in set(self.adapter.capabilities)
+
+    def tol(self, kind: str, quantity: str) -> Tolerance:
+        return tolerance(kind, self.dtype, quantity)
+
+    # ---- weights -------------------------------------------------------------------------------
+    def weights(self, seed: int = 0) -> dict[str, np.ndarray]:
+        if seed not in self._weights:
+            self._weights[seed] = init_weights(self.config, seed)
+        return self._weights[seed]
+
+    def use_weights(self, seed: int = 0) -> dict[str, np.ndarray]:
+        """Load the canonical weights of `seed` into the adapter (once) and return them."""
+        if self._loaded != seed:
+            self._loaded = None
+            self.adapter.load_weights(copy.deepcopy(self.weights(seed)))
+            self._loaded = seed
+        return self.weights(seed)
+
+    # ---- running ---------------------------------------------------------------------------
+    def forward(self, batch: Mapping[str, np.ndarray], weights_seed: int = 0) -> dict[str, np.ndarray]:
+        """The adapter's inference on a private copy of `batch`, outputs as NumPy arrays."""
+        self.use_weights(weights_seed)
+        out = self.adapter.forward({k: np.array(v, copy=True) for k, v in batch.items()})
+        if not isinstance(out, Mapping):
+            raise TypeError(f"adapter.forward returned {type(out).__name__}, expected a dict of arrays")
+        for key in ("trajectories", "probabilities", "scores"):
+            if key not in out:
+                raise KeyError(f"adapter.forward returned no {key!r} (returned {sorted(out)})")
+        if self.has("attention"):
+            for key in ("agent_attention", "map_attention"):
+                if key not in out:
+                    raise KeyError(f"adapter declares 'attention' but forward returned no {key!r}")
+        return {k: np.asarray(v) for k, v in out.items()}
+
+    def reference(self, batch: Mapping[str, np.ndarray], weights_seed: int = 0) -> dict[str, np.ndarray]:
+        """The oracle: `mmtp.reference.forward` in float64 on the same canonical weights."""
+        return reference_forward(self.weights(weights_seed), batch, self.config)
+
+    def cast(self, a) -> np.ndarray:
+        """`a` rounded to the adapter's precision, back in float64 (what the brute force sees)."""
+        return np.asarray(a, dtype=self.dtype).astype(np.float64)
+
+    def call(self, capability: str, *args, **kwargs):
+        if not self.has(capability):
+            raise NotSupported(capability)
+        return getattr(self.adapter, capability)(*args, **kwargs)
+
+
+@dataclass
+class Example:
+    """An explicit example with a readable label (shown as the falsifying example)."""
+
+    label: str
+    data: Any = field(repr=False)
+
+    def __repr__(self) -> str:
+        return f"Example({self.label!r})"
+
+
+__all__ = ["Check", "Context", "Example", "REGISTRY", "register"]

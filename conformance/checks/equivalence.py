@@ -1,0 +1,62 @@
+"""equivalence: weight for weight, the implementation computes what the reference computes.
+
+Both run on the same canonical weights (`mmtp.reference.init_weights`, seeds 0-2) and the
+same batch; the reference runs in float64. Outputs, attention weights and the named
+intermediates it returns are compared by name (intermediates of padded slots are not part
+of the contract and are left out). float64 proves the equivalence; float32 is checked
+against the same float64 oracle with its own tolerances.
+
+float32 sees realistic, tiny and zero coordinates only: at the "far" scale (km) the map
+attention's logits reach ~1e5 and float32's rounding of them (~1e-2) reorders near-tied
+waypoints, which is the problem's conditioning, not the port. float64 sees all scales.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+
+from mmtp.reference.model.forward import INTERMEDIATE_KEYS
+
+from ..compare import Comparison, condition
+from ..strategies import BatchSpec, batch_specs
+from ._common import ATTENTION, PREDICTIONS, compare_outputs
+from .base import Context, register
+
+FLOAT32_SCALES = ("realistic", "realistic", "realistic", "tiny", "zero")
+
+
+def strategy(ctx: Context):
+    scales = FLOAT32_SCALES if ctx.dtype == np.float32 else None
+    specs = batch_specs(ctx.config) if scales is None else batch_specs(ctx.config, scales=scales)
+    return st.tuples(specs, st.sampled_from(ctx.weight_seeds))
+
+
+def _run(ctx: Context, example, keys_of) -> list[Comparison]:
+    spec, weights_seed = example
+    batch = spec.build(ctx.config)
+    actual = ctx.forward(batch, weights_seed)
+    expected = ctx.reference(batch, weights_seed)
+    return compare_outputs(ctx, "reference", actual, expected, batch, keys=keys_of(actual))
+
+
+@register("equivalence.outputs", "trajectories, probabilities and scores equal the reference's on the same weights",
+          strategy=strategy)
+def outputs(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
+    return _run(ctx, example, lambda out: list(PREDICTIONS))
+
+
+@register("equivalence.attention", "agent and map attention weights equal the reference's",
+          strategy=strategy, requires=("forward", "attention"))
+def attention(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
+    return _run(ctx, example, lambda out: list(ATTENTION))
+
+
+@register("equivalence.intermediates",
+          "the named intermediates (encoder outputs, head outputs, mode features, decoder input) equal the reference's",
+          strategy=strategy, requires=("forward", "intermediates"))
+def intermediates(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
+    found = []
+    result = _run(ctx, example, lambda out: found.extend(k for k in INTERMEDIATE_KEYS if k in out) or found)
+    return result + [condition("intermediates returned", np.array([bool(found)]),
+                               f"declares 'intermediates' but returned none of {list(INTERMEDIATE_KEYS)}")]

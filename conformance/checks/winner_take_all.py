@@ -1,0 +1,132 @@
+"""wta: winner takes all, and the soft targets are labels (where gradients are supported).
+
+    wta.loss_gradients            d L_traj / d Y equals its closed form on the best mode j*
+                                  (SmoothL1'(Y_j* - Y_gt) / (2 T B)) and is exactly 0 on every
+                                  other mode; d L_traj / d scores is exactly 0
+    wta.soft_targets_no_gradient  p_gt = softmax(-FDE) carries no gradient: d L_score / d Y is
+                                  exactly 0; d L_score / d s = (softmax(s) - p_gt) / B; and the
+                                  total d L / d Y = alpha d L_traj / d Y
+    wta.model_gradients           through the model (inference mode): d L_traj w.r.t. each
+                                  non-best mode's map head output (map_heads) and decoder
+                                  input is exactly 0, and nonzero for the best mode;
+                                  d L_score / d trajectories is exactly 0
+
+Near ties between the two smallest FDEs (not equal, closer than the tolerance) make the
+best mode a matter of rounding; such examples are discarded (hypothesis `assume`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import assume
+from hypothesis import strategies as st
+
+from .. import brute_force
+from ..compare import Comparison, compare, condition
+from ..strategies import batch_specs, prediction_specs
+from .base import Context, register
+
+ALPHA, BETA = 0.5, 1.0
+
+
+def _no_near_tie(ctx: Context, fdes: np.ndarray) -> None:
+    if fdes.shape[1] < 2:
+        return
+    tol = ctx.tol("brute_force", "min_fde")
+    s = np.sort(fdes, axis=1)
+    gap = s[:, 1] - s[:, 0]
+    near = (gap > 0) & (gap <= tol.atol + tol.rtol * s[:, 0])
+    assume(not np.any(near))
+
+
+def _best_mask(fdes: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """True on the best mode's entries (first smallest FDE), broadcast to `shape` (B, M, ...)."""
+    best = np.zeros(fdes.shape, dtype=bool)
+    best[np.arange(fdes.shape[0]), np.argmin(fdes, axis=1)] = True  # NumPy's argmin: the first on ties
+    return np.broadcast_to(best.reshape(best.shape + (1,) * (len(shape) - 2)), shape)
+
+
+def _prepared(ctx: Context, spec):
+    x = {k: ctx.cast(v) for k, v in spec.build().items()}
+    fdes = brute_force.all_fdes(x["trajectories"], x["future"])
+    _no_near_tie(ctx, fdes)
+    got = ctx.call("loss_gradients", x["trajectories"], x["scores"], x["future"], alpha=ALPHA, beta=BETA)
+    want = brute_force.loss_gradients(x["trajectories"], x["scores"], x["future"], alpha=ALPHA, beta=BETA)
+    return x, fdes, got, want
+
+
+def _grad(got: dict, term: str, wrt: str) -> np.ndarray:
+    return np.asarray(got[term][wrt], dtype=np.float64)
+
+
+@register("wta.loss_gradients",
+          "only the best mode receives gradient from the trajectory loss, and the right one",
+          strategy=lambda ctx: prediction_specs(ties=("none", "fde", "duplicate")), requires=("loss_gradients",),
+          uses_model=False)
+def loss_gradients(ctx: Context, spec) -> list[Comparison]:
+    x, fdes, got, want = _prepared(ctx, spec)
+    g = _grad(got, "trajectory_loss", "trajectories")
+    best = _best_mask(fdes, g.shape)
+    exact = ctx.tol("exact", "gradient")
+    return [
+        compare("d trajectory_loss / d trajectories [best mode]", g, want["trajectory_loss"]["trajectories"],
+                ctx.tol("brute_force", "d trajectory_loss / d trajectories"), where=best),
+        compare("d trajectory_loss / d trajectories [other modes]", g, np.zeros_like(g), exact, where=~best),
+        compare("d trajectory_loss / d scores", _grad(got, "trajectory_loss", "scores"),
+                np.zeros_like(x["scores"]), exact),
+    ]
+
+
+@register("wta.soft_targets_no_gradient",
+          "the soft targets softmax(-FDE) are labels: the score loss sends no gradient to the trajectories",
+          strategy=lambda ctx: prediction_specs(ties=("none", "fde", "duplicate", "probability")),
+          requires=("loss_gradients",), uses_model=False)
+def soft_targets(ctx: Context, spec) -> list[Comparison]:
+    x, fdes, got, want = _prepared(ctx, spec)
+    exact = ctx.tol("exact", "gradient")
+    return [
+        compare("d score_loss / d trajectories", _grad(got, "score_loss", "trajectories"),
+                np.zeros_like(x["trajectories"]), exact),
+        compare("d score_loss / d scores", _grad(got, "score_loss", "scores"), want["score_loss"]["scores"],
+                ctx.tol("brute_force", "d score_loss / d scores")),
+        compare("d loss / d trajectories", _grad(got, "loss", "trajectories"), want["loss"]["trajectories"],
+                ctx.tol("brute_force", "d loss / d trajectories")),
+        compare("d loss / d scores", _grad(got, "loss", "scores"), want["loss"]["scores"],
+                ctx.tol("brute_force", "d loss / d scores")),
+    ]
+
+
+@register("wta.model_gradients",
+          "through the model, the trajectory loss reaches only the best mode's head output and decoder input",
+          strategy=lambda ctx: batch_specs(ctx.config, scales=("realistic", "realistic", "tiny")),
+          requires=("forward", "model_gradients"), budget=0.5)
+def model_gradients(ctx: Context, spec) -> list[Comparison]:
+    batch = spec.build(ctx.config)
+    batch["future"] = ctx.cast(batch["future"])
+    out = ctx.forward(batch)
+    y = np.asarray(out["trajectories"], dtype=np.float64)
+    fdes = brute_force.all_fdes(y, batch["future"])
+    _no_near_tie(ctx, fdes)
+    ctx.use_weights(0)
+    got = ctx.call("model_gradients", {k: np.array(v, copy=True) for k, v in batch.items()}, alpha=ALPHA, beta=BETA)
+    exact = ctx.tol("exact", "gradient")
+    result = []
+    for wrt in ("map_heads", "decoder_input"):
+        if wrt not in got["trajectory_loss"]:
+            result.append(condition(f"d trajectory_loss / d {wrt}", np.array([False]), "not returned"))
+            continue
+        g = _grad(got, "trajectory_loss", wrt)  # [B, M, E] / [B, M, 3E]
+        best = _best_mask(fdes, g.shape)
+        result.append(compare(f"d trajectory_loss / d {wrt} [other modes]", g, np.zeros_like(g), exact, where=~best))
+        norm = np.sqrt(np.sum(np.where(best, g, 0.0) ** 2, axis=(1, 2)))
+        result.append(condition(f"d trajectory_loss / d {wrt} [best mode] is nonzero", norm > 0,
+                                "the best mode gets no gradient", reason="the winner takes the gradient"))
+    if "trajectories" in got["score_loss"]:
+        g = _grad(got, "score_loss", "trajectories")
+        result.append(compare("d score_loss / d trajectories (model)", g, np.zeros_like(g), exact))
+    if "trajectories" in got["trajectory_loss"]:
+        want = brute_force.loss_gradients(y, out["scores"], batch["future"], alpha=ALPHA, beta=BETA)
+        result.append(compare("d trajectory_loss / d trajectories (model)", _grad(got, "trajectory_loss", "trajectories"),
+                              want["trajectory_loss"]["trajectories"],
+                              ctx.tol("brute_force", "d trajectory_loss / d trajectories")))
+    return result

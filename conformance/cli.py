@@ -1,0 +1,85 @@
+"""`mmtp conform`: run the conformance suite on an implementation; the exit code is the verdict.
+
+    mmtp conform --impl torch                       the built-in torch model (float32)
+    mmtp conform --impl reference                   the NumPy reference itself
+    mmtp conform --impl mypkg.port:make_adapter     a third-party implementation
+    mmtp conform --impl torch64 --profile thorough --json report.json
+    mmtp conform --list                             the checks, with what each needs
+
+Exit codes: 0 every check passed or is not supported; 1 a check failed, errored, or an
+expected failure passed; 2 a usage error (unknown implementation, check or file).
+Nothing here imports hypothesis or torch until the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _config_arg(value: str):
+    from mmtp.reference.config import Config
+
+    from .runner import CONFIGS
+
+    if value in CONFIGS:
+        return value
+    path = Path(value)
+    if not path.is_file():
+        raise ValueError(f"--config {value!r}: expected one of {sorted(CONFIGS)} or a JSON file")
+    return Config.from_json(path.read_text())
+
+
+def _conform(args: argparse.Namespace) -> int:
+    from .checks import all_checks
+    from .runner import read_id_list, run_suite
+
+    if args.list:
+        for check in all_checks():
+            print(f"{check.name:<30} needs {', '.join(check.requires):<28} {check.doc}")
+        return 0
+    if not args.impl:
+        print("mmtp conform: error: --impl is required (reference, torch, torch64, or package.module:factory)",
+              file=sys.stderr)
+        return 2
+    configs = [_config_arg(c) for c in args.config] if args.config else None
+    skip = [p for f in args.skip for p in read_id_list(f)]
+    xfail = [p for f in args.xfail for p in read_id_list(f)]
+
+    def progress(result) -> None:
+        if not args.quiet:
+            print(f"  {result.name:<30} {result.status:<13} {result.examples:>4} examples  {result.seconds:5.1f}s",
+                  file=sys.stderr, flush=True)
+
+    report = run_suite(args.impl, profile=args.profile, seed=args.seed, checks=args.check or None,
+                       configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress)
+    print(report.table())
+    if args.json:
+        report.write_json(args.json)
+        print(f"report written to {args.json}")
+    return report.exit_code
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "conform", help="run the conformance suite on an implementation (exit code = verdict)",
+        description=__doc__.split("\n\n")[0])
+    p.add_argument("--impl", metavar="NAME|module:factory",
+                   help="reference, torch (float32), torch64, torch-literal, torch64-literal, or package.module:factory")
+    p.add_argument("--profile", choices=("ci", "thorough"), default="ci",
+                   help="ci: few examples, small configuration (default); thorough: many, small and paper")
+    p.add_argument("--seed", type=int, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")
+    p.add_argument("--json", metavar="PATH", help="also write a machine-readable report")
+    p.add_argument("--check", action="append", metavar="NAME",
+                   help="run only these checks (a name, a section such as 'masking', or a glob); repeatable")
+    p.add_argument("--config", action="append", metavar="small|paper|FILE.json",
+                   help="the configuration(s) to run on instead of the profile's; repeatable")
+    p.add_argument("--skip", action="append", default=[], metavar="FILE",
+                   help="a file of check names or patterns to skip, one a line")
+    p.add_argument("--xfail", action="append", default=[], metavar="FILE",
+                   help="a file of checks expected to fail, one a line (a passing one fails the run)")
+    p.add_argument("--no-shrink", action="store_true", help="report the first failing example without shrinking it")
+    p.add_argument("--list", action="store_true", help="list the checks and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=_conform)

@@ -1,0 +1,108 @@
+"""Every tolerance of the suite, in one table.
+
+A comparison passes where |actual - expected| <= atol + rtol * |expected|, element by element.
+Tolerances are looked up by (kind, dtype, quantity): an override for the quantity if the
+table has one, else the kind's default for the dtype. Each loosened entry carries its reason.
+
+Kinds:
+    reference    the implementation against the NumPy reference (float64) on the same weights
+    self         the implementation against itself on an equivalent input (padded slots
+                 refilled, slots permuted, the sample moved to another batch): only the
+                 order of floating-point operations may differ
+    brute_force  the implementation's loss / metrics / loss gradients against the loop
+                 definitions of `mmtp.conformance.brute_force` on the same (dtype-rounded) inputs
+    invariance   metrics after translating and rotating predictions and ground truth together:
+                 the rotation itself rounds the coordinates
+    exact        must hold bit for bit (determinism; gradients that must be exactly zero)
+    padding      attention weight on a padded key: must be 0; the tolerance admits an
+                 additive mask of -1e9 (exp(-1e9) is 0 in either precision) and nothing larger
+
+The float64 defaults are what summation order can explain; float32 ones are measured
+on the built-in torch float32 model over the CI and thorough profiles, with headroom.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    atol: float
+    rtol: float
+    reason: str = "default"
+
+
+F32, F64 = "float32", "float64"
+
+DEFAULTS: dict[tuple[str, str], Tolerance] = {
+    ("reference", F64): Tolerance(1e-10, 1e-8, "float64 default: summation order"),
+    ("reference", F32): Tolerance(2e-5, 2e-4, "float32 default: single-precision rounding through ~12 layers"),
+    ("self", F64): Tolerance(1e-11, 1e-9, "float64 default: summation order"),
+    ("self", F32): Tolerance(1e-5, 1e-4, "float32 default: summation order in single precision"),
+    ("brute_force", F64): Tolerance(1e-12, 1e-10, "float64 default: a few rounded operations"),
+    ("brute_force", F32): Tolerance(1e-5, 1e-5, "float32 default: a few single-precision operations"),
+    ("invariance", F64): Tolerance(1e-9, 1e-9, "float64: the rotation rounds coordinates of up to ~1e3 m"),
+    ("invariance", F32): Tolerance(2e-3, 1e-4, "float32: the rotation rounds coordinates of up to ~1e3 m"),
+    ("exact", F64): Tolerance(0.0, 0.0, "must hold bit for bit"),
+    ("exact", F32): Tolerance(0.0, 0.0, "must hold bit for bit"),
+    ("padding", F64): Tolerance(1e-300, 0.0, "a padded key gets no attention"),
+    ("padding", F32): Tolerance(1e-38, 0.0, "a padded key gets no attention"),
+}
+
+# (kind, dtype, quantity) -> tolerance, with the reason beside each.
+OVERRIDES: dict[tuple[str, str, str], Tolerance] = {
+    ("reference", F32, "agent_features"): Tolerance(
+        5e-5, 5e-4, "float32: the LSTM's recurrence accumulates rounding over the history steps"),
+    ("reference", F32, "interaction"): Tolerance(
+        5e-5, 5e-4, "float32: after the LSTM's recurrence and a layer norm"),
+    ("reference", F32, "scores"): Tolerance(
+        5e-5, 5e-4, "float32: logits after every layer of the model"),
+    ("reference", F32, "probabilities"): Tolerance(
+        3e-5, 5e-4, "float32: the softmax of the scores"),
+    ("reference", F32, "trajectories"): Tolerance(
+        1e-4, 5e-4, "float32: four decoder layers after every encoder; metres"),
+    ("reference", F32, "map_attention"): Tolerance(
+        2e-6, 1e-3, "float32: softmax over up to 400 waypoints, weights down to ~1e-6"),
+    ("reference", F32, "agent_attention"): Tolerance(
+        2e-6, 1e-3, "float32: softmax over the agents"),
+    ("brute_force", F32, "score_loss"): Tolerance(
+        1e-5, 1e-5, "float32: log-softmax and a sum over modes"),
+    ("brute_force", F32, "d loss / d scores"): Tolerance(
+        1e-7, 1e-4, "float32: difference of two softmaxes, divided by B"),
+    ("brute_force", F32, "d score_loss / d scores"): Tolerance(
+        1e-7, 1e-4, "float32: difference of two softmaxes, divided by B"),
+}
+
+
+def dtype_name(dtype) -> str:
+    name = np.dtype(dtype).name
+    if name not in (F32, F64):
+        raise ValueError(f"tolerances are defined for float32 and float64, not {name}")
+    return name
+
+
+def tolerance(kind: str, dtype, quantity: str) -> Tolerance:
+    """The tolerance for `quantity` under `kind` at `dtype` (override, else default)."""
+    d = dtype_name(dtype)
+    base = quantity.split(" [")[0].split(" (")[0]  # "trajectories (permuted)" -> "trajectories"
+    for key in ((kind, d, quantity), (kind, d, base)):
+        if key in OVERRIDES:
+            return OVERRIDES[key]
+    if (kind, d) not in DEFAULTS:
+        raise KeyError(f"no tolerance of kind {kind!r} for {d}")
+    return DEFAULTS[(kind, d)]
+
+
+def table() -> list[dict]:
+    """The whole table as rows (for the docs and the JSON report)."""
+    rows = [{"kind": k, "dtype": d, "quantity": "*", "atol": t.atol, "rtol": t.rtol, "reason": t.reason}
+            for (k, d), t in DEFAULTS.items()]
+    rows += [{"kind": k, "dtype": d, "quantity": q, "atol": t.atol, "rtol": t.rtol, "reason": t.reason}
+             for (k, d, q), t in OVERRIDES.items()]
+    return rows
+
+
+__all__ = ["DEFAULTS", "OVERRIDES", "Tolerance", "dtype_name", "table", "tolerance"]
