@@ -14,8 +14,8 @@ literal -- project every key and value, then attend (Vaswani et al., 2017, Eq. 1
 
 folded -- the same numbers without projecting the keys and values:
 
-    q . k_i = (W_K^T q) . x_i + q . b_K            the key bias adds a constant per query, which the
-                                                   softmax removes: fold W_K into the query instead
+    q . k_i = (W_K^T q) . x_i + q . b_K            fold W_K into the query instead; the key bias adds
+                                                   a constant per query (which the softmax removes)
     sum_i a_i (W_V x_i + b_V) = W_V (sum_i a_i x_i) + (sum_i a_i) b_V
                                                    sum_i a_i is 1, or 0 for an all-masked query,
                                                    which keeps the zero-output convention exact
@@ -90,11 +90,16 @@ def attend(q: Tensor, x: Tensor, key_mask: Tensor, key: nn.Linear, value: nn.Lin
         weights = masked_softmax(scores, mask)  # [B, H, Q, K]
         return weights @ v, weights  # [B, H, Q, K] @ [B, H, K, d] -> [B, H, Q, d]
     _check_formulation(formulation)
-    w_k = key.weight.view(h, d, e)  # [H d, E] -> [H, d, E]: W_K^h as (d, E); the key bias cancels
+    w_k = key.weight.view(h, d, e)  # [H d, E] -> [H, d, E]: W_K^h as (d, E)
     w_v = value.weight.view(h, d, e)  # [H, d, E]
     q_folded = torch.einsum("bhqd,hde->bhqe", q, w_k)  # [B, H, Q, E]: (W_K^h)^T q_h
-    scores = (q_folded.reshape(b, h * n_q, e) @ x.transpose(1, 2)) * scale  # [B, H Q, E] @ [B, E, K] -> [B, H Q, K]
-    weights = masked_softmax(scores.view(b, h, n_q, n_k), mask)  # [B, H, Q, K]
+    scores = q_folded.reshape(b, h * n_q, e) @ x.transpose(1, 2)  # [B, H Q, E] @ [B, E, K] -> [B, H Q, K]
+    # q . b_K: constant over the keys, so the softmax removes it; it is kept (H Q d multiply-adds)
+    # so that the scores are the literal ones and b_K stays in the graph like every other
+    # parameter (a parameter without gradient trips DistributedDataParallel's unused-parameter check).
+    key_offset = (q * key.bias.view(1, h, 1, d)).sum(dim=-1)  # [B, H, Q]
+    scores = (scores.view(b, h, n_q, n_k) + key_offset[..., None]) * scale  # [B, H, Q, K]
+    weights = masked_softmax(scores, mask)  # [B, H, Q, K]
     pooled = (weights.reshape(b, h * n_q, n_k) @ x).view(b, h, n_q, e)  # [B, H Q, K] @ [B, K, E] -> [B, H, Q, E]
     heads = torch.einsum("bhqe,hde->bhqd", pooled, w_v)  # [B, H, Q, d]: W_V^h sum_i a_i x_i
     mass = weights.sum(dim=-1, keepdim=True)  # [B, H, Q, 1]: 1, or 0 when every key is masked

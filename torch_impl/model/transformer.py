@@ -87,6 +87,12 @@ class MultiModalTransformer(nn.Module):
 
     Weights: `load_canonical` / `canonical_weights` speak the canonical format of
     `mmtp.reference.weights`; `state_dict` is the torch one (see `mmtp.torch_impl.bridge`).
+
+    Agreement with the reference on the same canonical weights, per output, measured as
+    max |torch - reference| / max |reference| (tests/test_torch_forward.py):
+        float64: <= 1e-10 (observed ~2e-15: summation order only)
+        float32: <= 1e-5  (observed <= 1.3e-6 over seeds, both configurations, both
+                           formulations; largest on scores and probabilities)
     """
 
     def __init__(self, config: Config | None = None, attention: str = "fast"):
@@ -191,9 +197,15 @@ class MultiModalTransformer(nn.Module):
                           dtype: torch.dtype = torch.float32, device="cpu") -> "MultiModalTransformer":
         """A model built from an `.npz` canonical weight file (read by `mmtp.reference.load_weights`,
         no pickle), with the configuration the file carries (or `config`, which must equal it)."""
+        import os
+        import zipfile
+
         from mmtp.reference.weights import load_weights
 
-        weights, stored = load_weights(path, config)
+        try:
+            weights, stored = load_weights(path, config)
+        except (zipfile.BadZipFile, EOFError) as exc:  # a file cut short: load_weights lets these through
+            raise ValueError(f"weights file {os.fspath(path)!r} is not a readable .npz file ({exc})") from exc
         return cls(stored, attention).to(dtype=dtype, device=device).load_canonical(weights)
 
     def save_weights(self, path) -> None:

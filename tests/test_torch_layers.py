@@ -1,0 +1,91 @@
+"""The torch layers on their own: masked softmax, both attention formulations, the LSTM."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mmtp.reference.layers import lstm as reference_lstm
+from mmtp.reference.layers import masked_softmax as reference_masked_softmax
+from mmtp.reference.layers import multi_head_attention as reference_multi_head_attention
+from mmtp.torch_impl.layers import LSTM, MultiHeadAttention, MultiModalAttention, masked_softmax
+
+
+def test_masked_softmax_matches_reference_and_ignores_masked_scores():
+    rng = np.random.default_rng(0)
+    scores = rng.normal(0, 3, (4, 3, 7))
+    mask = rng.random((4, 3, 7)) > 0.4
+    mask[1, 2] = False  # an all-masked row
+    ref = reference_masked_softmax(scores, mask)
+    dirty = scores.copy()
+    dirty[~mask] = np.nan
+    dirty[0, 0, ~mask[0, 0]] = np.inf
+    s = torch.tensor(dirty, requires_grad=True)
+    out = masked_softmax(s, torch.from_numpy(mask))
+    assert np.array_equal(out.detach().numpy() == 0, ref == 0)
+    assert np.allclose(out.detach().numpy(), ref, rtol=1e-14, atol=1e-16)
+    assert torch.equal(out[1, 2], torch.zeros(7, dtype=torch.float64))
+    (out * torch.randn(4, 3, 7, dtype=torch.float64)).sum().backward()
+    assert torch.isfinite(s.grad).all() and (s.grad[torch.from_numpy(~mask)] == 0).all()
+    empty = masked_softmax(torch.zeros(2, 0), torch.zeros(2, 0, dtype=torch.bool))
+    assert empty.shape == (2, 0)
+
+
+def test_masked_softmax_gradient():
+    s = torch.randn(3, 5, dtype=torch.float64, requires_grad=True)
+    mask = torch.tensor([[1, 1, 0, 1, 0], [0, 0, 0, 0, 0], [1, 1, 1, 1, 1]], dtype=torch.bool)
+    assert torch.autograd.gradcheck(lambda x: masked_softmax(x, mask), (s,))
+
+
+@pytest.mark.parametrize("formulation", ["fast", "literal"])
+def test_multi_head_attention_matches_reference(formulation):
+    torch.manual_seed(0)
+    attention = MultiHeadAttention(embed_dim=8, num_heads=3, head_dim=5, formulation=formulation).double()
+    for p in attention.parameters():  # non-zero biases everywhere, the key bias included
+        torch.nn.init.uniform_(p, -0.5, 0.5)
+    query, keys = torch.randn(4, 2, 8, dtype=torch.float64), torch.randn(4, 6, 8, dtype=torch.float64)
+    mask = torch.rand(4, 6) > 0.3
+    mask[2] = False
+    params = {f"{n}.{k}": (v.T if v.dim() == 2 else v).detach().numpy()
+              for n in ("query", "key", "value", "output") for k, v in getattr(attention, n).named_parameters()}
+    ref_out, ref_w = reference_multi_head_attention(query.numpy(), keys.numpy(), mask.numpy(), params, 3)
+    out, weights = attention(query, keys, mask)
+    assert np.allclose(out.detach().numpy(), ref_out, rtol=1e-12, atol=1e-13)
+    assert np.allclose(weights.detach().numpy(), ref_w, rtol=1e-12, atol=1e-15)
+
+
+def test_fast_multi_modal_attention_keeps_the_zero_output_of_an_all_masked_query():
+    """The fast formulation adds (sum_i a_i) b_V: zero, not b_V, when every key is masked."""
+    torch.manual_seed(1)
+    out = {}
+    for formulation in ("fast", "literal"):
+        torch.manual_seed(1)
+        attention = MultiModalAttention(embed_dim=6, num_modes=4, formulation=formulation).double()
+        torch.nn.init.uniform_(attention.value.bias, 1.0, 2.0)
+        query, keys = torch.randn(3, 6, dtype=torch.float64), torch.randn(3, 9, 6, dtype=torch.float64)
+        mask = torch.rand(3, 9) > 0.5
+        mask[0] = False
+        out[formulation] = attention(query, keys, mask)
+    for f in ("fast", "literal"):
+        assert torch.equal(out[f][0][0], torch.zeros(4, 6, dtype=torch.float64))
+        assert torch.equal(out[f][1][0], torch.zeros(4, 9, dtype=torch.float64))
+    assert torch.allclose(out["fast"][0], out["literal"][0], rtol=1e-12, atol=1e-14)
+    assert torch.allclose(out["fast"][1], out["literal"][1], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("path", ["forward_loop", "forward_fused"])
+def test_lstm_matches_reference_in_values_and_is_differentiable(path):
+    torch.manual_seed(0)
+    cell = LSTM(input_size=5, hidden_size=7).double()
+    x = torch.randn(4, 6, 5, dtype=torch.float64, requires_grad=True)
+    outputs, last = getattr(cell, path)(x)
+    ref_outputs, ref_last = reference_lstm(x.detach().numpy(), cell.weight_ih.detach().numpy().T,
+                                           cell.weight_hh.detach().numpy().T, cell.bias.detach().numpy())
+    assert np.allclose(outputs.detach().numpy(), ref_outputs, rtol=1e-13, atol=1e-15)
+    assert np.allclose(last.detach().numpy(), ref_last, rtol=1e-13, atol=1e-15)
+    grads = torch.autograd.grad(last.sum(), [x, *cell.parameters()])
+    other = torch.autograd.grad(getattr(cell, "forward_loop")(x)[1].sum(), [x, *cell.parameters()])
+    for g, o in zip(grads, other):
+        assert torch.allclose(g, o, rtol=1e-12, atol=1e-14)
+    assert [n for n, _ in cell.named_parameters()] == ["weight_ih", "weight_hh", "bias"]  # one bias
