@@ -1,0 +1,219 @@
+"""Argoverse 2 motion-forecasting scenarios: the scenario parquet and the static-map JSON.
+
+A scenario folder holds `scenario_<id>.parquet` (one row per track and timestep, 110 steps at
+10 Hz) and `log_map_archive_<id>.json`. `load_scenario(folder)` returns a `Scene`:
+
+- tracks: every track_id, in order of first appearance; states from `position_x/y`,
+  `velocity_x/y` and `heading` as the dataset gives them (the heading field, not the
+  displacement: stationary agents keep a meaningful heading); `present` from the rows that
+  exist (a timestep without a row is a gap, zero-padded in histories). The `observed` column
+  only sets the default current step: the focal track's last observed step (49).
+- object types: the dataset's own (`vehicle`, `pedestrian`, ...); an unrecognised type string
+  becomes "unknown".
+- focal track: `focal_track_id` (one value per file, and it must be one of the tracks).
+- map: `load_av2_map`, lanes from `lane_segments` with attributes
+      turn_direction      derived from the centreline's heading change (`lanes.turn_direction`)
+      is_intersection     the map's `is_intersection`
+      has_traffic_control -1 (unknown): Argoverse 2 maps do not record it
+  and the centreline stored in the map (`centerline`), or, where a map has none (the sensor
+  logs'), the midpoint line of `left_lane_boundary` and `right_lane_boundary`.
+
+Errors (ValueError, naming the file): a missing column, duplicate (track, timestep) rows, a
+negative timestep, non-finite values, several or unknown focal ids, a map without
+`lane_segments` or with no usable lane, a lane with fewer than two points (or skip it with a
+warning: `on_bad_lane="skip"`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .lanes import centreline_from_boundaries, turn_direction
+from .map_protocol import Lane, LaneSet
+from .scene import OBJECT_TYPES, Scene, Tracks
+
+SCENARIO_COLUMNS = ("track_id", "object_type", "timestep", "position_x", "position_y", "heading",
+                    "velocity_x", "velocity_y", "observed", "focal_track_id")
+OPTIONAL_COLUMNS = ("object_category", "scenario_id", "city")
+CENTERLINE_SOURCES = ("auto", "stored", "boundaries")
+
+
+def _points(raw, where: str) -> np.ndarray:
+    if not isinstance(raw, list):
+        raise ValueError(f"{where}: expected a list of {{x, y, z}} points, got {type(raw).__name__}")
+    try:
+        return np.array([[float(p["x"]), float(p["y"])] for p in raw], dtype=np.float64).reshape(-1, 2)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: expected points with numeric 'x' and 'y' ({exc!r})") from None
+
+
+def read_av2_lanes(path: str | Path, *, centerline_source: str = "auto",
+                   lane_types: tuple[str, ...] | None = None) -> list[Lane]:
+    """The lanes of an Argoverse 2 map JSON, unvalidated (LaneSet validates)."""
+    path = Path(path)
+    if centerline_source not in CENTERLINE_SOURCES:
+        raise ValueError(f"centerline_source: expected one of {CENTERLINE_SOURCES}, got {centerline_source!r}")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or "lane_segments" not in data:
+        raise ValueError(f"{path}: expected a JSON object with 'lane_segments'")
+    segments = data["lane_segments"]
+    segments = list(segments.values()) if isinstance(segments, dict) else segments
+    if not isinstance(segments, list):
+        raise ValueError(f"{path}: 'lane_segments' must be an object or a list")
+    lanes = []
+    for k, seg in enumerate(segments):
+        if not isinstance(seg, dict) or "id" not in seg:
+            raise ValueError(f"{path}: lane segment #{k} has no 'id'")
+        lane_id = str(seg["id"])
+        where = f"{path}: lane {lane_id}"
+        lane_type = str(seg.get("lane_type", ""))
+        if lane_types is not None and lane_type not in lane_types:
+            continue
+        stored = seg.get("centerline")
+        if centerline_source == "stored" and stored is None:
+            raise ValueError(f"{where}: has no 'centerline' (centerline_source='stored')")
+        if stored is not None and centerline_source != "boundaries":
+            centerline = _points(stored, f"{where} centerline")
+        else:
+            for key in ("left_lane_boundary", "right_lane_boundary"):
+                if key not in seg:
+                    raise ValueError(f"{where}: has neither a 'centerline' nor a '{key}'")
+            left = _points(seg["left_lane_boundary"], f"{where} left_lane_boundary")
+            right = _points(seg["right_lane_boundary"], f"{where} right_lane_boundary")
+            if len(left) < 2 or len(right) < 2:
+                # let LaneSet report it (or skip it) like any other short lane
+                centerline = left if len(left) < 2 else right
+            else:
+                centerline = centreline_from_boundaries(left, right, name=where)
+        try:
+            turn = turn_direction(centerline) if len(centerline) >= 2 else -1
+        except ValueError:
+            turn = -1  # degenerate: LaneSet reports it
+        if "is_intersection" in seg and seg["is_intersection"] is not None:
+            is_intersection = int(bool(seg["is_intersection"]))
+        else:
+            is_intersection = -1
+        lanes.append(Lane(id=lane_id, centerline=centerline, turn_direction=turn, is_intersection=is_intersection,
+                          has_traffic_control=-1, lane_type=lane_type))
+    return lanes
+
+
+def load_av2_map(path: str | Path, *, centerline_source: str = "auto", lane_types: tuple[str, ...] | None = None,
+                 on_bad_lane: str = "error", allow_empty_map: bool = False) -> LaneSet:
+    """An Argoverse 2 map JSON as a validated `LaneSet`."""
+    lanes = read_av2_lanes(path, centerline_source=centerline_source, lane_types=lane_types)
+    return LaneSet(lanes, name=str(path), on_bad_lane=on_bad_lane, allow_empty=allow_empty_map)
+
+
+def scenario_files(path: str | Path) -> tuple[Path, Path]:
+    """(parquet, map json) of a scenario folder, or of a parquet next to its map."""
+    path = Path(path)
+    if path.is_file():
+        folder, parquets = path.parent, [path]
+    elif path.is_dir():
+        folder, parquets = path, sorted(path.glob("scenario_*.parquet"))
+    else:
+        raise FileNotFoundError(f"{path}: no such file or folder")
+    if len(parquets) != 1:
+        raise ValueError(f"{folder}: expected one scenario_*.parquet, found {len(parquets)}")
+    maps = sorted(folder.glob("log_map_archive_*.json"))
+    if len(maps) != 1:
+        raise ValueError(f"{folder}: expected one log_map_archive_*.json next to the scenario, found {len(maps)}")
+    return parquets[0], maps[0]
+
+
+def _column(table, name: str, path: Path) -> np.ndarray:
+    col = table.column(name)
+    if col.null_count:
+        raise ValueError(f"{path}: column {name!r} has {col.null_count} null values")
+    return col.to_numpy(zero_copy_only=False)
+
+
+def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
+    """The tracks of a scenario parquet, and what else the file says (focal id, city, ...)."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    schema = pq.read_schema(path)
+    missing = [c for c in SCENARIO_COLUMNS if c not in schema.names]
+    if missing:
+        raise ValueError(f"{path}: missing column(s) {missing}; an Argoverse 2 scenario needs {list(SCENARIO_COLUMNS)}")
+    columns = list(SCENARIO_COLUMNS) + [c for c in OPTIONAL_COLUMNS if c in schema.names]
+    table = pq.read_table(path, columns=columns)
+    if table.num_rows == 0:
+        raise ValueError(f"{path}: no rows")
+    track_id = _column(table, "track_id", path).astype(str)
+    timestep = _column(table, "timestep", path)
+    if not np.issubdtype(timestep.dtype, np.integer):
+        raise ValueError(f"{path}: column 'timestep' must be integers, got {timestep.dtype}")
+    if timestep.min() < 0:
+        raise ValueError(f"{path}: negative timestep {int(timestep.min())}")
+    uniq, first, inverse = np.unique(track_id, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # tracks in order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    track = rank[inverse]
+    ids = uniq[order]
+    num_steps = int(timestep.max()) + 1
+    flat = track * num_steps + timestep
+    if len(np.unique(flat)) != len(flat):
+        dup = np.flatnonzero(np.bincount(flat) > 1)[0]
+        raise ValueError(f"{path}: track {ids[dup // num_steps]} has several rows at timestep {dup % num_steps}")
+    values = np.stack([_column(table, c, path).astype(np.float64)
+                       for c in ("position_x", "position_y", "velocity_x", "velocity_y", "heading")], axis=-1)
+    bad = ~np.all(np.isfinite(values), axis=1)
+    if np.any(bad):
+        k = np.flatnonzero(bad)[0]
+        raise ValueError(f"{path}: non-finite position/velocity/heading for track {track_id[k]} at timestep {timestep[k]}")
+    states = np.zeros((len(ids), num_steps, 5))
+    present = np.zeros((len(ids), num_steps), dtype=bool)
+    states[track, timestep] = values
+    present[track, timestep] = True
+    object_type = _column(table, "object_type", path).astype(str)
+    raw_types = object_type[first[order]]
+    types = [t if t in OBJECT_TYPES else "unknown" for t in raw_types]
+    focal = np.unique(_column(table, "focal_track_id", path).astype(str))
+    if len(focal) != 1:
+        raise ValueError(f"{path}: expected one focal_track_id, found {focal.tolist()[:5]}")
+    focal_id = str(focal[0])
+    if focal_id not in set(ids.tolist()):
+        raise ValueError(f"{path}: focal track {focal_id!r} (column focal_track_id) is not among the "
+                         f"{len(ids)} tracks")
+    observed = _column(table, "observed", path).astype(bool)
+    focal_rows = (track_id == focal_id) & observed
+    info = {
+        "focal_id": focal_id,
+        "default_current_step": int(timestep[focal_rows].max()) if np.any(focal_rows) else None,
+        "city": str(_column(table, "city", path)[0]) if "city" in columns else "",
+        "scenario_id": str(_column(table, "scenario_id", path)[0]) if "scenario_id" in columns else "",
+    }
+    return Tracks(ids=tuple(ids.tolist()), types=tuple(types), states=states, present=present,
+                  raw_types=tuple(raw_types.tolist())), info
+
+
+def load_scenario(path: str | Path, *, map_path: str | Path | None = None, lane_types: tuple[str, ...] | None = None,
+                  centerline_source: str = "auto", on_bad_lane: str = "error",
+                  allow_empty_map: bool = False) -> Scene:
+    """An Argoverse 2 scenario (folder, or parquet with its map beside it) as a `Scene`."""
+    parquet, found_map = scenario_files(path) if map_path is None else (Path(path), Path(map_path))
+    tracks, info = read_scenario_tracks(parquet)
+    lane_set = load_av2_map(found_map, centerline_source=centerline_source, lane_types=lane_types,
+                            on_bad_lane=on_bad_lane, allow_empty_map=allow_empty_map)
+    scene_id = info["scenario_id"] or parquet.stem.removeprefix("scenario_")
+    notes = []
+    if info["default_current_step"] is None:
+        notes.append("the focal track has no observed rows: no default current step")
+    return Scene(scene_id=scene_id, source="argoverse2", tracks=tracks, lane_map=lane_set,
+                 focal_id=info["focal_id"], default_current_step=info["default_current_step"], city=info["city"],
+                 path=str(parquet), heading_source="dataset heading column",
+                 velocity_source="dataset velocity_x/velocity_y columns", notes=notes)
+
+
+__all__ = ["CENTERLINE_SOURCES", "SCENARIO_COLUMNS", "load_av2_map", "load_scenario", "read_av2_lanes",
+           "read_scenario_tracks", "scenario_files"]

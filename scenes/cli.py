@@ -1,0 +1,185 @@
+"""`mmtp scenes inspect PATH` and `mmtp scenes encode PATH OUT`.
+
+PATH is an Argoverse 2 scenario folder (or its parquet), a sensor-log folder, an Argoverse 1
+CSV, a folder holding any number of those, or `synthetic` / `synthetic:SEED` (no data needed).
+
+    mmtp scenes inspect ../shared/data/argoverse2/scenarios/0a1e6f0a-...
+    mmtp scenes inspect synthetic:3 --windows av2
+    mmtp scenes encode ../shared/data/argoverse2/sensor_logs out/logs --workers 2
+    mmtp scenes encode synthetic out/synthetic --synthetic 1000 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+
+import numpy as np
+
+from mmtp.reference.batch import validate_batch
+from mmtp.reference.config import Config
+
+from .encoding import EncodingOptions, SceneEncoder, stack_samples, windows_config
+from .sources import detect, discover, load_item, parse_shard, select, synthetic_items
+
+
+def _config(args: argparse.Namespace) -> Config:
+    base = Config.from_json(open(args.config).read()) if args.config else Config()
+    return windows_config(args.windows, base) if args.windows else base
+
+
+def _options(args: argparse.Namespace) -> EncodingOptions:
+    return EncodingOptions(targets=args.targets, steps=args.steps, step_stride=args.stride,
+                           target_history=args.target_history, max_samples_per_scene=args.max_samples_per_scene)
+
+
+def _item_summary(item, args, config, options) -> dict:
+    scene = load_item(item, config, av1_map=args.av1_map, allow_empty_map=args.allow_empty_map,
+                      on_bad_lane="skip" if args.skip_bad_lanes else "error")
+    tr, lanes = scene.tracks, scene.lane_map
+    encoder = SceneEncoder(scene, config, options)
+    pairs = encoder.selection()
+    summary = {
+        "path": scene.path, "source": scene.source, "scene_id": scene.scene_id, "city": scene.city,
+        "steps": tr.num_steps, "tracks": tr.num_tracks,
+        "tracks_by_type": dict(collections.Counter(tr.types).most_common()),
+        "raw_types": dict(collections.Counter(tr.raw_types).most_common()),
+        "observed_steps_per_track": {"min": int(tr.present.sum(1).min()), "median": float(np.median(tr.present.sum(1))),
+                                     "max": int(tr.present.sum(1).max())},
+        "tracks_with_gaps": int(sum(1 for p in tr.present if p.any() and
+                                    np.flatnonzero(p)[-1] - np.flatnonzero(p)[0] + 1 != p.sum())),
+        "focal_id": scene.focal_id, "default_current_step": scene.default_current_step,
+        "heading_source": scene.heading_source, "velocity_source": scene.velocity_source,
+        "lanes": len(lanes), "lanes_skipped": len(lanes.skipped),
+        "lane_turn_direction": {k: int((lanes.attributes[:, 0] == v).sum()) for k, v in
+                                (("unknown", -1), ("none", 0), ("left", 1), ("right", 2))},
+        "lanes_in_intersection": int((lanes.attributes[:, 1] == 1).sum()),
+        "lane_traffic_control": {k: int((lanes.attributes[:, 2] == v).sum()) for k, v in
+                                 (("unknown", -1), ("no", 0), ("yes", 1))},
+        "windows": {"history_steps": config.history_steps, "future_steps": config.future_steps},
+        "samples": len(pairs), "eligible_targets": len({a for a, _ in pairs}), "notes": scene.notes,
+    }
+    if pairs:
+        a, c = pairs[0]
+        sample = encoder.sample(a, c)
+        validate_batch(stack_samples([sample]), config, require_future=True)
+        summary["first_sample"] = {"target_id": sample.target_id, "current_step": sample.current_step,
+                                   "neighbours": int(sample.agents_mask.sum()) - 1, "lanes": int(sample.lanes_mask.sum()),
+                                   "future_end_m": [round(float(v), 2) for v in sample.future[-1]]}
+    return summary
+
+
+def _print_summary(s: dict) -> None:
+    print(f"{s['source']} {s['scene_id']} ({s['city'] or 'no city'})  {s['path']}")
+    print(f"  steps {s['steps']} at 10 Hz, tracks {s['tracks']}: "
+          + ", ".join(f"{k} {v}" for k, v in s["tracks_by_type"].items()))
+    obs = s["observed_steps_per_track"]
+    print(f"  observed steps per track: min {obs['min']}, median {obs['median']:g}, max {obs['max']}; "
+          f"tracks with gaps {s['tracks_with_gaps']}")
+    print(f"  focal track {s['focal_id']}, default current step {s['default_current_step']}")
+    print(f"  headings: {s['heading_source']}; velocities: {s['velocity_source']}")
+    print(f"  lanes {s['lanes']} (skipped {s['lanes_skipped']}); turn " +
+          ", ".join(f"{k} {v}" for k, v in s["lane_turn_direction"].items()) +
+          f"; in intersection {s['lanes_in_intersection']}; traffic control " +
+          ", ".join(f"{k} {v}" for k, v in s["lane_traffic_control"].items()))
+    w = s["windows"]
+    print(f"  samples ({w['history_steps']} history / {w['future_steps']} future steps): {s['samples']} "
+          f"from {s['eligible_targets']} target tracks")
+    if "first_sample" in s:
+        f = s["first_sample"]
+        print(f"  first sample: target {f['target_id']} at step {f['current_step']}, {f['neighbours']} neighbours, "
+              f"{f['lanes']} lanes, future ends at {f['future_end_m']} m")
+    for note in s["notes"]:
+        print(f"  note: {note}")
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    config, options = _config(args), _options(args)
+    if detect(args.path) is not None:
+        items = list(discover(args.path))
+    else:
+        items = list(select(discover(args.path), limit=args.limit))
+        kinds = collections.Counter(i.kind for i in discover(args.path))
+        if not kinds:
+            raise ValueError(f"{args.path}: no scenarios, sensor logs or Argoverse 1 CSVs found")
+        print(f"{args.path}: " + ", ".join(f"{v} {k}" for k, v in kinds.items()) +
+              f"; inspecting the first {len(items)}")
+    summaries = [_item_summary(item, args, config, options) for item in items]
+    if args.json:
+        print(json.dumps(summaries if len(summaries) != 1 else summaries[0], indent=2))
+    else:
+        for s in summaries:
+            _print_summary(s)
+    return 0
+
+
+def _encode(args: argparse.Namespace) -> int:
+    from .cache import encode_dataset
+
+    config, options = _config(args), _options(args)
+    if args.path == "synthetic" or args.path.startswith("synthetic:"):
+        seed = int(args.path.split(":", 1)[1]) if ":" in args.path else args.seed
+        source = synthetic_items(args.synthetic, seed)
+    else:
+        source = args.path
+    report = encode_dataset(source, args.out, config, options, workers=args.workers, limit=args.limit,
+                            shard=parse_shard(args.shard), dtype=args.dtype, compress=args.compress,
+                            progress=not args.no_progress, strict=args.strict, av1_map=args.av1_map,
+                            allow_empty_map=args.allow_empty_map,
+                            on_bad_lane="skip" if args.skip_bad_lanes else "error")
+    print(report.summary())
+    for key, error in report.failures[:10]:
+        print(f"  failed {key}: {error}", file=sys.stderr)
+    if report.failed:
+        print(f"  {report.failed} failures listed in {args.out}/failures.jsonl; rerun to retry them", file=sys.stderr)
+    return 1 if report.failed else 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--windows", choices=("paper", "av2"), help="paper: 20/30 steps (default); av2: 50/60")
+    p.add_argument("--config", metavar="FILE.json", help="a model configuration (sizes), default the paper's")
+    p.add_argument("--targets", choices=("default", "focal", "all"), default="default",
+                   help="default: the focal track if the source has one, else every eligible track")
+    p.add_argument("--steps", choices=("default", "all"), default="default",
+                   help="default: the source's current step if it has one (AV2 49, AV1 19), else every eligible step")
+    p.add_argument("--stride", type=int, default=1, help="with every step: keep every N-th current step")
+    p.add_argument("--target-history", choices=("full", "current"), default="full",
+                   help="full: the target is observed over its whole history window (default)")
+    p.add_argument("--max-samples-per-scene", type=int, default=None, metavar="N")
+    p.add_argument("--av1-map", metavar="MODULE:FACTORY",
+                   help="Argoverse 1 map: a zero-argument factory returning a LaneMap or a city -> LaneMap callable")
+    p.add_argument("--allow-empty-map", action="store_true", help="encode without lanes where a map has none")
+    p.add_argument("--skip-bad-lanes", action="store_true",
+                   help="skip (with a warning) lanes with fewer than two points instead of failing")
+    p.add_argument("--limit", type=int, default=None, help="at most N items")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("scenes", help="Argoverse and synthetic scenes: inspect and encode")
+    sub = p.add_subparsers(dest="scenes_command", metavar="SUBCOMMAND")
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+    ins = sub.add_parser("inspect", help="summarise a scenario or log: agents, lanes, samples it yields")
+    ins.add_argument("path", help="scenario / log folder, AV1 CSV, folder of them, or synthetic[:SEED]")
+    _common(ins)
+    ins.add_argument("--json", action="store_true", help="print the summary as JSON")
+    ins.set_defaults(func=_inspect, limit=1)
+
+    enc = sub.add_parser("encode", help="encode samples, one cache file per scenario (resumable, parallel)")
+    enc.add_argument("path", help="scenario / log folder, AV1 CSV, folder of them, or synthetic[:SEED]")
+    enc.add_argument("out", help="output folder (resumes if it already holds some of the files)")
+    _common(enc)
+    enc.add_argument("--synthetic", type=int, default=100, metavar="N", help="with PATH synthetic: N scenes")
+    enc.add_argument("--seed", type=int, default=0, help="with PATH synthetic: the seed")
+    enc.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    enc.add_argument("--shard", metavar="I/N", help="only every N-th item, from the I-th (0-based)")
+    enc.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    enc.add_argument("--compress", action="store_true", help="zip-compress the cache files")
+    enc.add_argument("--strict", action="store_true", help="stop at the first bad item")
+    enc.add_argument("--no-progress", action="store_true", help="no progress bar")
+    enc.set_defaults(func=_encode)
+
+
+__all__ = ["register"]

@@ -1,0 +1,167 @@
+"""torch Datasets and the collate function over encoded samples. (The one module importing torch.)
+
+    EncodedDataset(out_dir)        the samples of a cache folder (`cache.encode_dataset`)
+    SampleDataset(samples)         an in-memory list of `Sample`s (the synthetic default)
+    collate(items)                 a list of __getitem__ dicts -> a batch of tensors
+    FileGroupedSampler(dataset)    shuffles files, then samples within each file
+
+Each item is a dict of numpy arrays in the model's format (reference/batch.py) plus provenance:
+agents (N, T_h, 5), agents_mask (N,), lanes (L, W, 3), lane_attributes (L, 3) int64,
+lanes_mask (L,), future (T_f, 2), origin (2,), heading (), current_step (), and the strings
+scene_id, target_id. `collate` stacks them with a leading B: floats become float32 tensors (or
+`dtype`), masks bool, attributes and steps int64; strings stay lists.
+
+A cache file holds all of one scenario's samples (for a sensor log, thousands), and npz members
+cannot be memory-mapped, so `EncodedDataset` keeps the last `cache_files` files it read in
+memory. Random access over the whole dataset would reread a file per sample: shuffle with
+`FileGroupedSampler` (files in random order, samples in random order within each file), or
+pass `in_memory=True` for datasets that fit in RAM.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from mmtp.reference.config import Config
+
+from .cache import load_cache_file
+from .encoding import INPUT_KEYS, Sample
+
+ITEM_ARRAYS = INPUT_KEYS + ("origin", "heading", "current_step")
+
+
+class EncodedDataset(Dataset):
+    """The samples of a cache folder, in file-name order then sample order."""
+
+    def __init__(self, root: str | Path, *, config: Config | None = None, in_memory: bool = False,
+                 cache_files: int = 2) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"{self.root}: no such cache folder")
+        manifest = self.root / "manifest.json"
+        self.manifest = json.loads(manifest.read_text()) if manifest.exists() else {}
+        if config is not None and self.manifest:
+            have = self.manifest["config"]
+            keys = ("history_steps", "future_steps", "max_neighbours", "num_lanes", "waypoints_per_lane")
+            diff = {k: (have.get(k), getattr(config, k)) for k in keys if have.get(k) != getattr(config, k)}
+            if diff:
+                raise ValueError(f"{self.root}: encoded with sizes that differ from the config (cache, config): {diff}")
+        index_path = self.root / "index.json"
+        files = sorted(p.name for p in self.root.glob("*.npz"))
+        index = json.loads(index_path.read_text()) if index_path.exists() else {}
+        if set(index) != set(files):  # the index is stale or absent: count by opening the files
+            index = {}
+            for name in files:
+                with np.load(self.root / name, allow_pickle=False) as data:
+                    index[name] = int(data["current_step"].shape[0])
+        self.files = [name for name in files if index[name] > 0]
+        self.counts = np.array([index[name] for name in self.files], dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(self.counts)])
+        self.cache_files = max(1, cache_files)
+        self._cache: OrderedDict[int, tuple[dict[str, np.ndarray], dict[str, Any]]] = OrderedDict()
+        if in_memory:
+            self.cache_files = max(len(self.files), 1)
+            for f in range(len(self.files)):
+                self._file(f)
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def _file(self, f: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if f in self._cache:
+            self._cache.move_to_end(f)
+            return self._cache[f]
+        loaded = load_cache_file(self.root / self.files[f])
+        self._cache[f] = loaded
+        while len(self._cache) > self.cache_files:
+            self._cache.popitem(last=False)
+        return loaded
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """(file number, row) of a sample index."""
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"EncodedDataset: index {index} out of range for {len(self)} samples")
+        index %= len(self)
+        f = int(np.searchsorted(self.offsets, index, side="right") - 1)
+        return f, int(index - self.offsets[f])
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        f, row = self.locate(int(index))
+        arrays, meta = self._file(f)
+        item = {k: arrays[k][row] for k in ITEM_ARRAYS}
+        item["lane_attributes"] = item["lane_attributes"].astype(np.int64)
+        item["scene_id"] = meta.get("scene_id", "")
+        item["target_id"] = str(arrays["track_ids"][arrays["agent_index"][row, 0]])
+        return item
+
+
+class SampleDataset(Dataset):
+    """An in-memory list of `Sample`s, e.g. `synthetic_samples(config, n, seed)`."""
+
+    def __init__(self, samples: Sequence[Sample]) -> None:
+        self.samples = list(samples)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        s = self.samples[index]
+        item = {k: getattr(s, k) for k in INPUT_KEYS}
+        item.update(origin=np.asarray(s.origin), heading=np.float64(s.heading), current_step=np.int64(s.current_step),
+                    scene_id=s.scene_id, target_id=s.target_id)
+        return item
+
+
+def collate(items: Sequence[dict[str, Any]], dtype: torch.dtype = torch.float32) -> dict[str, Any]:
+    """Stack dataset items into a batch of tensors with a leading B."""
+    if len(items) == 0:
+        raise ValueError("collate: no items")
+    batch: dict[str, Any] = {}
+    for key in items[0]:
+        values = [item[key] for item in items]
+        if isinstance(values[0], str):
+            batch[key] = values
+            continue
+        array = np.stack([np.asarray(v) for v in values])
+        if array.dtype == np.bool_:
+            batch[key] = torch.from_numpy(array)
+        elif np.issubdtype(array.dtype, np.integer):
+            batch[key] = torch.from_numpy(array.astype(np.int64))
+        elif key in ("origin", "heading"):
+            batch[key] = torch.from_numpy(array.astype(np.float64))  # city coordinates need float64
+        else:
+            batch[key] = torch.from_numpy(array).to(dtype)
+    return batch
+
+
+class FileGroupedSampler(Sampler[int]):
+    """Visits files in a random order and each file's samples in a random order (seeded per epoch),
+    so an epoch reads every cache file once. Call `set_epoch` to reshuffle."""
+
+    def __init__(self, dataset: EncodedDataset, *, shuffle: bool = True, seed: int = 0) -> None:
+        self.dataset, self.shuffle, self.seed, self.epoch = dataset, shuffle, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __iter__(self):
+        rng = np.random.default_rng((self.seed, self.epoch))
+        files = rng.permutation(len(self.dataset.files)) if self.shuffle else np.arange(len(self.dataset.files))
+        for f in files:
+            start, count = int(self.dataset.offsets[f]), int(self.dataset.counts[f])
+            rows = rng.permutation(count) if self.shuffle else np.arange(count)
+            yield from (start + int(r) for r in rows)
+
+
+__all__ = ["EncodedDataset", "FileGroupedSampler", "SampleDataset", "collate"]

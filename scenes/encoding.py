@@ -1,0 +1,373 @@
+"""The paper's input encoding, written once: a scene + a target + a current step -> one sample.
+
+Every source (Argoverse 2 scenarios and sensor logs, Argoverse 1, synthetic) goes through
+`SceneEncoder`; nothing else builds model inputs. Sizes come from the model's `Config`
+(history_steps T_h, future_steps T_f, max_neighbours, neighbour_radius, num_lanes L,
+waypoints_per_lane W); what to sample comes from `EncodingOptions`.
+
+For target i at current step c, with frame F = (origin p_i(c), heading h_i(c)) (`frame.py`):
+
+    history window  steps c - T_h + 1 .. c (inclusive); steps before 0 or where an agent was
+                    not observed are all-zero rows (the paper's zero padding; no per-step mask)
+    agents          (N, T_h, 5), N = 1 + max_neighbours: slot 0 the target, then neighbours
+                    nearest first; each row F(x, y), F(v_x, v_y), F(heading)
+    neighbours      tracks observed at step c, of a neighbour type, other than the target, at
+                    distance <= neighbour_radius from the target at step c; the nearest
+                    max_neighbours, ties by track order; padding slots zero and masked
+    lanes           (L, W, 3): the L lanes nearest the target's position at step c (distance to
+                    the full centreline polyline, `lanes.py`), nearest first, ties by map order;
+                    each resampled to W waypoints, (F(x, y), F(direction)); padding zero
+    lane_attributes (L, 3) int: turn direction, in intersection, traffic control; -1 unknown,
+                    and -1 in padding slots (as `validate_batch` writes them)
+    future          (T_f, 2): F(x, y) of the target at steps c + 1 .. c + T_f, all observed
+
+A target is eligible at step c when its type is a target type, it is observed at c (and at
+every step of the history window if `target_history="full"`, the default, as the paper's
+and Argoverse's targets are), and it is observed at every future step c + 1 .. c + T_f.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mmtp.reference.config import Config
+
+from .frame import Frame
+from .scene import DYNAMIC_TYPES, OBJECT_TYPES, Scene
+
+WINDOWS = {"paper": (20, 30), "av2": (50, 60)}  # (history, future) steps at 10 Hz
+TARGET_MODES = ("default", "focal", "all")
+STEP_MODES = ("default", "all")
+HISTORY_MODES = ("full", "current")
+INPUT_KEYS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask", "future")
+
+
+def windows_config(name: str = "paper", base: Config | None = None) -> Config:
+    """The model Config with the named windows: "paper" (2 s / 3 s) or "av2" (5 s / 6 s)."""
+    if name not in WINDOWS:
+        raise ValueError(f"windows: expected one of {sorted(WINDOWS)}, got {name!r}")
+    history, future = WINDOWS[name]
+    return (base or Config()).replace(history_steps=history, future_steps=future)
+
+
+@dataclass(frozen=True)
+class EncodingOptions:
+    """What to sample from a scene (sizes come from the model Config).
+
+    targets       "default": the focal track when the source has one, else every eligible
+                  track; "focal"; "all" (every eligible track)
+    steps         "default": the source's own current step when it has one (Argoverse 2: 49,
+                  Argoverse 1: 19), else every eligible step; "all"
+    step_stride   with every eligible step: keep steps c with (c - T_h + 1) % step_stride == 0
+    target_types / neighbour_types   canonical object types (scene.OBJECT_TYPES)
+    target_history "full": the target is observed over its whole history window; "current":
+                  only at the current step (earlier steps may be zero padding)
+    max_samples_per_scene  keep at most this many, evenly spaced over the selection (None: all)
+    """
+
+    targets: str = "default"
+    steps: str = "default"
+    step_stride: int = 1
+    target_types: tuple[str, ...] = DYNAMIC_TYPES
+    neighbour_types: tuple[str, ...] = DYNAMIC_TYPES
+    target_history: str = "full"
+    max_samples_per_scene: int | None = None
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("targets", TARGET_MODES), ("steps", STEP_MODES),
+                              ("target_history", HISTORY_MODES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"EncodingOptions.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
+        if not isinstance(self.step_stride, int) or self.step_stride < 1:
+            raise ValueError(f"EncodingOptions.step_stride: expected an int >= 1, got {self.step_stride!r}")
+        for name in ("target_types", "neighbour_types"):
+            value = tuple(getattr(self, name))
+            unknown = sorted(set(value) - set(OBJECT_TYPES))
+            if unknown:
+                raise ValueError(f"EncodingOptions.{name}: unknown types {unknown}; expected some of {OBJECT_TYPES}")
+            object.__setattr__(self, name, value)
+        m = self.max_samples_per_scene
+        if m is not None and (not isinstance(m, int) or m < 1):
+            raise ValueError(f"EncodingOptions.max_samples_per_scene: expected None or an int >= 1, got {m!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["target_types"], out["neighbour_types"] = list(self.target_types), list(self.neighbour_types)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "EncodingOptions":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"EncodingOptions.from_dict: unknown fields {unknown}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+
+def check_config(config: Config) -> None:
+    """The encoder writes (x, y, v_x, v_y, heading), (x, y, direction) and three attributes."""
+    if config.agent_state_dim != 5 or config.waypoint_dim != 3:
+        raise ValueError(f"encoding: expected agent_state_dim 5 and waypoint_dim 3 (the paper's features), got "
+                         f"{config.agent_state_dim} and {config.waypoint_dim}")
+    classes = config.lane_attribute_classes
+    if len(classes) != 3 or classes[0] < 3 or classes[1] < 2 or classes[2] < 2:
+        raise ValueError(f"encoding: expected lane_attribute_classes of 3 attributes with at least (3, 2, 2) "
+                         f"classes (turn, intersection, traffic control), got {classes}")
+
+
+@dataclass
+class Sample:
+    """One encoded sample: the model's inputs (see reference/batch.py) and where it came from.
+
+    `origin` (city, metres) and `heading` (rad) define the sample's frame: `frame()` inverts it.
+    `agent_ids` / `lane_ids` name each slot ("" for padding).
+    """
+
+    agents: np.ndarray  # (N, T_h, 5)
+    agents_mask: np.ndarray  # (N,)
+    lanes: np.ndarray  # (L, W, 3)
+    lane_attributes: np.ndarray  # (L, 3)
+    lanes_mask: np.ndarray  # (L,)
+    future: np.ndarray  # (T_f, 2)
+    scene_id: str
+    source: str
+    target_id: str
+    current_step: int
+    origin: np.ndarray  # (2,)
+    heading: float
+    agent_ids: tuple[str, ...]
+    lane_ids: tuple[str, ...]
+
+    def inputs(self) -> dict[str, np.ndarray]:
+        return {key: getattr(self, key) for key in INPUT_KEYS}
+
+    def frame(self) -> Frame:
+        return Frame(tuple(self.origin), self.heading)
+
+
+def stack_samples(samples: Sequence[Sample], *, meta: bool = False) -> dict[str, np.ndarray]:
+    """A batch (leading B) of the model's inputs; with `meta`, the provenance arrays too."""
+    if len(samples) == 0:
+        raise ValueError("stack_samples: no samples")
+    batch = {key: np.stack([getattr(s, key) for s in samples]) for key in INPUT_KEYS}
+    if meta:
+        batch.update(sample_meta(samples))
+    return batch
+
+
+def sample_meta(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
+    """Provenance as plain numpy arrays (unicode strings, no objects: savez-safe without pickle)."""
+    return {
+        "origin": np.array([s.origin for s in samples], dtype=np.float64).reshape(-1, 2),
+        "heading": np.array([s.heading for s in samples], dtype=np.float64),
+        "current_step": np.array([s.current_step for s in samples], dtype=np.int64),
+        "target_id": np.array([s.target_id for s in samples], dtype=np.str_),
+        "scene_id": np.array([s.scene_id for s in samples], dtype=np.str_),
+        "source": np.array([s.source for s in samples], dtype=np.str_),
+        "agent_ids": np.array([list(s.agent_ids) for s in samples], dtype=np.str_),
+        "lane_ids": np.array([list(s.lane_ids) for s in samples], dtype=np.str_),
+    }
+
+
+def _window_counts(present: np.ndarray, length: int, offset: int) -> np.ndarray:
+    """counts[a, c] = number of observed steps of track a in c + offset .. c + offset + length - 1
+    (steps outside the scene count as unobserved). (A, T) -> (A, T)"""
+    a, t = present.shape
+    cum = np.zeros((a, t + 1), dtype=np.int64)
+    cum[:, 1:] = np.cumsum(present, axis=1)
+    start = np.clip(np.arange(t) + offset, 0, t)
+    stop = np.clip(np.arange(t) + offset + length, 0, t)
+    return cum[:, stop] - cum[:, start]
+
+
+class SceneEncoder:
+    """Encodes samples from one scene under one Config and EncodingOptions."""
+
+    def __init__(self, scene: Scene, config: Config, options: EncodingOptions | None = None) -> None:
+        check_config(config)
+        self.scene, self.config = scene, config
+        self.options = options or EncodingOptions()
+        tr = scene.tracks
+        self._target_type = np.array([t in self.options.target_types for t in tr.types], dtype=bool)
+        self._neighbour_type = np.array([t in self.options.neighbour_types for t in tr.types], dtype=bool)
+        self._eligible: np.ndarray | None = None
+
+    # ---- which samples ---------------------------------------------------------------
+    def eligible(self) -> np.ndarray:
+        """(A, T) bool: track a can be the target at current step c."""
+        if self._eligible is None:
+            present = self.scene.tracks.present
+            t_h, t_f = self.config.history_steps, self.config.future_steps
+            future_ok = _window_counts(present, t_f, 1) == t_f
+            if self.options.target_history == "full":
+                history_ok = _window_counts(present, t_h, -(t_h - 1)) == t_h
+            else:
+                history_ok = present
+            self._eligible = present & history_ok & future_ok & self._target_type[:, None]
+        return self._eligible
+
+    def why_not(self, track: int, step: int) -> str | None:
+        """None when (track, step) is eligible; otherwise the reason, in words."""
+        tr = self.scene.tracks
+        t_h, t_f = self.config.history_steps, self.config.future_steps
+        name = f"track {tr.ids[track]} at step {step}"
+        if not 0 <= step < tr.num_steps:
+            return f"{name}: the scene has steps 0 .. {tr.num_steps - 1}"
+        if not self._target_type[track]:
+            return f"{name}: type {tr.types[track]!r} is not a target type {self.options.target_types}"
+        if not tr.present[track, step]:
+            return f"{name}: the track is not observed at the current step"
+        if step + t_f >= tr.num_steps:
+            return f"{name}: a {t_f}-step future needs steps up to {step + t_f}, the scene ends at {tr.num_steps - 1}"
+        missing = [s for s in range(step + 1, step + t_f + 1) if not tr.present[track, s]]
+        if missing:
+            return f"{name}: the future has missing steps {missing[:10]}" + (" ..." if len(missing) > 10 else "")
+        if self.options.target_history == "full":
+            missing = [s for s in range(step - t_h + 1, step + 1) if s < 0 or not tr.present[track, s]]
+            if missing:
+                return (f"{name}: target_history='full' needs steps {step - t_h + 1} .. {step} observed; missing "
+                        f"{missing[:10]}" + (" ..." if len(missing) > 10 else ""))
+        return None
+
+    def selection(self) -> list[tuple[int, int]]:
+        """The (track index, current step) pairs these options ask for, by step, focal first."""
+        scene, opts = self.scene, self.options
+        targets = opts.targets
+        if targets == "default":
+            targets = "focal" if scene.focal_id is not None else "all"
+        if targets == "focal" and scene.focal_id is None:
+            raise ValueError(f"{scene.path or scene.scene_id}: targets='focal' but the {scene.source} scene has no "
+                             f"focal track; use targets='all'")
+        use_default_step = opts.steps == "default" and scene.default_current_step is not None
+        eligible = self.eligible()
+        focal = scene.tracks.index(scene.focal_id) if scene.focal_id is not None else -1
+        if use_default_step:
+            steps = [scene.default_current_step]
+            if targets == "focal":
+                reason = self.why_not(focal, steps[0])
+                if reason is not None:
+                    raise ValueError(f"{scene.path or scene.scene_id}: the focal track cannot be the target at the "
+                                     f"default step: {reason}")
+        else:
+            offset = self.config.history_steps - 1
+            steps = [c for c in range(scene.tracks.num_steps) if (c - offset) % opts.step_stride == 0]
+        pairs = []
+        for c in steps:
+            if targets == "focal":
+                tracks = [focal] if eligible[focal, c] else []
+            else:
+                tracks = np.flatnonzero(eligible[:, c]).tolist()
+                if focal in tracks:
+                    tracks.remove(focal)
+                    tracks.insert(0, focal)
+            pairs.extend((a, c) for a in tracks)
+        m = opts.max_samples_per_scene
+        if m is not None and len(pairs) > m:
+            keep = np.unique(np.linspace(0, len(pairs) - 1, m).round().astype(int))
+            pairs = [pairs[k] for k in keep]
+        return pairs
+
+    # ---- one sample ------------------------------------------------------------------
+    def sample(self, track: int | str, step: int, *, lane_indices: np.ndarray | None = None) -> Sample:
+        """The sample of `track` (index or id) at current `step`. `lane_indices`: the nearest
+        lanes when already computed (`samples` computes them for all pairs at once)."""
+        scene, config, tr = self.scene, self.config, self.scene.tracks
+        i = tr.index(track) if isinstance(track, str) else int(track)
+        step = int(step)
+        reason = self.why_not(i, step)
+        if reason is not None:
+            raise ValueError(f"{scene.path or scene.scene_id}: cannot encode {reason}")
+        t_h, t_f, n_max = config.history_steps, config.future_steps, config.num_agents
+        states, present = tr.states, tr.present
+        origin = states[i, step, :2].copy()
+        frame = Frame((origin[0], origin[1]), float(states[i, step, 4]))
+
+        # neighbours: observed now, of a neighbour type, within the radius; nearest first
+        near = present[:, step] & self._neighbour_type
+        near[i] = False
+        dist = np.hypot(states[:, step, 0] - origin[0], states[:, step, 1] - origin[1])
+        near &= dist <= config.neighbour_radius
+        cand = np.flatnonzero(near)
+        cand = cand[np.lexsort((cand, dist[cand]))][: config.max_neighbours]
+        slots = np.concatenate([[i], cand]).astype(np.int64)  # (n,)
+
+        # histories: steps step - T_h + 1 .. step, zero where missing
+        window = np.arange(step - t_h + 1, step + 1)
+        inside = window >= 0
+        w = np.clip(window, 0, None)
+        seen = present[slots][:, w] & inside[None, :]  # (n, T_h)
+        local = frame.states_to_local(states[slots][:, w])  # (n, T_h, 5)
+        agents = np.zeros((n_max, t_h, 5))
+        agents[: len(slots)] = np.where(seen[..., None], local, 0.0)
+        agents_mask = np.zeros(n_max, dtype=bool)
+        agents_mask[: len(slots)] = True
+        agent_ids = tuple(tr.ids[k] for k in slots) + ("",) * (n_max - len(slots))
+
+        # lanes: the L nearest, resampled to W waypoints
+        lane_set = scene.lane_map
+        l_max, n_wp = config.num_lanes, config.waypoints_per_lane
+        idx = lane_set.nearest(origin, l_max)[0] if lane_indices is None else lane_indices
+        lanes = np.zeros((l_max, n_wp, 3))
+        attributes = np.full((l_max, 3), -1, dtype=np.int64)
+        lanes_mask = np.zeros(l_max, dtype=bool)
+        if len(idx):
+            wp, dirs = lane_set.waypoints(n_wp)
+            lanes[: len(idx), :, :2] = frame.points_to_local(wp[idx])
+            lanes[: len(idx), :, 2] = frame.angles_to_local(dirs[idx])
+            attributes[: len(idx)] = lane_set.attributes[idx]
+            lanes_mask[: len(idx)] = True
+        lane_ids = tuple(lane_set.ids[k] for k in idx) + ("",) * (l_max - len(idx))
+
+        future = frame.points_to_local(states[i, step + 1: step + 1 + t_f, :2])
+        return Sample(agents=agents, agents_mask=agents_mask, lanes=lanes, lane_attributes=attributes,
+                      lanes_mask=lanes_mask, future=future, scene_id=scene.scene_id, source=scene.source,
+                      target_id=tr.ids[i], current_step=step, origin=origin, heading=frame.heading,
+                      agent_ids=agent_ids, lane_ids=lane_ids)
+
+    def samples(self) -> list[Sample]:
+        pairs = self.selection()
+        states = self.scene.tracks.states
+        points = np.array([states[a, c, :2] for a, c in pairs]).reshape(-1, 2)
+        lanes = self.scene.lane_map.nearest_many(points, self.config.num_lanes)
+        return [self.sample(a, c, lane_indices=idx) for (a, c), idx in zip(pairs, lanes)]
+
+
+def encode_scene(scene: Scene, config: Config, options: EncodingOptions | None = None) -> list[Sample]:
+    """Every sample `options` selects from `scene`."""
+    return SceneEncoder(scene, config, options).samples()
+
+
+def encode_sample(scene: Scene, config: Config, target: int | str | None = None, step: int | None = None,
+                  options: EncodingOptions | None = None) -> Sample:
+    """One sample: `target` (track id or index; default the focal track) at `step` (default the
+    scene's current step). Raises ValueError, saying why, when that target cannot be encoded."""
+    if target is None:
+        if scene.focal_id is None:
+            raise ValueError(f"{scene.scene_id}: no target given and the scene has no focal track")
+        target = scene.focal_id
+    if step is None:
+        if scene.default_current_step is None:
+            raise ValueError(f"{scene.scene_id}: no step given and the {scene.source} scene has no default step")
+        step = scene.default_current_step
+    return SceneEncoder(scene, config, options).sample(target, step)
+
+
+def options_json(config: Config, options: EncodingOptions) -> str:
+    return json.dumps({"config": config.to_dict(), "options": options.to_dict()}, sort_keys=True)
+
+
+def iter_samples(scenes: Iterable[Scene], config: Config, options: EncodingOptions | None = None):
+    for scene in scenes:
+        yield from encode_scene(scene, config, options)
+
+
+__all__ = [
+    "EncodingOptions", "INPUT_KEYS", "Sample", "SceneEncoder", "WINDOWS", "check_config", "encode_sample",
+    "encode_scene", "iter_samples", "options_json", "sample_meta", "stack_samples", "windows_config",
+]

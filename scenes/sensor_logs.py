@@ -1,0 +1,208 @@
+"""Argoverse 2 sensor logs as a second real source: tracked cuboids -> city-frame trajectories.
+
+A log folder holds `annotations.feather` (one row per tracked cuboid per lidar sweep, pose in
+the ego-vehicle frame of that sweep), `city_SE3_egovehicle.feather` (the ego pose in the city
+frame, at a denser set of timestamps that includes every sweep) and `map/log_map_archive_*.json`
+(lane segments with boundaries but no centrelines). `load_sensor_log(folder)` returns a `Scene`:
+
+- step grid: the annotated sweeps, each assigned to step round((t - t_0) / 100 ms) with t_0 the
+  first sweep. The shared logs' sweeps sit within 3.3 ms of that 10 Hz grid; a sweep more than
+  25 ms off it raises ValueError, two sweeps on one step raise, and a dropped sweep leaves an
+  unobserved step. Positions are the raw annotated ones (no interpolation, no smoothing), so a
+  sample's ground truth is exactly the annotation rows.
+- city pose of a cuboid: R_city = R_ego R_object, t_city = R_ego t_object + t_ego, with the
+  quaternions (qw, qx, qy, qz) normalised; x, y from t_city; heading = yaw of R_city,
+  atan2(R[1, 0], R[0, 0]). Every sweep's timestamp must have an ego pose (it does in
+  Argoverse 2); a missing one raises ValueError.
+- velocities: `kinematics.velocities_from_positions` over the true sweep times (backward
+  differences; the first step of a run takes the forward difference).
+- tracks: one per `track_uuid`; gaps in a track stay gaps (not interpolated). The ego vehicle is
+  a track of its own, "ego" (type vehicle), from the ego poses at the sweeps; EGO_VEHICLE
+  annotation rows (log 3b3570b4 has them, at the ego origin) are dropped as duplicates of it.
+- object types: `CATEGORY_TYPES` maps the sensor taxonomy onto the forecasting one. BICYCLE,
+  MOTORCYCLE, WHEELED_DEVICE and STROLLER are the vehicle without its rider (riders are
+  annotated separately as BICYCLIST, MOTORCYCLIST, WHEELED_RIDER), all parked in the shared
+  logs, so they are not dynamic; an unlisted category becomes "unknown".
+- map: `argoverse2.load_av2_map`, every centreline derived from its boundaries.
+- no focal track and no default current step: every eligible track at every eligible step
+  is a sample (targets="all", steps="all").
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .argoverse2 import load_av2_map
+from .kinematics import velocities_from_positions
+from .scene import Scene, Tracks
+
+ANNOTATION_COLUMNS = ("timestamp_ns", "track_uuid", "category", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
+POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
+STEP_NS = 100_000_000
+MAX_GRID_OFFSET_NS = 25_000_000
+EGO_ID = "ego"
+
+CATEGORY_TYPES = {
+    "REGULAR_VEHICLE": "vehicle", "LARGE_VEHICLE": "vehicle", "BOX_TRUCK": "vehicle", "TRUCK": "vehicle",
+    "TRUCK_CAB": "vehicle", "VEHICULAR_TRAILER": "vehicle", "RAILED_VEHICLE": "vehicle", "EGO_VEHICLE": "vehicle",
+    "BUS": "bus", "SCHOOL_BUS": "bus", "ARTICULATED_BUS": "bus",
+    "PEDESTRIAN": "pedestrian", "OFFICIAL_SIGNALER": "pedestrian",
+    "BICYCLIST": "cyclist", "WHEELED_RIDER": "cyclist", "MOTORCYCLIST": "motorcyclist",
+    "BICYCLE": "riderless_bicycle", "MOTORCYCLE": "riderless_bicycle", "WHEELED_DEVICE": "riderless_bicycle",
+    "STROLLER": "unknown", "WHEELCHAIR": "unknown", "DOG": "unknown", "ANIMAL": "unknown",
+    "BOLLARD": "static", "CONSTRUCTION_CONE": "construction", "CONSTRUCTION_BARREL": "construction",
+    "SIGN": "static", "STOP_SIGN": "static", "MESSAGE_BOARD_TRAILER": "construction",
+    "MOBILE_PEDESTRIAN_CROSSING_SIGN": "static", "MOBILE_PEDESTRIAN_SIGN": "static",
+    "TRAFFIC_LIGHT_TRAILER": "construction",
+}
+
+
+def quaternion_matrices(qw, qx, qy, qz, where: str = "quaternion") -> np.ndarray:
+    """Rotation matrices of (w, x, y, z) quaternions, normalised first. (K,) x 4 -> (K, 3, 3)"""
+    q = np.stack([np.asarray(v, dtype=np.float64) for v in (qw, qx, qy, qz)], axis=-1)
+    norm = np.linalg.norm(q, axis=-1)
+    if np.any(~np.isfinite(norm) | (norm < 1e-9)):
+        k = int(np.flatnonzero(~np.isfinite(norm) | (norm < 1e-9))[0])
+        raise ValueError(f"{where}: row {k} has a zero or non-finite quaternion {q[k].tolist()}")
+    w, x, y, z = np.moveaxis(q / norm[:, None], -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=-2)
+
+
+def log_files(path: str | Path) -> tuple[Path, Path, Path]:
+    """(annotations, ego poses, map json) of a sensor-log folder."""
+    path = Path(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such sensor-log folder")
+    annotations, poses = path / "annotations.feather", path / "city_SE3_egovehicle.feather"
+    for f in (annotations, poses):
+        if not f.is_file():
+            raise ValueError(f"{path}: missing {f.name}")
+    maps = sorted((path / "map").glob("log_map_archive_*.json"))
+    if len(maps) != 1:
+        raise ValueError(f"{path}: expected one map/log_map_archive_*.json, found {len(maps)}")
+    return annotations, poses, maps[0]
+
+
+def _read_feather(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
+    import pyarrow.feather as feather
+
+    table = feather.read_table(path)
+    missing = [c for c in columns if c not in table.column_names]
+    if missing:
+        raise ValueError(f"{path}: missing column(s) {missing}; expected {list(columns)}")
+    out = {}
+    for c in columns:
+        col = table.column(c)
+        if col.null_count:
+            raise ValueError(f"{path}: column {c!r} has {col.null_count} null values")
+        out[c] = col.to_numpy()
+    return out
+
+
+def sweep_steps(timestamps_ns: np.ndarray, where: str = "log") -> np.ndarray:
+    """Step index of each sweep timestamp (sorted, unique) on the 10 Hz grid from the first."""
+    t = np.asarray(timestamps_ns, dtype=np.int64)
+    offset = t - t[0]
+    steps = np.rint(offset / STEP_NS).astype(np.int64)
+    off_grid = np.abs(offset - steps * STEP_NS)
+    if np.any(off_grid > MAX_GRID_OFFSET_NS):
+        k = int(np.argmax(off_grid))
+        raise ValueError(f"{where}: sweep at {t[k]} ns is {off_grid[k] / 1e6:.1f} ms off the 10 Hz grid "
+                         f"(at most {MAX_GRID_OFFSET_NS / 1e6:.0f} ms)")
+    if len(np.unique(steps)) != len(steps):
+        k = int(np.flatnonzero(np.diff(steps) == 0)[0])
+        raise ValueError(f"{where}: sweeps at {t[k]} and {t[k + 1]} ns fall on the same 10 Hz step")
+    return steps
+
+
+def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = None, on_bad_lane: str = "error",
+                    allow_empty_map: bool = False, include_ego: bool = True) -> Scene:
+    """An Argoverse 2 sensor log (folder) as a `Scene` of city-frame tracks at 10 Hz."""
+    path = Path(path)
+    ann_path, pose_path, map_path = log_files(path)
+    ann = _read_feather(ann_path, ANNOTATION_COLUMNS)
+    pose = _read_feather(pose_path, POSE_COLUMNS)
+    if len(ann["timestamp_ns"]) == 0:
+        raise ValueError(f"{ann_path}: no annotations")
+
+    sweeps = np.unique(ann["timestamp_ns"].astype(np.int64))  # sorted
+    steps = sweep_steps(sweeps, str(ann_path))
+    pose_t = pose["timestamp_ns"].astype(np.int64)
+    order = np.argsort(pose_t, kind="stable")
+    pose_t = pose_t[order]
+    at = np.clip(np.searchsorted(pose_t, sweeps), 0, len(pose_t) - 1)
+    missing = pose_t[at] != sweeps
+    if np.any(missing):
+        raise ValueError(f"{pose_path}: no ego pose at sweep timestamp {int(sweeps[np.flatnonzero(missing)[0]])} ns "
+                         f"({int(missing.sum())} sweeps without a pose)")
+    pose_rows = order[at]
+    r_ego = quaternion_matrices(*(pose[c][pose_rows] for c in ("qw", "qx", "qy", "qz")), where=str(pose_path))
+    t_ego = np.stack([pose[c][pose_rows] for c in ("tx_m", "ty_m", "tz_m")], axis=-1).astype(np.float64)
+
+    category = ann["category"].astype(str)
+    keep = category != "EGO_VEHICLE"
+    sweep_of_row = np.searchsorted(sweeps, ann["timestamp_ns"].astype(np.int64)[keep])
+    r_obj = quaternion_matrices(*(ann[c][keep] for c in ("qw", "qx", "qy", "qz")), where=str(ann_path))
+    t_obj = np.stack([ann[c][keep] for c in ("tx_m", "ty_m", "tz_m")], axis=-1).astype(np.float64)
+    if not np.all(np.isfinite(t_obj)):
+        raise ValueError(f"{ann_path}: non-finite cuboid centre in row {int(np.flatnonzero(~np.isfinite(t_obj))[0] // 3)}")
+    r_city = np.einsum("kij,kjl->kil", r_ego[sweep_of_row], r_obj)
+    t_city = np.einsum("kij,kj->ki", r_ego[sweep_of_row], t_obj) + t_ego[sweep_of_row]
+    yaw = np.arctan2(r_city[:, 1, 0], r_city[:, 0, 0])
+
+    uuid = ann["track_uuid"].astype(str)[keep]
+    uniq, first, inverse = np.unique(uuid, return_index=True, return_inverse=True)
+    order_tracks = np.argsort(first, kind="stable")
+    rank = np.empty_like(order_tracks)
+    rank[order_tracks] = np.arange(len(order_tracks))
+    track = rank[inverse]
+    ids = uniq[order_tracks].tolist()
+    raw_types = category[keep][first[order_tracks]].tolist()
+    num_steps = int(steps[-1]) + 1
+    step_of_row = steps[sweep_of_row]
+    flat = track * num_steps + step_of_row
+    if len(np.unique(flat)) != len(flat):
+        dup = np.flatnonzero(np.bincount(flat) > 1)[0]
+        raise ValueError(f"{ann_path}: track {ids[dup // num_steps]} has several cuboids in one sweep "
+                         f"(step {dup % num_steps})")
+    a = len(ids) + (1 if include_ego else 0)
+    states = np.zeros((a, num_steps, 5))
+    present = np.zeros((a, num_steps), dtype=bool)
+    states[track, step_of_row, 0:2] = t_city[:, :2]
+    states[track, step_of_row, 4] = yaw
+    present[track, step_of_row] = True
+    if include_ego:
+        states[-1, steps, 0:2] = t_ego[:, :2]
+        states[-1, steps, 4] = np.arctan2(r_ego[:, 1, 0], r_ego[:, 0, 0])
+        present[-1, steps] = True
+        ids.append(EGO_ID)
+        raw_types.append("EGO_VEHICLE")
+    times = np.arange(num_steps) * (STEP_NS / 1e9)
+    times[steps] = (sweeps - sweeps[0]) / 1e9  # true sweep times where there is a sweep
+    states[..., 2:4] = velocities_from_positions(states[..., 0:2], present, times)
+    types = [CATEGORY_TYPES.get(c, "unknown") for c in raw_types]
+
+    lane_set = load_av2_map(map_path, centerline_source="boundaries", lane_types=lane_types,
+                            on_bad_lane=on_bad_lane, allow_empty_map=allow_empty_map)
+    match = re.search(r"____([A-Z]{3})_city", map_path.name)
+    notes = [f"{len(steps)} sweeps on {num_steps} steps"]
+    if int((~keep).sum()):
+        notes.append(f"dropped {int((~keep).sum())} EGO_VEHICLE rows (the ego track comes from the poses)")
+    return Scene(scene_id=path.name, source="sensor_log",
+                 tracks=Tracks(ids=tuple(ids), types=tuple(types), states=states, present=present,
+                               raw_types=tuple(raw_types)),
+                 lane_map=lane_set, focal_id=None, default_current_step=None,
+                 city=match.group(1) if match else "", path=str(path),
+                 heading_source="cuboid yaw composed with the ego pose",
+                 velocity_source="finite differences of city positions over sweep times", notes=notes)
+
+
+__all__ = ["ANNOTATION_COLUMNS", "CATEGORY_TYPES", "EGO_ID", "POSE_COLUMNS", "load_sensor_log", "log_files",
+           "quaternion_matrices", "sweep_steps"]
