@@ -15,9 +15,9 @@ from mmtp.reference import init_weights, small_config
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
 
 INPUTS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask")
-# Traced graphs run the LSTM as its step loop while eager runs ATen's fused kernel, and
-# Inductor reorders float32 sums: both agree with eager to rounding. Errors are relative to
-# each output's scale, as in test_torch_forward.
+# The exported graph runs the same ops as eager (observed: bit-identical); Inductor fuses and
+# reorders float32 arithmetic, so the compiled model agrees to rounding. Errors are relative
+# to each output's scale, as in test_torch_forward.
 TOLERANCE = {torch.float32: 1e-5, torch.float64: 1e-12}
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script_method` is deprecated:DeprecationWarning")
 

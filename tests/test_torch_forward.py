@@ -169,6 +169,22 @@ def test_eval_is_deterministic_and_train_applies_dropout():
     assert torch.equal(run(no_dropout, batch)["trajectories"], first["trajectories"])
 
 
+@pytest.mark.parametrize("attention", ["fast", "literal"])
+def test_inference_and_gradient_runs_agree_bit_for_bit(attention):
+    """The gradient of a run is the gradient of the outputs an inference run gives, even for a
+    lone sequence (B = N = 1) with no lanes, where every mode is the same and the best mode
+    is decided by exact ties."""
+    config = small_config()
+    model = make_model(config, dtype=torch.float32, attention=attention)
+    for batch in (random_batch(config, 1, seed=0, num_agents=1, num_lanes=0), random_batch(config, 4, seed=1)):
+        x = batch_to_tensors(batch)
+        with torch.no_grad():
+            inference = model(*(x[k] for k in INPUTS))
+        with_grad = model(*(x[k] for k in INPUTS))
+        for key in ALL_KEYS:
+            assert torch.equal(inference[key], with_grad[key].detach()), key
+
+
 class _KeepAll:
     """A stand-in generator for the reference's dropout: keeps every unit (x / (1 - rate))."""
 
@@ -219,6 +235,10 @@ def test_input_errors_name_the_argument():
     bad = list(args)
     bad[3] = args[3].double()
     with pytest.raises(ValueError, match="lane_attributes: expected an integer dtype"):
+        model(*bad)
+    bad = list(args)
+    bad[0] = args[0].to("meta")
+    with pytest.raises(ValueError, match="agents: expected a tensor on the model's device cpu, got meta"):
         model(*bad)
     with pytest.raises(ValueError, match="attention: expected one of"):
         MultiModalTransformer(config, attention="flash")

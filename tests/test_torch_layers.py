@@ -74,18 +74,25 @@ def test_fast_multi_modal_attention_keeps_the_zero_output_of_an_all_masked_query
     assert torch.allclose(out["fast"][1], out["literal"][1], rtol=1e-12, atol=1e-15)
 
 
-@pytest.mark.parametrize("path", ["forward_loop", "forward_fused"])
-def test_lstm_matches_reference_in_values_and_is_differentiable(path):
+def test_lstm_matches_reference_and_gradients_match_finite_differences():
     torch.manual_seed(0)
     cell = LSTM(input_size=5, hidden_size=7).double()
     x = torch.randn(4, 6, 5, dtype=torch.float64, requires_grad=True)
-    outputs, last = getattr(cell, path)(x)
+    outputs, last = cell(x)
     ref_outputs, ref_last = reference_lstm(x.detach().numpy(), cell.weight_ih.detach().numpy().T,
                                            cell.weight_hh.detach().numpy().T, cell.bias.detach().numpy())
     assert np.allclose(outputs.detach().numpy(), ref_outputs, rtol=1e-13, atol=1e-15)
+    assert np.array_equal(last.detach().numpy(), outputs[:, -1].detach().numpy())
     assert np.allclose(last.detach().numpy(), ref_last, rtol=1e-13, atol=1e-15)
-    grads = torch.autograd.grad(last.sum(), [x, *cell.parameters()])
-    other = torch.autograd.grad(getattr(cell, "forward_loop")(x)[1].sum(), [x, *cell.parameters()])
-    for g, o in zip(grads, other):
-        assert torch.allclose(g, o, rtol=1e-12, atol=1e-14)
+    assert torch.autograd.gradcheck(lambda a: cell(a)[0], (x[:2, :3],))
     assert [n for n, _ in cell.named_parameters()] == ["weight_ih", "weight_hh", "bias"]  # one bias
+
+
+def test_lstm_inference_and_gradient_runs_agree_bit_for_bit():
+    torch.manual_seed(0)
+    cell = LSTM(input_size=6, hidden_size=16)
+    for sequences in (1, 3):
+        x = torch.randn(sequences, 6, 6)
+        with torch.no_grad():
+            inference = cell(x)[1]
+        assert torch.equal(inference, cell(x)[1].detach())

@@ -45,36 +45,25 @@ class LSTM(nn.Module):
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """x (S, T, C), T >= 1 -> outputs (S, T, H), last output h_T (S, H). S is any flattened batch.
 
-        Eager calls run ATen's fused LSTM kernel (the one `nn.LSTM` uses, given a zero second
-        bias: adding 0 is exact), about twice as fast on CPU as the step loop. Under
-        `torch.compile` / `torch.export` tracing (`torch.compiler.is_compiling()`, a property
-        of the call, not of the data) the step loop runs instead: it unrolls into plain ops
-        that Inductor fuses and that any exporter understands. Both compute the equations above.
-        """
-        if torch.compiler.is_compiling():
-            return self.forward_loop(x)
-        return self.forward_fused(x)
+        One matmul projects the inputs of all T steps; the recurrent matmul and the gates run
+        per step. T is a static shape, so `torch.compile` / `torch.export` unroll the loop into
+        plain ops (which Inductor fuses).
 
-    def forward_loop(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """The equations step by step: one matmul for the input projection of all steps, then
-        the recurrent matmul and the gates per step (the loop over T is unrolled when traced)."""
+        (ATen's fused LSTM kernel, `torch.lstm` with a zero second bias, is ~1.5x faster in
+        eager on CPU but is not used: for a batch of one sequence its result changes with
+        `torch.is_grad_enabled()`, so an inference run and a gradient run of the same input
+        could differ, and Inductor cannot compile it.)
+        """
         hidden = self.hidden_size
         inputs = F.linear(x.transpose(0, 1), self.weight_ih, self.bias)  # [S, T, C] -> [T, S, 4H], all steps
         h = x.new_zeros(x.shape[0], hidden)  # [S, H]
         c = torch.zeros_like(h)
         recurrent = self.weight_hh.t()  # [H, 4H]
         outputs = []
-        for t in range(x.shape[1]):  # T is a static shape
+        for t in range(x.shape[1]):
             z = torch.addmm(inputs[t], h, recurrent)  # [S, 4H]
             i, f, g, o = z.chunk(4, dim=-1)  # [S, H] each, gate order [i | f | g | o]
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
             h = torch.sigmoid(o) * torch.tanh(c)
             outputs.append(h)
         return torch.stack(outputs, dim=1), h  # [S, T, H], [S, H]
-
-    def forward_fused(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """ATen's LSTM kernel with b_ih = b and b_hh = 0 (the same gate order [i | f | g | o])."""
-        zeros = x.new_zeros(1, x.shape[0], self.hidden_size)  # h_0 = c_0 = 0: [1, S, H]
-        params = [self.weight_ih, self.weight_hh, self.bias, torch.zeros_like(self.bias)]
-        outputs, h, _ = torch.lstm(x, (zeros, zeros), params, True, 1, 0.0, self.training, False, True)
-        return outputs, h[0]  # [S, T, H], [S, H]

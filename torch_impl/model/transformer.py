@@ -19,7 +19,7 @@ from .decoders import ScoreDecoder, TrajectoryDecoder
 from .map_encoder import MapEncoder
 
 
-def _check_inputs(config: Config, agents: Tensor, agents_mask: Tensor, lanes: Tensor,
+def _check_inputs(config: Config, device: torch.device, agents: Tensor, agents_mask: Tensor, lanes: Tensor,
                   lane_attributes: Tensor, lanes_mask: Tensor) -> None:
     """Shape and dtype checks only: static properties, so `forward` stays compile/export friendly.
 
@@ -36,6 +36,8 @@ def _check_inputs(config: Config, agents: Tensor, agents_mask: Tensor, lanes: Te
             fail(name, "a torch.Tensor (see mmtp.torch_impl.batch_to_tensors)", type(t).__name__)
         if t.dim() != ndim:
             fail(name, f"shape {layout}", tuple(t.shape))
+        if t.device != device:
+            fail(name, f"a tensor on the model's device {device}", t.device)
     b, n = agents.shape[0], agents.shape[1]
     l, w = lanes.shape[1], lanes.shape[2]
     want = {
@@ -132,8 +134,9 @@ class MultiModalTransformer(nn.Module):
             waypoint_features (B, L, W, E), interaction (B, E), map_heads (B, M, E),
             mode_features (B, M, E), decoder_input (B, M, 3E). All are in the autograd graph.
         """
-        _check_inputs(self.config, agents, agents_mask, lanes, lane_attributes, lanes_mask)
-        dtype = self.trajectory_decoder.layers[0].weight.dtype
+        reference_parameter = self.trajectory_decoder.layers[0].weight
+        _check_inputs(self.config, reference_parameter.device, agents, agents_mask, lanes, lane_attributes, lanes_mask)
+        dtype = reference_parameter.dtype
         zero = torch.zeros((), dtype=dtype, device=agents.device)
         agents = torch.where(agents_mask[:, :, None, None], agents.to(dtype), zero)  # padded agents -> 0
         lanes = torch.where(lanes_mask[:, :, None, None], lanes.to(dtype), zero)  # padded lanes -> 0
