@@ -67,7 +67,7 @@ class Profile:
 
 
 PROFILES = {
-    "ci": Profile("ci", examples=12, configs=("small",)),
+    "ci": Profile("ci", examples=40, configs=("small",)),
     "thorough": Profile("thorough", examples=200, configs=("small", "paper"), paper_factor=0.1),
 }
 

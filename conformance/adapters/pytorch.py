@@ -10,11 +10,18 @@ gradients come from autograd: w.r.t. the loss's inputs (`loss_gradients`) and w.
 model's named intermediates `map_heads` and `decoder_input` and its outputs
 (`model_gradients`), still in eval mode.
 
+Threads: the suite's inputs are tiny, and on a shared 2-core CI machine torch's intra-op
+threads spin against each other (measured: the CI profile on torch64 in 1.6 s with one
+thread, 33 s with two under load). Each call therefore runs with `num_threads` threads
+(default 1) and restores torch's setting afterwards; `num_threads=None` leaves it alone.
+
 This is the only module of `mmtp.conformance` that imports torch.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from collections.abc import Mapping
 
 import numpy as np
@@ -34,12 +41,23 @@ def _numpy(value):
     return value
 
 
+def _threads(method):
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._thread_scope():
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 class TorchAdapter(Adapter):
     capabilities = frozenset({"forward", "attention", "intermediates", "loss", "metrics", "loss_gradients",
                               "model_gradients"})
 
-    def __init__(self, config: Config, dtype: torch.dtype = torch.float32, attention: str = "fast"):
+    def __init__(self, config: Config, dtype: torch.dtype = torch.float32, attention: str = "fast",
+                 num_threads: int | None = 1):
         super().__init__(config)
+        self.num_threads = num_threads
         from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors, evaluate, loss
 
         self.torch_dtype = dtype
@@ -52,7 +70,20 @@ class TorchAdapter(Adapter):
         self.loss_fn = loss  # subclasses (tests' broken adapters) may replace it
         self.evaluate_fn = evaluate
 
+    @contextlib.contextmanager
+    def _thread_scope(self):
+        if self.num_threads is None:
+            yield
+            return
+        before = torch.get_num_threads()
+        torch.set_num_threads(self.num_threads)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(before)
+
     # ---- weights and inference ---------------------------------------------------------------
+    @_threads
     def load_weights(self, weights: Mapping[str, np.ndarray]) -> None:
         self.model.load_canonical(weights)
 
@@ -62,6 +93,7 @@ class TorchAdapter(Adapter):
     def _run(self, x: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return self.model(x["agents"], x["agents_mask"], x["lanes"], x["lane_attributes"], x["lanes_mask"])
 
+    @_threads
     def forward(self, batch: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         self.model.eval()
         with torch.no_grad():
@@ -72,12 +104,14 @@ class TorchAdapter(Adapter):
     def _tensor(self, a) -> torch.Tensor:
         return torch.tensor(np.asarray(a), dtype=self.torch_dtype)
 
+    @_threads
     def loss(self, trajectories, scores, future, alpha=0.5, beta=1.0):
         with torch.no_grad():
             out = self.loss_fn(self._tensor(trajectories), self._tensor(scores), self._tensor(future),
                                alpha=alpha, beta=beta)
         return {k: _numpy(v) for k, v in out.items()}
 
+    @_threads
     def metrics(self, trajectories, future, probabilities=None, k=6, miss_threshold=2.0):
         p = None if probabilities is None else self._tensor(probabilities)
         with torch.no_grad():
@@ -96,12 +130,14 @@ class TorchAdapter(Adapter):
                          for n, g, t in zip(names, grads, tensors)}
         return out
 
+    @_threads
     def loss_gradients(self, trajectories, scores, future, alpha=0.5, beta=1.0):
         y = self._tensor(trajectories).requires_grad_(True)
         s = self._tensor(scores).requires_grad_(True)
         terms = self.loss_fn(y, s, self._tensor(future), alpha=alpha, beta=beta)
         return self._grads(terms, {"trajectories": y, "scores": s})
 
+    @_threads
     def model_gradients(self, batch, alpha=0.5, beta=1.0):
         if "future" not in batch:
             raise ValueError("model_gradients: the batch needs a 'future'")

@@ -55,7 +55,7 @@ class ReferenceAdapter(Adapter):
         """
         y = np.asarray(trajectories, dtype=np.float64)
         s = np.asarray(scores, dtype=np.float64)
-        parts = loss(y, s, future, alpha=alpha, beta=beta)
+        parts = self.loss(y, s, future, alpha=alpha, beta=beta)  # its best mode and soft targets
         b, m, t, _ = y.shape
         rows = np.arange(b)
         diff = y[rows, parts["best_mode"]] - np.asarray(future, dtype=np.float64)  # [B, T, 2]

@@ -10,6 +10,28 @@ from ..compare import Comparison, compare, missing
 from .base import Context
 
 PREDICTIONS = ("trajectories", "probabilities", "scores")
+
+# The coordinate regimes a float32 implementation is compared on wherever the order of
+# operations may differ (against the reference, permuted, re-batched): at the "far" scale
+# (km) the map attention's logits reach ~1e5, and a float32 rounding of the query (~1e-7
+# relative) moves them by ~1e-2, which reweights near-tied waypoints by about as much.
+# That is the problem's conditioning in single precision, not a bug of the port; float64
+# sees every scale everywhere, and float32 sees "far" in the masking, normalisation,
+# interface and determinism checks.
+FLOAT32_SCALES = ("realistic", "realistic", "realistic", "tiny", "zero")
+
+
+def order_sensitive_scales(ctx: Context):
+    """The scales for checks whose two sides may round differently (None: every scale)."""
+    return FLOAT32_SCALES if ctx.dtype == np.float32 else None
+
+
+def specs_for(ctx: Context, **kwargs):
+    """`batch_specs` for the configuration, without "far" for float32 (see FLOAT32_SCALES)."""
+    from ..strategies import batch_specs
+
+    scales = order_sensitive_scales(ctx)
+    return batch_specs(ctx.config, **kwargs) if scales is None else batch_specs(ctx.config, scales=scales, **kwargs)
 ATTENTION = ("agent_attention", "map_attention")
 
 

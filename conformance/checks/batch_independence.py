@@ -5,6 +5,9 @@
                    in a larger batch), give the same outputs
     size           each sample run alone (B = 1), and the batch run twice over (2B), give
                    the outputs it gives in its batch
+
+float32 samples are not drawn at the "far" scale (see `_common.FLOAT32_SCALES`); the
+other samples they are mixed with may be.
 """
 
 from __future__ import annotations
@@ -13,8 +16,7 @@ import numpy as np
 from hypothesis import strategies as st
 
 from ..compare import Comparison
-from ..strategies import batch_specs
-from ._common import compare_outputs, compared_keys, concat_batches, take_samples
+from ._common import compare_outputs, compared_keys, concat_batches, specs_for, take_samples
 from .base import Context, register
 
 
@@ -23,8 +25,8 @@ def _without_future(batch: dict) -> dict:
 
 
 @register("batch.independence", "a sample's outputs do not depend on the other samples in its batch",
-          strategy=lambda ctx: st.tuples(batch_specs(ctx.config),
-                                         st.integers(1, 4), st.sampled_from(("realistic", "far", "zero", "tiny")),
+          strategy=lambda ctx: st.tuples(specs_for(ctx),
+                                         st.integers(1, 4), st.sampled_from(("realistic", "far", "zero", "tiny")),  # the others may be far
                                          st.integers(0, 2**32 - 1)))
 def independence(ctx: Context, example) -> list[Comparison]:
     spec, others, other_scale, seed = example
@@ -44,7 +46,7 @@ def independence(ctx: Context, example) -> list[Comparison]:
 
 
 @register("batch.size", "a sample's outputs do not depend on the batch size (alone, in its batch, in a batch twice as large)",
-          strategy=lambda ctx: batch_specs(ctx.config, min_batch_size=2))
+          strategy=lambda ctx: specs_for(ctx, min_batch_size=2))
 def size(ctx: Context, spec) -> list[Comparison]:
     batch = _without_future(spec.build(ctx.config))
     full = ctx.forward(batch)

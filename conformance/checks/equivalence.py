@@ -6,9 +6,9 @@ intermediates it returns are compared by name (intermediates of padded slots are
 of the contract and are left out). float64 proves the equivalence; float32 is checked
 against the same float64 oracle with its own tolerances.
 
-float32 sees realistic, tiny and zero coordinates only: at the "far" scale (km) the map
-attention's logits reach ~1e5 and float32's rounding of them (~1e-2) reorders near-tied
-waypoints, which is the problem's conditioning, not the port. float64 sees all scales.
+float32 sees realistic, tiny and zero coordinates only (see `_common.FLOAT32_SCALES`: at
+the "far" scale float32's rounding of the map attention's logits reweights near-tied
+waypoints, the problem's conditioning, not the port's); float64 sees all scales.
 """
 
 from __future__ import annotations
@@ -19,17 +19,12 @@ from hypothesis import strategies as st
 from mmtp.reference.model.forward import INTERMEDIATE_KEYS
 
 from ..compare import Comparison, condition
-from ..strategies import BatchSpec, batch_specs
-from ._common import ATTENTION, PREDICTIONS, compare_outputs
+from ..strategies import BatchSpec
+from ._common import ATTENTION, PREDICTIONS, compare_outputs, specs_for
 from .base import Context, register
 
-FLOAT32_SCALES = ("realistic", "realistic", "realistic", "tiny", "zero")
-
-
 def strategy(ctx: Context):
-    scales = FLOAT32_SCALES if ctx.dtype == np.float32 else None
-    specs = batch_specs(ctx.config) if scales is None else batch_specs(ctx.config, scales=scales)
-    return st.tuples(specs, st.sampled_from(ctx.weight_seeds))
+    return st.tuples(specs_for(ctx), st.sampled_from(ctx.weight_seeds))
 
 
 def _run(ctx: Context, example, keys_of) -> list[Comparison]:

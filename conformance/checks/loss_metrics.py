@@ -117,12 +117,13 @@ def _rotate(a: np.ndarray, angle: float, shift: np.ndarray) -> np.ndarray:
 
 @register("loss.properties",
           "L_traj >= 0, L_score >= H(p_gt), translation invariance, rotation invariance of the best mode and L_score",
-          strategy=lambda ctx: st.tuples(prediction_specs(scales=("realistic", "tiny")),
+          strategy=lambda ctx: st.tuples(prediction_specs(scales=("realistic", "tiny"), near_threshold=False),
                                          st.floats(-math.pi, math.pi), st.integers(0, 2**32 - 1)),
           requires=("loss",), uses_model=False)
 def loss_properties(ctx: Context, example) -> list[Comparison]:
     spec, angle, seed = example
     x = _inputs(ctx, spec)
+    assume(_unique_best(x["trajectories"], x["future"]))
     shift = np.random.default_rng(seed).uniform(-100.0, 100.0, 2)
     got = ctx.call("loss", x["trajectories"], x["scores"], x["future"])
     p_gt = brute_force.loss(x["trajectories"], x["scores"], x["future"])["soft_targets"]
@@ -213,12 +214,14 @@ def min_fde_bound(ctx: Context, example) -> list[Comparison]:
 
 @register("metrics.rigid_invariance",
           "translating and rotating predictions and ground truth together changes no metric",
-          strategy=lambda ctx: st.tuples(prediction_specs(scales=("realistic", "tiny"), ties=("none", "fde", "duplicate")),
+          strategy=lambda ctx: st.tuples(prediction_specs(scales=("realistic", "tiny"), ties=("none", "fde", "duplicate"),
+                                                          near_threshold=False),
                                          st.booleans(), st.floats(-math.pi, math.pi), st.integers(0, 2**32 - 1)),
           requires=("metrics",), uses_model=False)
 def rigid_invariance(ctx: Context, example) -> list[Comparison]:
     spec, with_p, angle, seed = example
     x = _inputs(ctx, spec)
+    assume(_unique_best(x["trajectories"], x["future"]))
     shift = np.random.default_rng(seed).uniform(-100.0, 100.0, 2)
     p = x["probabilities"] if with_p else None
     before = ctx.call("metrics", x["trajectories"], x["future"], p, k=6, miss_threshold=THRESHOLD)
@@ -235,6 +238,19 @@ def rigid_invariance(ctx: Context, example) -> list[Comparison]:
     out.append(compare_exact("miss (moved)", np.where(near, before["miss"], after["miss"]), before["miss"],
                              "the same misses (FDEs within rounding of 2.0 m excused)"))
     return out
+
+
+def _unique_best(trajectories: np.ndarray, future: np.ndarray, rel: float = 1e-6) -> bool:
+    """No two modes with different final points within `rel` of the smallest FDE: a rotation's
+    rounding could break such a tie either way (identical final points stay tied)."""
+    fdes = brute_force.all_fdes(trajectories, future)
+    for b in range(fdes.shape[0]):
+        j = int(np.argmin(fdes[b]))
+        close = np.abs(fdes[b] - fdes[b, j]) <= rel * (1.0 + fdes[b, j])
+        finals = trajectories[b, :, -1]
+        if np.any(close & np.any(finals != finals[j], axis=-1)):
+            return False
+    return True
 
 
 def hand_worked_threshold() -> list[Example]:

@@ -11,6 +11,7 @@
                  direction of travel is a per-waypoint feature)
 
 Each sample gets its own random permutation (and each lane its own, for waypoints).
+float32 is not run at the "far" scale here (see `_common.FLOAT32_SCALES`).
 """
 
 from __future__ import annotations
@@ -19,8 +20,7 @@ import numpy as np
 from hypothesis import strategies as st
 
 from ..compare import Comparison
-from ..strategies import batch_specs
-from ._common import compare_outputs, compared_keys
+from ._common import compare_outputs, compared_keys, specs_for
 from .base import Context, register
 
 
@@ -80,20 +80,20 @@ def _run(ctx: Context, example, what: str) -> list[Comparison]:
 
 @register("permutation.neighbours",
           "reordering neighbours (not the target) leaves predictions unchanged and permutes agent attention alike",
-          strategy=lambda ctx: st.tuples(batch_specs(ctx.config, min_neighbours=2), st.integers(0, 2**32 - 1)))
+          strategy=lambda ctx: st.tuples(specs_for(ctx, min_neighbours=2), st.integers(0, 2**32 - 1)))
 def neighbours(ctx: Context, example) -> list[Comparison]:
     return _run(ctx, example, "neighbours")
 
 
 @register("permutation.lanes",
           "reordering lanes leaves predictions unchanged and permutes map attention along L alike",
-          strategy=lambda ctx: st.tuples(batch_specs(ctx.config, min_lanes=2), st.integers(0, 2**32 - 1)))
+          strategy=lambda ctx: st.tuples(specs_for(ctx, min_lanes=2), st.integers(0, 2**32 - 1)))
 def lanes(ctx: Context, example) -> list[Comparison]:
     return _run(ctx, example, "lanes")
 
 
 @register("permutation.waypoints",
           "reordering the waypoints within each lane leaves predictions unchanged and permutes map attention along W",
-          strategy=lambda ctx: st.tuples(batch_specs(ctx.config, min_lanes=1), st.integers(0, 2**32 - 1)))
+          strategy=lambda ctx: st.tuples(specs_for(ctx, min_lanes=1), st.integers(0, 2**32 - 1)))
 def waypoints(ctx: Context, example) -> list[Comparison]:
     return _run(ctx, example, "waypoints")
