@@ -4,7 +4,7 @@
 
 - roads: a 3- or 4-arm junction, arms at roughly right angles (each jittered by up to 12 deg),
   each arm straight or gently curved (curvature up to 1/80 m^-1), 1 or 2 lanes per direction,
-  3.5 m wide, right-hand traffic, cut into lane segments of about 25 m (so there are more
+  3.5 m wide, right-hand traffic, cut into lane segments of about 15 m (so there are more
   lanes than the 40 kept and the nearest-lane choice matters).
 - turning and branching lanes: inside the junction every incoming lane connects to the other
   arms with cubic Bezier connectors, straight (lane j to lane j), left (from the innermost
@@ -49,7 +49,7 @@ class SyntheticSpec:
     num_parked: tuple[int, int] = (0, 3)
     num_pedestrians: tuple[int, int] = (0, 4)
     lane_width: float = 3.5
-    segment_length: float = 25.0
+    segment_length: float = 15.0
     junction_radius: float = 12.0
     max_speed: float = 16.0
     max_curvature: float = 1.0 / 80.0
