@@ -53,6 +53,26 @@ def test_ties_pick_the_first_best_mode_like_the_reference():
         assert float(out[key]) == pytest.approx(float(ref[key]), rel=1e-12)
 
 
+def test_float32_predictions_get_the_reference_best_mode():
+    """Two modes one float32 ulp apart can have FDEs that tie in float32 but not in float64;
+    the best mode is decided in float64, as the reference decides it on the same numbers."""
+    rng = np.random.default_rng(0)
+    for _ in range(1000):
+        f = rng.normal(0, 1, (1, 3, 2)).astype(np.float32)
+        y = np.repeat(rng.normal(0, 1, (1, 1, 3, 2)).astype(np.float32), 2, axis=1)
+        toward = np.sign(f[0, -1, 0] - y[0, 0, -1, 0])
+        y[0, 1, -1, 0] = np.nextafter(y[0, 0, -1, 0], y[0, 0, -1, 0] + toward, dtype=np.float32)
+        fde32 = torch.linalg.vector_norm(torch.from_numpy(y[:, :, -1] - f[:, None, -1]), dim=-1)
+        if fde32[0, 0] == fde32[0, 1]:
+            break
+    else:
+        pytest.fail("no float32 tie found")
+    ref = reference_loss(y, np.zeros((1, 2)), f)
+    assert ref["best_mode"].tolist() == [1]  # closer in exact arithmetic
+    out = loss(torch.from_numpy(y), torch.zeros(1, 2), torch.from_numpy(f))
+    assert out["best_mode"].tolist() == [1]
+
+
 def test_loss_gradients_winner_takes_all_and_soft_targets_are_labels():
     y, s, f = random_predictions(seed=3)
     y_t = torch.tensor(y, requires_grad=True)

@@ -40,3 +40,10 @@ def check_trajectories_future(trajectories: Tensor, future: Tensor, *, need_batc
     if m < 1 or t < 1 or (need_batch and b < 1):
         what = "B, M, T >= 1" if need_batch else "at least one mode and one step"
         raise ValueError(f"trajectories: expected {what}, got {tuple(trajectories.shape)}")
+
+
+def decision_dtype(device: torch.device) -> torch.dtype:
+    """The dtype of discrete decisions (best mode, ranking, misses): float64 as in the reference,
+    so that float32 predictions get the reference's decisions on the same numbers (a float32
+    FDE can tie where the float64 one does not); float32 only where a device has no float64."""
+    return torch.float32 if device.type == "mps" else torch.float64

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ._checks import as_float_tensor, check_finite, check_trajectories_future
+from ._checks import as_float_tensor, check_finite, check_trajectories_future, decision_dtype
 
 
 def final_displacement_errors(trajectories: Tensor, future: Tensor) -> Tensor:
@@ -28,21 +28,23 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = 0.
     Winner takes all: L_traj reads the trajectories only at the best mode (a gather), so its
     gradient is exactly zero for every other mode's trajectory, and hence for everything that
     feeds only that mode (its attention head, its decoder input). FDE, j* and p_gt are
-    computed from detached trajectories.
+    computed without gradient and in float64 (as the reference computes everything), so that
+    float32 predictions get the reference's best mode on the same numbers; the loss terms
+    are in the trajectories' dtype.
 
     Args:
         trajectories: (B, M, T_f, 2); scores: (B, M) logits (the model's "scores");
-        future: (B, T_f, 2) (cast to the trajectories' dtype and device);
+        future: (B, T_f, 2) (moved to the trajectories' device);
         alpha: weight of L_traj (0.5); beta: smooth-L1 transition (1.0 m);
         validate: check that the inputs are finite (one device sync; turn off in a compiled loop).
 
     Returns:
         "loss", "score_loss", "trajectory_loss": 0-d tensors in the autograd graph;
-        "best_mode" (B,) int64, "soft_targets" (B, M), "final_displacement_errors" (B, M):
-        tensors without gradient.
+        "best_mode" (B,) int64, "soft_targets" (B, M) (the scores' dtype),
+        "final_displacement_errors" (B, M) (the trajectories' dtype): tensors without gradient.
     """
     trajectories = as_float_tensor("trajectories", trajectories)
-    future = as_float_tensor("future", future, like=trajectories)
+    future = as_float_tensor("future", future, like=None).to(trajectories.device)
     scores = as_float_tensor("scores", scores, like=None)
     check_trajectories_future(trajectories, future, need_batch=False)
     b, m = trajectories.shape[:2]
@@ -52,11 +54,13 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = 0.
         for name, x in (("trajectories", trajectories), ("future", future), ("scores", scores)):
             check_finite(name, x)
     with torch.no_grad():
-        fde = final_displacement_errors(trajectories.detach(), future)  # [B, M]
+        exact = decision_dtype(trajectories.device)
+        fde = final_displacement_errors(trajectories.detach().to(exact), future.to(exact))  # [B, M]
         j = torch.argmin(fde, dim=1)  # [B], the first minimum on ties
         soft_targets = torch.softmax(-fde, dim=1)  # [B, M]
-    best = trajectories[torch.arange(b, device=trajectories.device), j]  # [B, T_f, 2]: only mode j* is read
-    trajectory_loss = F.smooth_l1_loss(best, future, reduction="mean", beta=beta)  # mean over B, T_f, 2
+    rows = torch.arange(b, device=trajectories.device)
+    best = trajectories[rows, j]  # [B, T_f, 2]: only mode j* is read
+    trajectory_loss = F.smooth_l1_loss(best, future.to(best.dtype), reduction="mean", beta=beta)  # mean over B, T_f, 2
     log_p = torch.log_softmax(scores, dim=1)  # [B, M]
     score_loss = (-(soft_targets.to(log_p.dtype) * log_p).sum(dim=1)).mean()
     return {
@@ -64,8 +68,8 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = 0.
         "score_loss": score_loss,
         "trajectory_loss": trajectory_loss,
         "best_mode": j,
-        "soft_targets": soft_targets,
-        "final_displacement_errors": fde,
+        "soft_targets": soft_targets.to(log_p.dtype),
+        "final_displacement_errors": fde.to(trajectories.dtype),
     }
 
 

@@ -15,7 +15,7 @@ import math
 import torch
 from torch import Tensor
 
-from ._checks import as_float_tensor, check_finite, check_trajectories_future
+from ._checks import as_float_tensor, check_finite, check_trajectories_future, decision_dtype
 
 CONVENTIONS = ("argoverse1", "argoverse2")
 
@@ -27,6 +27,7 @@ def displacement_errors(trajectories: Tensor, future: Tensor) -> Tensor:
 
 def _validate(trajectories, future, probabilities, k, miss_threshold, convention):
     trajectories = as_float_tensor("trajectories", trajectories)
+    trajectories = trajectories.detach().to(decision_dtype(trajectories.device))  # as the reference: float64
     future = as_float_tensor("future", future, like=trajectories)
     check_trajectories_future(trajectories, future, need_batch=True)
     b, m = trajectories.shape[:2]
@@ -61,11 +62,13 @@ def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None 
 
     Args:
         trajectories: (B, M, T, 2); future: (B, T, 2); probabilities: (B, M) or None
-            (tensors, or arrays, which are converted; computed in the trajectories' dtype)
+            (tensors, or arrays, which are converted). Everything is computed in float64, as
+            in the reference, so rankings, best modes and misses are the reference's on the
+            same numbers (float32 only on a device without float64).
         k: modes allowed (6); miss_threshold: metres (2.0); convention: "argoverse1" | "argoverse2"
 
     Returns:
-        per sample, tensors on the trajectories' device: "min_ade", "min_fde" (float),
+        per sample, tensors on the trajectories' device: "min_ade", "min_fde" (float64),
         "miss" (bool), "best_mode" (int64, index into the submitted modes), and with
         probabilities "best_probability", "brier_min_fde"; their means as Python floats:
         "minADE", "minFDE", "MR", and with probabilities "brier-minFDE".

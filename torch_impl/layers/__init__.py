@@ -4,7 +4,7 @@ Parameters use torch layouts ((out, in) for dense kernels); `mmtp.torch_impl.bri
 them to the canonical, input-major names of `mmtp.reference.weights`.
 """
 
-from .attention import FORMULATIONS, MultiHeadAttention, attend, masked_softmax
+from .attention import FORMULATIONS, MultiHeadAttention, attend, folded_attention, literal_attention, masked_softmax
 from .encoder_block import EncoderBlock
 from .feed_forward import FeedForward
 from .lstm import GATE_ORDER, LSTM
@@ -13,5 +13,5 @@ from .multi_modal_attention import MultiModalAttention
 
 __all__ = [
     "EncoderBlock", "FORMULATIONS", "FeedForward", "GATE_ORDER", "LSTM", "MLP", "MultiHeadAttention",
-    "MultiModalAttention", "attend", "masked_softmax",
+    "MultiModalAttention", "attend", "folded_attention", "literal_attention", "masked_softmax",
 ]

@@ -8,11 +8,11 @@ The attention core is shared by both encoders. It takes the queries already proj
 split into heads, and the *unprojected* keys/values x_i (the same tensor for both), together
 with the key and value projections. Two formulations compute the same function:
 
-literal -- project every key and value, then attend (Vaswani et al., 2017, Eq. 1):
+literal (`literal_attention`) -- project every key and value, then attend (Vaswani et al., 2017, Eq. 1):
 
     k_i = W_K x_i + b_K,  v_i = W_V x_i + b_V,  a = softmax_masked(q . k_i / sqrt(d)),  out = sum_i a_i v_i
 
-folded -- the same numbers without projecting the keys and values:
+folded (`folded_attention`, the "fast" formulation) -- the same numbers without projecting the keys and values:
 
     q . k_i = (W_K^T q) . x_i + q . b_K            fold W_K into the query instead; the key bias adds
                                                    a constant per query (which the softmax removes)
@@ -22,7 +22,8 @@ folded -- the same numbers without projecting the keys and values:
 
 With K keys of width E, H heads of width d and Q queries, the literal form costs about
 2 K E H d multiply-adds per batch element for the projections; the folded one about
-2 H Q (K E + E d). For the agent-map encoder (K = 400, Q = 1) that is ~1000x fewer.
+2 H Q (K E + E d). For the agent-map encoder (K = 400, Q = 1, H = 6, d = E = 256) that is
+315 M against 2 M, ~150x fewer.
 """
 
 from __future__ import annotations
@@ -65,45 +66,63 @@ def _check_formulation(formulation: str) -> str:
     return formulation
 
 
-def attend(q: Tensor, x: Tensor, key_mask: Tensor, key: nn.Linear, value: nn.Linear,
-           formulation: str = "fast") -> tuple[Tensor, Tensor]:
-    """head_h = sum_i a_hi (W_V^h x_i + b_V^h),  a_h = softmax_masked((W_K^h x_i + b_K^h) . q_h / sqrt(d)).
+def literal_attention(q: Tensor, x: Tensor, key_mask: Tensor, key: nn.Linear,
+                      value: nn.Linear) -> tuple[Tensor, Tensor]:
+    """head_h = sum_i a_hi v_hi,  a_h = softmax_masked(q_h . k_hi / sqrt(d)),
+    k_hi = W_K^h x_i + b_K^h,  v_hi = W_V^h x_i + b_V^h   (Vaswani et al., 2017, Eq. 1).
 
     Args:
         q: (B, H, Q, d) projected queries, head h in [:, h]
         x: (B, K, E) keys = values, before their projections
         key_mask: (B, K) bool; True = the key is present
         key, value: nn.Linear(E, H d); head h owns output rows [h d, (h + 1) d)
-        formulation: "literal" or "fast" (folded); see the module docstring.
 
     Returns:
         head outputs (B, H, Q, d) and attention weights (B, H, Q, K).
     """
     b, h, n_q, d = q.shape
+    n_k = x.shape[1]
+    k = key(x).view(b, n_k, h, d).transpose(1, 2)  # [B, K, E] -> [B, K, H d] -> [B, H, K, d]
+    v = value(x).view(b, n_k, h, d).transpose(1, 2)  # [B, H, K, d]
+    scores = (q @ k.transpose(-1, -2)) / math.sqrt(d)  # [B, H, Q, d] @ [B, H, d, K] -> [B, H, Q, K]
+    weights = masked_softmax(scores, key_mask[:, None, None, :])  # [B, H, Q, K]
+    return weights @ v, weights  # [B, H, Q, K] @ [B, H, K, d] -> [B, H, Q, d]
+
+
+def folded_attention(q: Tensor, x: Tensor, key_mask: Tensor, key: nn.Linear,
+                     value: nn.Linear) -> tuple[Tensor, Tensor]:
+    """The same function as `literal_attention`, without projecting the keys and values:
+
+        q_h . k_hi = ((W_K^h)^T q_h) . x_i + q_h . b_K^h
+        head_h     = W_V^h (sum_i a_hi x_i) + (sum_i a_hi) b_V^h
+
+    Arguments and returns as `literal_attention`.
+    """
+    b, h, n_q, d = q.shape
     n_k, e = x.shape[1], x.shape[2]
-    mask = key_mask[:, None, None, :]  # [B, 1, 1, K]
-    scale = 1.0 / math.sqrt(d)
-    if formulation == "literal":
-        k = key(x).view(b, n_k, h, d).transpose(1, 2)  # [B, K, E] -> [B, K, H d] -> [B, H, K, d]
-        v = value(x).view(b, n_k, h, d).transpose(1, 2)  # [B, H, K, d]
-        scores = (q @ k.transpose(-1, -2)) * scale  # [B, H, Q, d] @ [B, H, d, K] -> [B, H, Q, K]
-        weights = masked_softmax(scores, mask)  # [B, H, Q, K]
-        return weights @ v, weights  # [B, H, Q, K] @ [B, H, K, d] -> [B, H, Q, d]
-    _check_formulation(formulation)
     w_k = key.weight.view(h, d, e)  # [H d, E] -> [H, d, E]: W_K^h as (d, E)
     w_v = value.weight.view(h, d, e)  # [H, d, E]
     q_folded = torch.einsum("bhqd,hde->bhqe", q, w_k)  # [B, H, Q, E]: (W_K^h)^T q_h
     scores = q_folded.reshape(b, h * n_q, e) @ x.transpose(1, 2)  # [B, H Q, E] @ [B, E, K] -> [B, H Q, K]
-    # q . b_K: constant over the keys, so the softmax removes it; it is kept (H Q d multiply-adds)
+    # q . b_K is constant over the keys, so the softmax removes it; it is kept (H Q d multiply-adds)
     # so that the scores are the literal ones and b_K stays in the graph like every other
     # parameter (a parameter without gradient trips DistributedDataParallel's unused-parameter check).
     key_offset = (q * key.bias.view(1, h, 1, d)).sum(dim=-1)  # [B, H, Q]
-    scores = (scores.view(b, h, n_q, n_k) + key_offset[..., None]) * scale  # [B, H, Q, K]
-    weights = masked_softmax(scores, mask)  # [B, H, Q, K]
+    scores = (scores.view(b, h, n_q, n_k) + key_offset[..., None]) / math.sqrt(d)  # [B, H, Q, K]
+    weights = masked_softmax(scores, key_mask[:, None, None, :])  # [B, H, Q, K]
     pooled = (weights.reshape(b, h * n_q, n_k) @ x).view(b, h, n_q, e)  # [B, H Q, K] @ [B, K, E] -> [B, H, Q, E]
     heads = torch.einsum("bhqe,hde->bhqd", pooled, w_v)  # [B, H, Q, d]: W_V^h sum_i a_i x_i
     mass = weights.sum(dim=-1, keepdim=True)  # [B, H, Q, 1]: 1, or 0 when every key is masked
     return heads + mass * value.bias.view(1, h, 1, d), weights  # [B, H, Q, d]
+
+
+_ATTENTION = {"fast": folded_attention, "literal": literal_attention}
+
+
+def attend(q: Tensor, x: Tensor, key_mask: Tensor, key: nn.Linear, value: nn.Linear,
+           formulation: str = "fast") -> tuple[Tensor, Tensor]:
+    """`folded_attention` ("fast") or `literal_attention` ("literal"): the same function."""
+    return _ATTENTION[_check_formulation(formulation)](q, x, key_mask, key, value)
 
 
 class MultiHeadAttention(nn.Module):
