@@ -54,9 +54,10 @@ def test_torch_compile_fullgraph_agrees_with_eager():
         assert_close(compiled(*other), model(*other), torch.float32)
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
-def test_torch_export_agrees_with_eager(dtype):
-    model, args = model_and_args(dtype)
+@pytest.mark.parametrize("dtype, num_lanes", [(torch.float32, None), (torch.float64, None), (torch.float32, 0)],
+                         ids=["float32", "float64", "float32-no-lanes"])
+def test_torch_export_agrees_with_eager(dtype, num_lanes):
+    model, args = model_and_args(dtype, num_lanes=num_lanes)
     program = torch.export.export(model, args)
     with torch.no_grad():
         assert_close(program.module()(*args), model(*args), dtype)

@@ -28,7 +28,7 @@ class MapEncoder(nn.Module):
         m_lw = Dropout(ELU([e_lw, g_l, u_l] W_f + b_f))          fusion layer
 
     The fusion is computed without materialising the (B, L, W, 2P + Q) concatenation: with
-    W_f split by rows into [W_fe; W_fg; W_fu], [e, g, u] W_f = e W_fe + (g W_fg + u W_fu),
+    W_f split by rows into [W_fe; W_fg; W_fu], [e, g, u] W_f + b_f = e W_fe + (g W_fg + u W_fu + b_f),
     and the bracket is per lane, so it is computed L times instead of L W times.
 
     Parameters: waypoint: Linear(D, P); lane_attributes: Linear(sum C, Q); fusion: Linear(2P + Q, E).
