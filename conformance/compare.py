@@ -93,9 +93,11 @@ def compare(quantity: str, actual, expected, tol: Tolerance, where=None) -> Comp
     if size == 0:
         return Comparison(quantity, True, 0.0, 0.0, 0.0, tol.atol, tol.rtol, tol.reason, "nothing to compare", 0)
 
+    a_all, e_all = a64, e64  # the compared elements, before the non-finite ones are set aside
+
     def at(i: int) -> str:
         idx = tuple(int(v) for v in (index_of[i] if index_of is not None else np.unravel_index(i, a.shape)))
-        return f"at {list(idx)}: actual {a64[i]!r}, expected {e64[i]!r}"
+        return f"at {list(idx)}: actual {float(a_all[i])!r}, expected {float(e_all[i])!r}"
 
     fa, fe = np.isfinite(a64), np.isfinite(e64)
     same = (a64 == e64) | (np.isnan(a64) & np.isnan(e64))

@@ -14,6 +14,8 @@ torch adapter.
     best_mode_by_ade        the best mode (loss, gradients and metrics) is the one with the smallest ADE
     soft_targets_with_gradient  p_gt = softmax(-FDE) is not detached: the score loss pulls the trajectories
     sample_leak             each sample's decoder reads the previous sample's target feature (np.roll)
+    padding_not_cleared     (one more) padded slots are masked in attention but not zeroed first:
+                            NaN there reaches the outputs through 0 * NaN
 
 Each is usable as `--impl broken_adapters:<name>` with tests/ on the path.
 """
@@ -60,9 +62,12 @@ def _multi_modal_attention(query, keys, key_mask, p, modes, softmax_over_modes, 
 
 
 def broken_forward(weights, batch, config, *, ignore_masks=False, softmax_over_modes=False, average_heads=False,
-                   pool=np.max, leak=False):
+                   pool=np.max, leak=False, clear_padding=True):
     """The reference's forward pass (mmtp.reference.model.forward), with the named bugs switchable."""
     x = validate_batch(batch, config)
+    if not clear_padding:  # BUG: the padded slots keep what they hold (only the attention masks them)
+        x["agents"] = np.asarray(batch["agents"], dtype=np.float64)
+        x["lanes"] = np.asarray(batch["lanes"], dtype=np.float64)
     w = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}
     agents_mask, lanes_mask = x["agents_mask"], x["lanes_mask"]
     if ignore_masks:  # BUG: every slot is attended to
@@ -99,7 +104,8 @@ class BrokenForward(ReferenceAdapter):
         self.bug = bug
 
     def forward(self, batch):
-        return broken_forward(self.weights, batch, self.config, **self.bug)
+        with np.errstate(all="ignore"):  # NaN through the layers is the point of some bugs
+            return broken_forward(self.weights, batch, self.config, **self.bug)
 
 
 def mask_ignored(config):
@@ -120,6 +126,10 @@ def mean_pool(config):
 
 def sample_leak(config):
     return BrokenForward(config, "a sample leaks into its neighbour", leak=True)
+
+
+def padding_not_cleared(config):
+    return BrokenForward(config, "padded slots not cleared", clear_padding=False)
 
 
 # ---- loss and metric bugs -----------------------------------------------------------------------------
@@ -218,4 +228,5 @@ BROKEN = {
     "best_mode_by_ade": best_mode_by_ade,
     "soft_targets_with_gradient": soft_targets_with_gradient,
     "sample_leak": sample_leak,
+    "padding_not_cleared": padding_not_cleared,
 }

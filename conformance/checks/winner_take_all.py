@@ -12,7 +12,9 @@
                                   d L_score / d trajectories is exactly 0
 
 Near ties between the two smallest FDEs (not equal, closer than the tolerance) make the
-best mode a matter of rounding; such examples are discarded (hypothesis `assume`).
+best mode a matter of rounding; such examples are discarded (hypothesis `assume`). Through
+the model, exact ties are discarded too: with no lane present every mode's feature is the
+same and the modes tie, and the gradient pass may round them apart differently.
 """
 
 from __future__ import annotations
@@ -29,13 +31,15 @@ from .base import Context, register
 ALPHA, BETA = 0.5, 1.0
 
 
-def _no_near_tie(ctx: Context, fdes: np.ndarray) -> None:
+def _no_near_tie(ctx: Context, fdes: np.ndarray, allow_exact: bool = True) -> None:
+    """Discard the example if two smallest FDEs are closer than the tolerance (exact ties
+    allowed only where they are planted in the inputs, not where a model produced them)."""
     if fdes.shape[1] < 2:
         return
     tol = ctx.tol("brute_force", "min_fde")
     s = np.sort(fdes, axis=1)
     gap = s[:, 1] - s[:, 0]
-    near = (gap > 0) & (gap <= tol.atol + tol.rtol * s[:, 0])
+    near = ((gap > 0) | (not allow_exact)) & (gap <= tol.atol + tol.rtol * s[:, 0])
     assume(not np.any(near))
 
 
@@ -106,7 +110,9 @@ def model_gradients(ctx: Context, spec) -> list[Comparison]:
     out = ctx.forward(batch)
     y = np.asarray(out["trajectories"], dtype=np.float64)
     fdes = brute_force.all_fdes(y, batch["future"])
-    _no_near_tie(ctx, fdes)
+    # the model's own ties (all modes equal with no lane to attend to) may round differently
+    # in the gradient-enabled pass than in `forward`: only clear winners are checked here
+    _no_near_tie(ctx, fdes, allow_exact=False)
     ctx.use_weights(0)
     got = ctx.call("model_gradients", {k: np.array(v, copy=True) for k, v in batch.items()}, alpha=ALPHA, beta=BETA)
     exact = ctx.tol("exact", "gradient")

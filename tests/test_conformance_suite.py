@@ -1,0 +1,427 @@
+"""The conformance suite itself: the built-in implementations pass, the CLI's exit codes and
+report, capabilities reported as not supported, the comparison helpers, the strategies, and
+the brute-force loss and metrics against cases worked by hand."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mmtp.cli import main as mmtp_main
+from mmtp.conformance import Adapter, NotSupported, brute_force, load_adapter
+from mmtp.conformance.adapters.reference import ReferenceAdapter
+from mmtp.conformance.compare import compare, compare_exact
+from mmtp.conformance.runner import REPORT_FORMAT, run_suite
+from mmtp.conformance.strategies import BatchSpec, PredictionSpec
+from mmtp.conformance.tolerances import Tolerance, tolerance
+from mmtp.reference import evaluate, loss, small_config, validate_batch
+
+REPO = Path(__file__).resolve().parents[1]
+TESTS = Path(__file__).resolve().parent
+
+
+def _cli(capsys, *args) -> tuple[int, str, str]:
+    code = mmtp_main(["conform", *args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+# ---- the built-in implementations pass ---------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def reference_report():
+    return run_suite("reference", profile="ci", seed=0)
+
+
+def test_reference_passes_the_ci_profile(reference_report):
+    assert reference_report.passed, reference_report.table()
+    statuses = {r.name: r.status for r in reference_report.results}
+    assert statuses["wta.model_gradients"] == "not supported"  # the reference has no autograd
+    assert all(s == "passed" for n, s in statuses.items() if n != "wta.model_gradients")
+    assert reference_report.seconds < 60
+
+
+def test_cli_torch_passes_and_prints_the_table(capsys, tmp_path):
+    pytest.importorskip("torch")
+    path = tmp_path / "torch.json"
+    code, out, _ = _cli(capsys, "--impl", "torch", "--json", str(path), "--quiet")
+    assert code == 0, out
+    assert "verdict: PASSED" in out
+    for name in ("equivalence.outputs", "masking.lanes", "permutation.waypoints", "batch.independence",
+                 "normalisation.map_attention", "metrics.miss_threshold", "wta.model_gradients", "determinism.forward"):
+        assert name in out
+    report = json.loads(path.read_text())
+    assert report["dtype"] == "float32" and report["verdict"] == "passed"
+    assert {c["status"] for c in report["checks"]} == {"passed"}  # torch supports every capability
+    assert report["seconds"] < 60
+
+
+def test_torch_float64_passes():
+    pytest.importorskip("torch")
+    report = run_suite("torch64", profile="ci", seed=0)
+    assert report.passed, report.table()
+    assert report.dtype == "float64"
+    assert {r.status for r in report.results} == {"passed"}
+    # float64 is held to float64's tolerances: equivalence with the reference to rounding
+    worst, _ = report.worst()
+    assert worst < 0.1
+
+
+def test_cli_reference_passes_and_writes_a_json_report(capsys, tmp_path):
+    path = tmp_path / "reference.json"
+    code, out, _ = _cli(capsys, "--impl", "reference", "--json", str(path), "--quiet")
+    assert code == 0, out
+    assert "verdict: PASSED" in out and "not supported: wta.model_gradients" in out
+    report = json.loads(path.read_text())
+    assert report["format"] == REPORT_FORMAT
+    for key in ("implementation", "adapter", "version", "dtype", "capabilities", "profile", "seed", "configs",
+                "verdict", "exit_code", "counts", "worst_fraction_of_tolerance", "worst_at", "environment",
+                "tolerances", "checks"):
+        assert key in report
+    assert report["implementation"] == "reference" and report["exit_code"] == 0
+    assert "mmtp" in report["version"] and report["profile"] == "ci" and "small" in report["configs"]
+    check = next(c for c in report["checks"] if c["name"] == "equivalence.outputs")
+    assert check["status"] == "passed" and check["examples"] > 0
+    assert check["comparisons"] and {"quantity", "max_abs", "max_rel", "atol", "rtol", "ratio", "reason"} <= set(
+        check["comparisons"][0])
+    assert 0 <= report["worst_fraction_of_tolerance"] <= 1
+    json.dumps(report)  # strictly serialisable (no NaN / inf floats)
+
+
+# ---- CLI exit codes ------------------------------------------------------------------------------------
+
+def test_cli_failure_exits_non_zero_and_says_what_failed(capsys):
+    code, out, _ = _cli(capsys, "--impl", "broken_adapters:miss_threshold_ge", "--check", "metrics.miss_threshold",
+                        "--quiet")
+    assert code == 1
+    assert "verdict: FAILED" in out and "FAILED: metrics.miss_threshold" in out
+    assert "miss: FAILED" in out and "tolerance" in out
+    assert "falsifying example:" in out
+    assert "reproduce: mmtp conform --impl broken_adapters:miss_threshold_ge --profile ci --seed 0 --check " \
+           "metrics.miss_threshold" in out
+
+
+def test_failures_are_shrunk_to_a_small_example(capsys):
+    code, out, _ = _cli(capsys, "--impl", "broken_adapters:sample_leak", "--check", "batch.size", "--quiet")
+    assert code == 1
+    line = next(x for x in out.splitlines() if "falsifying example:" in x)
+    assert "BatchSpec(batch_size=2," in line  # the smallest batch that can leak
+    assert "max abs" in out and "err/tol" in out
+
+
+def test_cli_usage_errors_exit_2(capsys):
+    assert mmtp_main(["conform", "--impl", "no_such_module_xyz:factory"]) == 2
+    assert mmtp_main(["conform", "--impl", "reference", "--check", "no.such.check"]) == 2
+    assert mmtp_main(["conform"]) == 2
+    capsys.readouterr()
+
+
+def test_cli_list(capsys):
+    code, out, _ = _cli(capsys, "--list")
+    assert code == 0 and "equivalence.outputs" in out and "wta.model_gradients" in out
+
+
+def test_cli_xfail_and_skip_lists(capsys, tmp_path):
+    xfail = tmp_path / "xfail.txt"
+    xfail.write_text("# known bug\nmetrics.miss_threshold\nno.such.check  # stale entry\n")
+    skip = tmp_path / "skip.txt"
+    skip.write_text("metrics.ties\n")
+    code, out, _ = _cli(capsys, "--impl", "broken_adapters:miss_threshold_ge", "--check", "metrics.miss_threshold",
+                        "--check", "metrics.ties", "--xfail", str(xfail), "--skip", str(skip), "--quiet")
+    assert code == 0, out
+    assert "xfail" in out and "skipped" in out
+    assert "warning: skip/xfail entry 'no.such.check' matches no check" in out
+    # an expected failure that passes fails the run: the list is stale
+    code, out, _ = _cli(capsys, "--impl", "reference", "--check", "metrics.miss_threshold", "--xfail", str(xfail),
+                        "--quiet")
+    assert code == 1 and "XPASS" in out
+
+
+# ---- capabilities: never silently passed -----------------------------------------------------------
+
+class ForwardOnly(Adapter):
+    """An ONNX-runtime-like adapter: inference only, no attention outputs, no loss, no gradients."""
+
+    name = "forward only"
+    version = "test"
+    capabilities = frozenset({"forward"})
+
+    def __init__(self, config):
+        super().__init__(config)
+        self.inner = ReferenceAdapter(config)
+
+    def load_weights(self, weights):
+        self.inner.load_weights(weights)
+
+    def forward(self, batch):
+        out = self.inner.forward(batch)
+        return {k: out[k] for k in ("trajectories", "probabilities", "scores")}
+
+
+class RaisesNotSupported(ReferenceAdapter):
+    """Declares metrics, but finds out at run time that it cannot."""
+
+    def metrics(self, *args, **kwargs):
+        raise NotSupported("metrics are computed elsewhere")
+
+
+def test_missing_capabilities_are_reported_not_supported():
+    report = run_suite(ForwardOnly, profile="ci", checks=["equivalence", "normalisation", "loss", "metrics.ties", "wta"])
+    status = {r.name: r.status for r in report.results}
+    assert status["equivalence.outputs"] == "passed"
+    assert status["normalisation.probabilities"] == "passed"
+    for name in ("equivalence.attention", "equivalence.intermediates", "normalisation.agent_attention",
+                 "normalisation.map_attention", "loss.brute_force", "loss.properties", "metrics.ties",
+                 "wta.loss_gradients", "wta.soft_targets_no_gradient", "wta.model_gradients"):
+        assert status[name] == "not supported", name
+    assert report.passed  # not supported is not a failure ...
+    assert "passed" not in {status[n] for n in status if n.startswith("wta.")}  # ... and never a pass
+    assert "not supported: loss.brute_force: the adapter lacks ['loss']" in report.table()
+
+
+def test_not_supported_raised_at_run_time():
+    report = run_suite(RaisesNotSupported, profile="ci", checks=["metrics.ties"])
+    result = report.result("metrics.ties")
+    assert result.status == "not supported" and "metrics are computed elsewhere" in result.message
+
+
+def test_an_adapter_that_raises_is_an_error_and_fails():
+    class Crashes(ReferenceAdapter):
+        def forward(self, batch):
+            raise RuntimeError("segfault in disguise")
+
+    report = run_suite(Crashes, profile="ci", checks=["determinism.forward"])
+    result = report.result("determinism.forward")
+    assert result.status == "error" and "segfault in disguise" in result.message
+    assert not report.passed and result.falsifying_example
+
+
+def test_adapter_validation_names_what_is_missing():
+    class NotAnAdapter:
+        name = "x"
+
+    with pytest.raises(TypeError, match="missing attribute 'version'.*'forward'"):
+        load_adapter(lambda config: NotAnAdapter(), small_config())
+
+    class UnknownCapability(ReferenceAdapter):
+        capabilities = frozenset({"forward", "telepathy"})
+
+    with pytest.raises(TypeError, match="unknown capabilities \\['telepathy'\\]"):
+        load_adapter(UnknownCapability, small_config())
+
+
+def test_mmtp_conformance_imports_neither_torch_nor_hypothesis():
+    code = ("import sys, mmtp.conformance, mmtp.conformance.cli, mmtp.conformance.adapters.reference; "
+            "print('torch' in sys.modules, 'hypothesis' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False"]
+
+
+# ---- the pytest entry point ---------------------------------------------------------------------------
+
+def test_pytest_entry_point_refuses_to_run_without_an_implementation(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "MMTP_IMPL"}
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs",
+                          "mmtp.conformance.test_conformance"], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert run.returncode != 0
+    assert "set MMTP_IMPL" in run.stdout + run.stderr
+
+
+def test_pytest_entry_point_runs_the_checks(tmp_path):
+    env = {**os.environ, "MMTP_IMPL": "reference"}
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "--pyargs",
+                          "mmtp.conformance.test_conformance", "-k", "metrics or model_gradients or equivalence"],
+                         capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "9 passed, 1 skipped" in run.stdout
+    assert "not supported: the adapter lacks ['model_gradients']" in run.stdout
+
+
+def test_pytest_tests_helper_in_a_project(tmp_path):
+    (tmp_path / "test_port.py").write_text(
+        "from mmtp.conformance.testing import pytest_tests\n"
+        "test_conformance = pytest_tests('broken_adapters:heads_averaged', checks=['equivalence.outputs', "
+        "'determinism'])\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
+                         capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert run.returncode == 1
+    assert "1 failed, 2 passed" in run.stdout
+    assert "equivalence.outputs" in run.stdout and "reproduce: mmtp conform" in run.stdout
+
+
+# ---- comparisons and tolerances --------------------------------------------------------------------
+
+def test_compare_measures_abs_rel_and_fraction_of_tolerance():
+    tol = Tolerance(1e-3, 1e-2, "test")
+    c = compare("x", np.array([1.0, 2.0, 0.0]), np.array([1.0, 2.01, 0.0005]), tol)
+    assert c.passed
+    assert math.isclose(c.max_abs, 0.01, rel_tol=1e-9)
+    assert math.isclose(c.max_rel, 1.0, rel_tol=1e-9)  # 0.0005 -> 0
+    assert math.isclose(c.ratio, 0.0005 / (1e-3 + 1e-2 * 0.0005), rel_tol=1e-9)  # > 0.01 / (1e-3 + 1e-2 * 2.01)
+    assert "at [2]" in c.detail
+    bad = compare("x", np.array([1.0, 3.0]), np.array([1.0, 2.0]), tol)
+    assert not bad.passed and bad.ratio > 1
+
+
+def test_compare_checks_shape_then_non_finite_then_values():
+    tol = Tolerance(1.0, 1.0)
+    assert "shape (2,), expected (3,)" in compare("x", np.zeros(2), np.zeros(3), tol).detail
+    nan = compare("x", np.array([0.0, np.nan]), np.array([0.0, 1.0]), tol)
+    assert not nan.passed and "non-finite mismatch at [1]" in nan.detail
+    assert compare("x", np.array([np.inf, 1.0]), np.array([np.inf, 1.5]), tol).passed
+    assert not compare("x", np.array([-np.inf]), np.array([np.inf]), tol).passed
+    exact = Tolerance(0.0, 0.0)
+    assert compare("x", np.array([1.0]), np.array([1.0]), exact).passed
+    assert compare("x", np.array([1.0 + 1e-15]), np.array([1.0]), exact).ratio == math.inf
+    assert compare("x", np.zeros((2, 3)), np.ones((2, 3)), tol, where=np.zeros((2, 3), bool)).passed
+    assert not compare_exact("i", np.array([0, 1]), np.array([0, 2])).passed
+
+
+def test_tolerance_table_lookups():
+    assert tolerance("reference", np.float64, "trajectories") == tolerance("reference", np.float64, "scores")
+    t32 = tolerance("reference", np.float32, "trajectories")
+    assert t32.reason != "default" and t32.atol > tolerance("reference", np.float64, "trajectories").atol
+    assert tolerance("self", np.float32, "trajectories (permuted lanes)") == tolerance("self", np.float32, "trajectories")
+    assert tolerance("exact", np.float32, "anything").atol == 0
+    with pytest.raises(ValueError):
+        tolerance("reference", np.float16, "trajectories")
+
+
+# ---- strategies -----------------------------------------------------------------------------------
+
+def test_batch_specs_build_valid_batches_that_rebuild_identically():
+    config = small_config()
+    for scale in ("realistic", "tiny", "zero", "far"):
+        spec = BatchSpec(batch_size=3, agent_slots=11, lane_slots=40, waypoints=config.waypoints_per_lane,
+                         agent_padding=0.6, lane_padding=0.3, scale=scale, partial_histories=True, seed=5)
+        batch = spec.build(config)
+        validate_batch(batch, config, require_future=True)
+        again = eval(repr(spec), {"BatchSpec": BatchSpec}).build(config)  # the report's repr rebuilds it
+        assert all(np.array_equal(batch[k], again[k]) for k in batch)
+        assert batch["agents_mask"][:, 0].all()
+        assert np.all(batch["agents"][~batch["agents_mask"]] == 0)
+        assert np.all(batch["agents"][:, 0, -1, :2] == 0)  # the target at the origin
+    empty = BatchSpec(1, 1, 0, config.waypoints_per_lane, 0.0, 1.0, "realistic", False, 0).build(config)
+    assert empty["lanes"].shape == (1, 0, config.waypoints_per_lane, config.waypoint_dim)
+    validate_batch(empty, config)
+
+
+def test_strategies_are_importable_hypothesis_strategies():
+    from hypothesis import given, settings
+
+    from mmtp.conformance.strategies import batches, predictions
+
+    config = small_config()
+    seen = set()
+
+    @settings(max_examples=25, database=None, deadline=None)
+    @given(batches(config))
+    def valid(batch):
+        validate_batch(batch, config, require_future=True)
+        seen.add((batch["agents"].shape[1], batch["lanes"].shape[1]))
+
+    valid()
+    assert max(n for n, _ in seen) <= 11 and max(l for _, l in seen) <= 40 and len(seen) > 5
+
+    @settings(max_examples=25, database=None, deadline=None)
+    @given(predictions())
+    def shaped(x):
+        b, m, t, _ = x["trajectories"].shape
+        assert x["future"].shape == (b, t, 2) and np.allclose(x["probabilities"].sum(1), 1)
+
+    shaped()
+
+
+def test_prediction_specs_plant_exact_ties_and_threshold_distances():
+    x = PredictionSpec(4, 5, 7, "realistic", "fde", False, 3).build()
+    fdes = brute_force.all_fdes(x["trajectories"], x["future"])
+    assert all(len(set(row)) < len(row) for row in fdes)  # a tie in every sample
+    y = PredictionSpec(8, 3, 4, "far", "none", True, 4).build()
+    for dtype in (np.float32, np.float64):
+        t, f = y["trajectories"].astype(dtype).astype(float), y["future"].astype(dtype).astype(float)
+        best = brute_force.all_fdes(t, f).min(axis=1)
+        assert set(best.tolist()) <= {2.0 - 2.0**-18, 2.0, 2.0 + 2.0**-18}
+
+
+# ---- the brute-force definitions against cases worked by hand ------------------------------------
+
+def test_brute_force_loss_hand_worked():
+    future = np.zeros((1, 1, 2))
+    y = np.array([[[[3.0, 4.0]], [[0.5, 0.0]]]])  # FDE 5 and 0.5: mode 1 is best
+    scores = np.zeros((1, 2))
+    out = brute_force.loss(y, scores, future, alpha=0.5, beta=1.0)
+    assert out["best_mode"].tolist() == [1]
+    assert math.isclose(out["trajectory_loss"], (0.5 * 0.5**2 + 0.0) / 2)  # smooth-L1 mean over (t, c)
+    assert math.isclose(out["score_loss"], math.log(2))  # uniform prediction: the cross entropy is log 2
+    assert math.isclose(out["loss"], math.log(2) + 0.5 * 0.0625)
+    p_gt = np.exp([-5.0, -0.5]) / np.exp([-5.0, -0.5]).sum()
+    assert np.allclose(out["soft_targets"], [p_gt])
+    g = brute_force.loss_gradients(y, scores, future, alpha=0.5, beta=1.0)
+    assert g["trajectory_loss"]["trajectories"][0, 1, 0].tolist() == [0.25, 0.0]  # 0.5 / (2 T B)
+    assert not g["trajectory_loss"]["trajectories"][0, 0].any()  # winner takes all
+    assert not g["score_loss"]["trajectories"].any()  # the soft targets are labels
+    assert np.allclose(g["score_loss"]["scores"], [0.5 - p_gt])
+    assert np.allclose(g["loss"]["trajectories"], 0.5 * g["trajectory_loss"]["trajectories"])
+    big = brute_force.loss(np.array([[[[3.0, 0.0]]]]), np.zeros((1, 1)), future)  # |x| >= beta: |x| - beta / 2
+    assert math.isclose(big["trajectory_loss"], (2.5 + 0.0) / 2)
+
+
+def test_brute_force_metrics_hand_worked():
+    future = np.zeros((1, 2, 2))
+    future[0, 1] = [2.0, 0.0]
+    y = np.zeros((1, 3, 2, 2))
+    y[0, 0, 1] = [2.0, 0.0]  # FDE 0, the best overall, but least probable
+    y[0, 1, 1] = [5.0, 0.0]  # FDE 3
+    y[0, 2, 0] = [0.0, 1.0]
+    y[0, 2, 1] = [2.0, 1.0]  # FDE 1, ADE 1
+    p = np.array([[0.2, 0.5, 0.3]])
+    out = brute_force.metrics(y, future, p, k=2)  # keeps modes 1 and 2 (by probability)
+    assert out["best_mode"].tolist() == [2]
+    assert math.isclose(out["minFDE"], 1.0) and math.isclose(out["minADE"], 1.0)
+    assert math.isclose(out["best_probability"][0], 0.3 / 0.8)
+    assert math.isclose(out["brier-minFDE"], 1.0 + (1 - 0.375) ** 2)
+    assert out["MR"] == 0.0
+    assert brute_force.metrics(y, future, p, k=6)["best_mode"].tolist() == [0]
+    assert brute_force.metrics(y, future, None, k=1)["best_mode"].tolist() == [0]  # without p: the first k
+    # exactly 2.0 m is a hit, a hair more a miss
+    at = y.copy()
+    at[0, :, 1] = [[2.0, 2.0], [2.0, 5.0], [2.0, 2.0 + 2.0**-18]]
+    assert brute_force.metrics(at[:, :1], future, None)["miss"].tolist() == [False]
+    assert brute_force.metrics(at[:, 2:], future, None)["miss"].tolist() == [True]
+    # ties: in probability the submitted order wins (stable sort), in FDE the first mode
+    tie_p = np.array([[0.4, 0.4, 0.2]])
+    assert brute_force.metrics(y[:, [1, 0, 2]], future, tie_p, k=1)["best_mode"].tolist() == [0]
+    twin = np.repeat(y[:, 2:3], 3, axis=1)
+    assert brute_force.metrics(twin, future, p, k=6)["best_mode"].tolist() == [1]  # highest p among equals
+
+
+def test_brute_force_agrees_with_the_reference_on_random_predictions():
+    for seed in range(5):
+        x = PredictionSpec(3, 7, 9, "realistic", "fde", seed % 2 == 0, seed).build()
+        ours, ref = brute_force.loss(x["trajectories"], x["scores"], x["future"]), loss(
+            x["trajectories"], x["scores"], x["future"])
+        for key in ("loss", "score_loss", "trajectory_loss", "soft_targets", "final_displacement_errors"):
+            assert np.allclose(ours[key], ref[key], rtol=1e-12, atol=1e-14), key
+        assert np.array_equal(ours["best_mode"], ref["best_mode"])
+        for k in (1, 6, 8):
+            m_ours = brute_force.metrics(x["trajectories"], x["future"], x["probabilities"], k=k)
+            m_ref = evaluate(x["trajectories"], x["future"], x["probabilities"], k=k)
+            for key in ("min_ade", "min_fde", "brier_min_fde", "best_probability"):
+                assert np.allclose(m_ours[key], m_ref[key], rtol=1e-12, atol=1e-14), key
+            assert np.array_equal(m_ours["best_mode"], m_ref["best_mode"])
+            assert np.array_equal(m_ours["miss"], m_ref["miss"])
+
+
+def test_runs_are_reproducible_from_the_seed():
+    a = run_suite("reference", checks=["permutation.lanes", "metrics.ties"], seed=3)
+    b = run_suite("reference", checks=["permutation.lanes", "metrics.ties"], seed=3)
+    assert [(r.name, r.examples, [c.max_abs for c in r.comparisons]) for r in a.results] == \
+           [(r.name, r.examples, [c.max_abs for c in r.comparisons]) for r in b.results]
