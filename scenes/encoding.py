@@ -317,7 +317,7 @@ class SceneEncoder:
         attributes = np.full((l_max, 3), -1, dtype=np.int64)
         lanes_mask = np.zeros(l_max, dtype=bool)
         if len(idx):
-            wp, dirs = lane_set.waypoints(n_wp)
+            wp, dirs = lane_set.waypoints(n_wp, idx)
             lanes[: len(idx), :, :2] = frame.points_to_local(wp[idx])
             lanes[: len(idx), :, 2] = frame.angles_to_local(dirs[idx])
             attributes[: len(idx)] = lane_set.attributes[idx]

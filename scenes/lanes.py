@@ -70,10 +70,16 @@ def resample_polyline(polyline, num_points: int, name: str = "lane") -> np.ndarr
     """`num_points` points evenly spaced in arc length, both ends included. (P, 2) -> (num_points, 2)"""
     if num_points < 2:
         raise ValueError(f"resample_polyline: expected num_points >= 2, got {num_points}")
-    p = as_polyline(polyline, name)
+    return _resample(as_polyline(polyline, name), num_points)
+
+
+def _resample(p: np.ndarray, num_points: int) -> np.ndarray:
+    """`resample_polyline` of an already validated polyline."""
     s = arc_lengths(p)
     targets = np.linspace(0.0, s[-1], num_points)
-    out = np.stack([np.interp(targets, s, p[:, 0]), np.interp(targets, s, p[:, 1])], axis=-1)
+    out = np.empty((num_points, 2))
+    out[:, 0] = np.interp(targets, s, p[:, 0])
+    out[:, 1] = np.interp(targets, s, p[:, 1])
     out[0], out[-1] = p[0], p[-1]  # exact ends
     return out
 
@@ -91,41 +97,49 @@ def centreline_from_boundaries(left, right, num_points: int | None = None,
     if num_points is None:
         length = 0.5 * (polyline_length(lp) + polyline_length(rp))
         num_points = max(int(math.ceil(length / spacing)) + 1, 2)
-    return 0.5 * (resample_polyline(lp, num_points, name) + resample_polyline(rp, num_points, name))
+    if num_points < 2:
+        raise ValueError(f"{name}: expected num_points >= 2, got {num_points}")
+    return 0.5 * (_resample(lp, num_points) + _resample(rp, num_points))
 
 
 def waypoint_directions(waypoints: np.ndarray) -> np.ndarray:
-    """Tangent angle (rad, city frame) at each waypoint of a resampled lane. (W, 2) -> (W,)
+    """Tangent angle (rad, city frame) at each waypoint of a resampled lane. (W, 2) -> (W,), W >= 2
 
     Central differences inside, one-sided at the ends (numpy.gradient's stencil on evenly
-    spaced points). A single waypoint (W = 1) takes the direction of the whole lane, which the
-    caller supplies by resampling to two points first; see `lane_waypoints`.
+    spaced points).
     """
-    d = np.gradient(waypoints, axis=0)
+    d = np.empty_like(waypoints)
+    d[1:-1] = waypoints[2:] - waypoints[:-2]
+    d[0] = waypoints[1] - waypoints[0]
+    d[-1] = waypoints[-1] - waypoints[-2]
     return np.arctan2(d[:, 1], d[:, 0])
 
 
-def lane_waypoints(polyline: np.ndarray, num_waypoints: int) -> tuple[np.ndarray, np.ndarray]:
+def lane_waypoints(polyline: np.ndarray, num_waypoints: int, validated: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Waypoints (W, 2) and their directions (W,) of a lane, in the city frame.
 
     With W = 1 the single waypoint is the lane's midpoint and its direction the chord's.
     """
+    p = polyline if validated else as_polyline(polyline)
     if num_waypoints == 1:
-        two = resample_polyline(polyline, 3)
-        chord = two[2] - two[0]
-        return two[1:2], np.array([math.atan2(chord[1], chord[0])])
-    wp = resample_polyline(polyline, num_waypoints)
+        three = _resample(p, 3)
+        chord = three[2] - three[0]
+        return three[1:2], np.array([math.atan2(chord[1], chord[0])])
+    wp = _resample(p, num_waypoints)
     return wp, waypoint_directions(wp)
 
 
 def heading_change(polyline) -> float:
     """Net signed change of direction along the polyline (rad); positive = to the left."""
-    p = as_polyline(polyline)
-    d = np.diff(p, axis=0)
-    a = np.arctan2(d[:, 1], d[:, 0])
-    if len(a) < 2:
+    return _heading_change(as_polyline(polyline))
+
+
+def _heading_change(p: np.ndarray) -> float:
+    d = p[1:] - p[:-1]
+    if len(d) < 2:
         return 0.0
-    da = np.diff(a)
+    a = np.arctan2(d[:, 1], d[:, 0])
+    da = a[1:] - a[:-1]
     return float(np.sum(np.arctan2(np.sin(da), np.cos(da))))
 
 
@@ -135,7 +149,7 @@ def turn_direction(polyline, threshold_deg: float = TURN_THRESHOLD_DEG,
     p = as_polyline(polyline)
     if polyline_length(p) < min_length:
         return -1
-    change = math.degrees(heading_change(p))
+    change = math.degrees(_heading_change(p))
     if change > threshold_deg:
         return 1
     if change < -threshold_deg:

@@ -117,7 +117,7 @@ class LaneSet:
             self._seg_start = self._seg_vec = np.zeros((0, 2))
             self._seg_inv = np.zeros(0)
             self._lo = self._hi = self._first = np.zeros((0, 2))
-        self._waypoints: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._waypoints: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def __repr__(self) -> str:
         return f"LaneSet({self.name!r}, {len(self)} lanes, {len(self.skipped)} skipped)"
@@ -128,15 +128,22 @@ class LaneSet:
     def lanes(self) -> list[Lane]:
         return list(self._lanes)
 
-    def waypoints(self, num_waypoints: int) -> tuple[np.ndarray, np.ndarray]:
-        """Resampled waypoints (M, W, 2) and directions (M, W) of every lane, city frame (cached)."""
+    def waypoints(self, num_waypoints: int, lanes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Resampled waypoints (M, W, 2) and directions (M, W) of every lane, city frame.
+
+        Computed lazily, lane by lane, and cached: `lanes` (indices) asks only for those lanes
+        to be ready; the arrays returned always cover the whole map.
+        """
         if num_waypoints not in self._waypoints:
-            wp = np.zeros((len(self), num_waypoints, 2))
-            dirs = np.zeros((len(self), num_waypoints))
-            for i, p in enumerate(self.centerlines):
-                wp[i], dirs[i] = lane_waypoints(p, num_waypoints)
-            self._waypoints[num_waypoints] = (wp, dirs)
-        return self._waypoints[num_waypoints]
+            self._waypoints[num_waypoints] = (np.zeros((len(self), num_waypoints, 2)),
+                                              np.zeros((len(self), num_waypoints)), np.zeros(len(self), dtype=bool))
+        wp, dirs, done = self._waypoints[num_waypoints]
+        wanted = range(len(self)) if lanes is None else lanes
+        for i in wanted:
+            if not done[i]:
+                wp[i], dirs[i] = lane_waypoints(self.centerlines[i], num_waypoints, validated=True)
+                done[i] = True
+        return wp, dirs
 
     def distances(self, point) -> np.ndarray:
         """Exact distance from `point` to every lane's centreline polyline. (M,)"""
