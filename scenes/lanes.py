@@ -17,10 +17,11 @@ direction of travel (Argoverse lane segments are directed). Conventions, each on
   same number of points, within 9 mm), so derived and stored centrelines are interchangeable.
 - Heading change: the sum of the wrapped angle differences between consecutive segments of
   the original polyline (so a U-turn counts as +-180 deg, an S-bend as about 0).
-- Turn direction from geometry: left (1) if the heading change exceeds +30 deg, right (2)
-  below -30 deg, none (0) otherwise; unknown (-1) when the lane is shorter than 1 m (too
-  short for a tangent to mean anything). On the shared Argoverse 2 maps, intersection turn
-  lanes change heading by 41 to 124 deg and straight ones by under 16 deg.
+- Turn direction from geometry: left (1) if the heading change exceeds +35 deg, right (2)
+  below -35 deg, none (0) otherwise; unknown (-1) when the lane is shorter than 1 m (too
+  short for a tangent to mean anything). On the four shared Argoverse 2 maps, intersection
+  turn lanes change heading by 41 to 124 deg and intersection straight lanes by at most
+  29.5 deg (one lane through a skewed junction; the others under 16 deg): 35 deg splits the gap.
 - Distance from a point to a lane: the Euclidean distance to the closest point of the lane's
   full centreline polyline (segments, not just vertices, and before any resampling).
 """
@@ -31,7 +32,7 @@ import math
 
 import numpy as np
 
-TURN_THRESHOLD_DEG = 30.0
+TURN_THRESHOLD_DEG = 35.0
 MIN_TURN_LENGTH_M = 1.0
 BOUNDARY_SPACING_M = 2.0
 

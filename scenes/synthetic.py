@@ -10,7 +10,7 @@
   arms with cubic Bezier connectors, straight (lane j to lane j), left (from the innermost
   lane) and right (from the outermost lane); a one-lane approach branches three ways.
 - attributes known by construction: turn direction from the connector's angle (left/right
-  beyond 30 deg, matching `lanes.turn_direction`, which the tests check), in intersection for
+  beyond 35 deg, as `lanes.turn_direction` decides, which the tests check), in intersection for
   connectors, traffic control for connectors and the last segment of each approach in a
   signalised junction (half of the scenes).
 - agents: vehicles drive routes approach -> connector -> exit at 3 to 14 m/s, with an
@@ -37,6 +37,7 @@ from mmtp.reference.config import Config
 
 from .encoding import EncodingOptions, Sample, SceneEncoder, stack_samples
 from .frame import wrap_angle
+from .lanes import TURN_THRESHOLD_DEG
 from .map_protocol import Lane, LaneSet
 from .scene import Scene, Tracks
 
@@ -147,7 +148,7 @@ def _road_network(rng: np.random.Generator, spec: SyntheticSpec, arm_length: flo
             h_in = _heading_at_end(incoming[a, 0], -1)
             h_out = _heading_at_end(outgoing[b, 0], 0)
             delta = math.degrees(float(wrap_angle(h_out - h_in)))
-            turn = 1 if delta > 30 else 2 if delta < -30 else 0
+            turn = 1 if delta > TURN_THRESHOLD_DEG else 2 if delta < -TURN_THRESHOLD_DEG else 0
             if abs(delta) > 150:
                 continue  # no U-turns
             pairs = ([(j, j) for j in range(n_lanes)] if turn == 0 else

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
 
 import numpy as np
 import pytest
@@ -214,5 +213,5 @@ def test_cache_module_never_imports_torch():
     code = ("import sys, mmtp.scenes, mmtp.scenes.cache, mmtp.scenes.cli; "
             "assert 'torch' not in sys.modules and 'pyarrow' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
-    assert cache_module.FORMAT_VERSION == 1 and zipfile.is_zipfile  # the format is a plain zip of .npy
+    assert cache_module.FORMAT_VERSION == 1
     assert SourceItem("synthetic", "synthetic:5").key == "synthetic-5"

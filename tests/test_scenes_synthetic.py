@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -118,5 +117,4 @@ def test_synthetic_samples_are_valid_batches_of_exactly_n(config):
 def test_synthetic_samples_are_fast_enough_for_an_embedded_default():
     start = time.perf_counter()
     synthetic_samples(Config(), 500, seed=11)
-    assert time.perf_counter() - start < 10.0  # about 0.6 s on a 2-core laptop
-    assert math.isfinite(start)
+    assert time.perf_counter() - start < 10.0  # about 0.6 s on this 2-core machine
