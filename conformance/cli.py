@@ -6,6 +6,8 @@
     mmtp conform --impl torch64 --profile thorough --json report.json
     mmtp conform --list                             the checks, with what each needs
 
+`module:factory` is imported with the current folder on the path (as `python -m` would).
+
 Exit codes: 0 every check passed or is not supported; 1 a check failed, errored, or an
 expected failure passed; 2 a usage error (unknown implementation, check or file).
 Nothing here imports hypothesis or torch until the command runs.
@@ -14,6 +16,7 @@ Nothing here imports hypothesis or torch until the command runs.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -39,6 +42,8 @@ def _conform(args: argparse.Namespace) -> int:
         for check in all_checks():
             print(f"{check.name:<30} needs {', '.join(check.requires):<28} {check.doc}")
         return 0
+    if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
+        sys.path.insert(0, os.getcwd())
     if not args.impl:
         print("mmtp conform: error: --impl is required (reference, torch, torch64, or package.module:factory)",
               file=sys.stderr)

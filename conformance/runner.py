@@ -43,7 +43,7 @@ from hypothesis.errors import UnsatisfiedAssumption
 
 from mmtp.reference.config import Config, small_config
 
-from .adapter import NotSupported, load_adapter
+from .adapter import AdapterProtocol, NotSupported, load_adapter
 from .checks import Check, Context, all_checks
 from .compare import CheckFailure, Comparison, Worst, _fmt
 from .tolerances import dtype_name, table as tolerance_table
@@ -68,7 +68,7 @@ class Profile:
 
 PROFILES = {
     "ci": Profile("ci", examples=40, configs=("small",)),
-    "thorough": Profile("thorough", examples=200, configs=("small", "paper"), paper_factor=0.1),
+    "thorough": Profile("thorough", examples=500, configs=("small", "paper"), paper_factor=0.1),
 }
 
 for _profile in PROFILES.values():
@@ -366,7 +366,12 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
     skip, xfail = list(skip), list(xfail)
     warnings = [f"skip/xfail entry {p!r} matches no check" for p in skip + xfail
                 if not any(_matches(p, c.name) for c in all_checks())]
+    is_instance = isinstance(impl, AdapterProtocol) and not isinstance(impl, type)
+    if is_instance and configs is None and isinstance(getattr(impl, "config", None), Config):
+        configs = [impl.config]  # an adapter built for one configuration runs on that one
     config_list = [_config(c) for c in (configs if configs is not None else prof.configs)]
+    if is_instance and len(config_list) > 1:
+        raise ValueError("an adapter instance serves one configuration; pass its factory to run on several")
     impl_label = impl if isinstance(impl, str) else getattr(impl, "__qualname__", None) or type(impl).__name__
     start = time.perf_counter()
     results: list[CheckResult] = []

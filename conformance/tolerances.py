@@ -17,8 +17,11 @@ Kinds:
     padding      attention weight on a padded key: must be 0; the tolerance admits an
                  additive mask of -1e9 (exp(-1e9) is 0 in either precision) and nothing larger
 
-The float64 defaults are what summation order can explain; float32 ones are measured
-on the built-in torch float32 model over the CI and thorough profiles, with headroom.
+The float64 defaults are what summation order can explain. The float32 ones were measured
+on the built-in torch float32 model over the thorough profile (small and paper
+configurations; see docs/conformance.md): the worst error stays below half of each
+tolerance, most below a tenth. float32 is not compared at the "far" coordinate scale
+where the order of operations differs (see `checks._common.FLOAT32_SCALES`).
 """
 
 from __future__ import annotations
@@ -44,36 +47,25 @@ DEFAULTS: dict[tuple[str, str], Tolerance] = {
     ("self", F32): Tolerance(1e-5, 1e-4, "float32 default: summation order in single precision"),
     ("brute_force", F64): Tolerance(1e-12, 1e-10, "float64 default: a few rounded operations"),
     ("brute_force", F32): Tolerance(1e-5, 1e-5, "float32 default: a few single-precision operations"),
-    ("invariance", F64): Tolerance(1e-9, 1e-9, "float64: the rotation rounds coordinates of up to ~1e3 m"),
-    ("invariance", F32): Tolerance(2e-3, 1e-4, "float32: the rotation rounds coordinates of up to ~1e3 m"),
+    ("invariance", F64): Tolerance(1e-9, 1e-9, "float64: rotating coordinates of up to ~250 m rounds them"),
+    ("invariance", F32): Tolerance(1e-4, 1e-4, "float32: rotating coordinates of up to ~250 m rounds them by ~1e-5 m"),
     ("exact", F64): Tolerance(0.0, 0.0, "must hold bit for bit"),
     ("exact", F32): Tolerance(0.0, 0.0, "must hold bit for bit"),
-    ("padding", F64): Tolerance(1e-300, 0.0, "a padded key gets no attention"),
-    ("padding", F32): Tolerance(1e-38, 0.0, "a padded key gets no attention"),
+    ("padding", F64): Tolerance(1e-300, 0.0, "a padded key gets no attention (exp(-1e9) underflows to 0)"),
+    ("padding", F32): Tolerance(1e-38, 0.0, "a padded key gets no attention (exp(-1e9) underflows to 0)"),
 }
 
 # (kind, dtype, quantity) -> tolerance, with the reason beside each.
 OVERRIDES: dict[tuple[str, str, str], Tolerance] = {
-    ("reference", F32, "agent_features"): Tolerance(
-        5e-5, 5e-4, "float32: the LSTM's recurrence accumulates rounding over the history steps"),
-    ("reference", F32, "interaction"): Tolerance(
-        5e-5, 5e-4, "float32: after the LSTM's recurrence and a layer norm"),
-    ("reference", F32, "scores"): Tolerance(
-        5e-5, 5e-4, "float32: logits after every layer of the model"),
-    ("reference", F32, "probabilities"): Tolerance(
-        3e-5, 5e-4, "float32: the softmax of the scores"),
-    ("reference", F32, "trajectories"): Tolerance(
-        1e-4, 5e-4, "float32: four decoder layers after every encoder; metres"),
     ("reference", F32, "map_attention"): Tolerance(
-        2e-6, 1e-3, "float32: softmax over up to 400 waypoints, weights down to ~1e-6"),
+        1e-6, 2e-4, "float32: attention weights over up to 400 waypoints, down to ~1e-6: tighter than "
+                    "the default's absolute floor, which would pass any error in the small weights"),
     ("reference", F32, "agent_attention"): Tolerance(
-        2e-6, 1e-3, "float32: softmax over the agents"),
-    ("brute_force", F32, "score_loss"): Tolerance(
-        1e-5, 1e-5, "float32: log-softmax and a sum over modes"),
+        1e-6, 2e-4, "float32: attention weights over the agents: as map_attention"),
     ("brute_force", F32, "d loss / d scores"): Tolerance(
-        1e-7, 1e-4, "float32: difference of two softmaxes, divided by B"),
+        1e-7, 1e-4, "float32: the difference of two softmaxes, divided by B (values ~1e-2 to 1e-8)"),
     ("brute_force", F32, "d score_loss / d scores"): Tolerance(
-        1e-7, 1e-4, "float32: difference of two softmaxes, divided by B"),
+        1e-7, 1e-4, "float32: the difference of two softmaxes, divided by B (values ~1e-2 to 1e-8)"),
 }
 
 

@@ -425,3 +425,30 @@ def test_runs_are_reproducible_from_the_seed():
     b = run_suite("reference", checks=["permutation.lanes", "metrics.ties"], seed=3)
     assert [(r.name, r.examples, [c.max_abs for c in r.comparisons]) for r in a.results] == \
            [(r.name, r.examples, [c.max_abs for c in r.comparisons]) for r in b.results]
+
+
+def test_every_check_is_documented_and_every_override_has_a_reason():
+    from mmtp.conformance.checks import all_checks
+    from mmtp.conformance.tolerances import OVERRIDES
+
+    doc = (REPO / "docs" / "conformance.md").read_text()
+    undocumented = [c.name for c in all_checks() if f"`{c.name}`" not in doc]
+    assert not undocumented
+    assert all(t.reason and t.reason != "default" for t in OVERRIDES.values())
+
+
+def test_cli_finds_a_factory_in_the_current_folder(tmp_path, monkeypatch, capsys):
+    (tmp_path / "my_port.py").write_text(
+        "from mmtp.conformance.adapters.reference import ReferenceAdapter\n"
+        "def make(config):\n    return ReferenceAdapter(config)\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    code, out, _ = _cli(capsys, "--impl", "my_port:make", "--check", "determinism", "--quiet")
+    assert code == 0 and "verdict: PASSED" in out
+
+
+def test_an_adapter_instance_runs_on_its_own_configuration():
+    adapter = ReferenceAdapter(small_config())
+    report = run_suite(adapter, profile="thorough", checks=["determinism.forward"])
+    assert report.passed and list(report.configs) == ["small"]
+    assert "run_suite(ReferenceAdapter" in (report.results[0].reproduce or "") or report.results[0].status == "passed"
