@@ -97,7 +97,8 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
     headings[:, 0, -1] = 0.0
     agents = np.zeros((b, n, t_h, s))
     agents[..., 0:2] = positions * factor
-    agents[..., 2:4] = velocities[..., : max(0, min(2, s - 2))] * factor if s > 2 else agents[..., 2:4]
+    v_dims = max(0, min(2, s - 2))  # (v_x, v_y) where the state has room for them
+    agents[..., 2:2 + v_dims] = velocities[..., :v_dims] * factor
     if s > 4:
         agents[..., 4] = np.where(factor == 0.0, 0.0, np.arctan2(np.sin(headings), np.cos(headings)))
     if s > 5:

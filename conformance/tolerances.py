@@ -43,7 +43,8 @@ F32, F64 = "float32", "float64"
 DEFAULTS: dict[tuple[str, str], Tolerance] = {
     ("reference", F64): Tolerance(1e-10, 1e-8, "float64 default: summation order"),
     ("reference", F32): Tolerance(2e-5, 2e-4, "float32 default: single-precision rounding through ~12 layers"),
-    ("self", F64): Tolerance(1e-11, 1e-9, "float64 default: summation order"),
+    ("self", F64): Tolerance(1e-10, 1e-9, "float64 default: summation order, amplified at the km scale, where "
+                                          "map-attention logits of ~1e6 carry rounding of ~1e-10 (measured 3e-11)"),
     ("self", F32): Tolerance(1e-5, 1e-4, "float32 default: summation order in single precision"),
     ("brute_force", F64): Tolerance(1e-12, 1e-10, "float64 default: a few rounded operations"),
     ("brute_force", F32): Tolerance(1e-5, 1e-5, "float32 default: a few single-precision operations"),

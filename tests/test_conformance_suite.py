@@ -74,6 +74,13 @@ def test_torch_float64_passes():
     assert worst < 0.1
 
 
+def test_torch_literal_formulation_passes():
+    pytest.importorskip("torch")
+    report = run_suite("torch-literal", profile="ci", seed=0, checks=["equivalence", "masking", "permutation", "batch",
+                                                                      "normalisation"])
+    assert report.passed, report.table()
+
+
 def test_cli_reference_passes_and_writes_a_json_report(capsys, tmp_path):
     path = tmp_path / "reference.json"
     code, out, _ = _cli(capsys, "--impl", "reference", "--json", str(path), "--quiet")
