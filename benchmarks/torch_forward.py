@@ -1,10 +1,12 @@
 """Time the torch model's forward pass: literal vs fast attention (float32, eval, no_grad).
 
     /tmp/venv/bin/python benchmarks/torch_forward.py [--batch 64] [--repeats 10] [--config small]
+                                                     [--profile] [--compile]
 
 Prints the median and best wall time of each formulation, the speed-up, the largest
-difference between their outputs, and (with --profile) the time per top-level part.
-No assertions: numbers only.
+difference between their outputs, with --profile the time per top-level part, and with
+--compile the time of `torch.compile` of the fast model (compilation itself excluded).
+No assertions: numbers only. On a shared machine, trust "best" over "median".
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ def main() -> None:
     parser.add_argument("--config", choices=("paper", "small"), default="paper")
     parser.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     parser.add_argument("--profile", action="store_true", help="also time each top-level part")
+    parser.add_argument("--compile", action="store_true", help="also time torch.compile of the fast model")
     args = parser.parse_args()
     config = Config() if args.config == "paper" else small_config()
     dtype = getattr(torch, args.dtype)
@@ -75,6 +78,15 @@ def main() -> None:
         if args.profile:
             for name, seconds in profile_parts(model, inputs, args.repeats).items():
                 print(f"      {name:<20} {seconds * 1e3:8.1f} ms")
+    if args.compile:
+        model = MultiModalTransformer(config).to(dtype).load_canonical(weights).eval()
+        compiled = torch.compile(model, fullgraph=True)
+        start = time.perf_counter()
+        with torch.no_grad():
+            compiled(*inputs)
+        print(f"  compile  {time.perf_counter() - start:8.1f} s (first call)")
+        times = time_forward(compiled, inputs, args.repeats)
+        print(f"  compiled median {statistics.median(times) * 1e3:8.1f} ms   best {min(times) * 1e3:8.1f} ms")
     speedup = statistics.median(results["literal"]) / statistics.median(results["fast"])
     worst = max(float((outputs["fast"][k] - outputs["literal"][k]).abs().max()) for k in outputs["fast"])
     print(f"  speed-up (median) {speedup:.2f}x; largest |fast - literal| over all outputs {worst:.2e}")
