@@ -186,7 +186,7 @@ class Report:
 
     def write_json(self, path) -> None:
         with open(path, "w", encoding="utf-8") as f:
-            json.dump(self.to_dict(), f, indent=2)
+            json.dump(self.to_dict(), f, indent=2, allow_nan=False)
             f.write("\n")
 
     def table(self) -> str:

@@ -43,8 +43,7 @@ F32, F64 = "float32", "float64"
 DEFAULTS: dict[tuple[str, str], Tolerance] = {
     ("reference", F64): Tolerance(1e-10, 1e-8, "float64 default: summation order"),
     ("reference", F32): Tolerance(2e-5, 2e-4, "float32 default: single-precision rounding through ~12 layers"),
-    ("self", F64): Tolerance(1e-10, 1e-9, "float64 default: summation order, amplified at the km scale, where "
-                                          "map-attention logits of ~1e6 carry rounding of ~1e-10 (measured 3e-11)"),
+    ("self", F64): Tolerance(1e-11, 1e-9, "float64 default: summation order"),
     ("self", F32): Tolerance(1e-5, 1e-4, "float32 default: summation order in single precision"),
     ("brute_force", F64): Tolerance(1e-12, 1e-10, "float64 default: a few rounded operations"),
     ("brute_force", F32): Tolerance(1e-5, 1e-5, "float32 default: a few single-precision operations"),
@@ -58,6 +57,16 @@ DEFAULTS: dict[tuple[str, str], Tolerance] = {
 
 # (kind, dtype, quantity) -> tolerance, with the reason beside each.
 OVERRIDES: dict[tuple[str, str, str], Tolerance] = {
+    # map_heads: each head's output is a weighted sum of value vectors that cancel to ~1e-2 of
+    # their size before the residual and the layer norm, so summation-order rounding shows
+    # ~100x larger there than downstream (which the norm then absorbs)
+    ("self", F32, "map_heads"): Tolerance(
+        5e-5, 1e-4, "float32: head outputs cancel to ~1e-2 of the summed values (measured 1.4e-5)"),
+    ("reference", F32, "map_heads"): Tolerance(
+        5e-5, 2e-4, "float32: head outputs cancel to ~1e-2 of the summed values (measured 1.7e-5)"),
+    ("self", F64, "map_heads"): Tolerance(
+        1e-10, 1e-9, "float64: head outputs cancel, and at the km scale logits of ~1e6 carry rounding of "
+                     "~1e-10 (measured 3e-11)"),
     ("reference", F32, "map_attention"): Tolerance(
         1e-6, 2e-4, "float32: attention weights over up to 400 waypoints, down to ~1e-6: tighter than "
                     "the default's absolute floor, which would pass any error in the small weights"),

@@ -99,15 +99,21 @@ def test_cli_reference_passes_and_writes_a_json_report(capsys, tmp_path):
     assert check["comparisons"] and {"quantity", "max_abs", "max_rel", "atol", "rtol", "ratio", "reason"} <= set(
         check["comparisons"][0])
     assert 0 <= report["worst_fraction_of_tolerance"] <= 1
-    json.dumps(report)  # strictly serialisable (no NaN / inf floats)
+    json.dumps(report, allow_nan=False)  # strict JSON: no NaN / inf floats
 
 
 # ---- CLI exit codes ------------------------------------------------------------------------------------
 
-def test_cli_failure_exits_non_zero_and_says_what_failed(capsys):
+def test_cli_failure_exits_non_zero_and_says_what_failed(capsys, tmp_path):
+    path = tmp_path / "failed.json"
     code, out, _ = _cli(capsys, "--impl", "broken_adapters:miss_threshold_ge", "--check", "metrics.miss_threshold",
-                        "--quiet")
+                        "--quiet", "--json", str(path))
     assert code == 1
+    report = json.loads(path.read_text())
+    assert report["verdict"] == "failed" and report["exit_code"] == 1
+    (check,) = report["checks"]
+    assert check["status"] == "failed" and check["worst_fraction_of_tolerance"] == "inf"
+    assert check["falsifying_example"] and check["reproduce"].startswith("mmtp conform")
     assert "verdict: FAILED" in out and "FAILED: metrics.miss_threshold" in out
     assert "miss: FAILED" in out and "tolerance" in out
     assert "falsifying example:" in out
