@@ -189,3 +189,9 @@ def test_feed_forward_and_encoder_block_match_loops(rng):
     expected = ind.linear_loop(ind.elu_loop(ind.linear_loop(query[0], ffn["hidden.weight"], ffn["hidden.bias"])),
                                ffn["output.weight"], ffn["output.bias"])
     np.testing.assert_allclose(L.feed_forward(query, ffn)[0], expected, rtol=1e-12, atol=1e-12)
+
+
+def test_masked_softmax_raises_no_warning_when_every_score_is_very_negative():
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        a = L.masked_softmax(np.array([[-1000.0, -1001.0, 5.0]]), np.array([[True, True, False]]))
+    np.testing.assert_allclose(a[0], [1 / (1 + math.exp(-1)), math.exp(-1) / (1 + math.exp(-1)), 0.0], rtol=1e-15)

@@ -26,7 +26,7 @@ def masked_softmax(scores: np.ndarray, key_mask: np.ndarray) -> np.ndarray:
     masked = np.where(key_mask, scores, -np.inf)
     s_max = np.max(masked, axis=-1, keepdims=True, initial=-np.inf)  # [..., 1]
     s_max = np.where(np.isfinite(s_max), s_max, 0.0)  # all-masked rows
-    e = np.where(key_mask, np.exp(np.where(key_mask, scores, 0.0) - s_max), 0.0)
+    e = np.exp(np.where(key_mask, scores - s_max, -np.inf))  # masked -> exp(-inf) = 0, never computed from them
     total = np.sum(e, axis=-1, keepdims=True)  # [..., 1]
     return e / np.where(total > 0, total, 1.0)
 
