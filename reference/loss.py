@@ -14,8 +14,8 @@ def _check(trajectories: np.ndarray, future: np.ndarray) -> tuple[np.ndarray, np
     b, m, t, _ = trajectories.shape
     if future.shape != (b, t, 2):
         raise ValueError(f"future: expected shape ({b}, {t}, 2) to match trajectories, got {future.shape}")
-    if m < 1 or t < 1:
-        raise ValueError(f"trajectories: expected at least one mode and one step, got {trajectories.shape}")
+    if b < 1 or m < 1 or t < 1:
+        raise ValueError(f"trajectories: expected at least one sample, one mode and one step, got {trajectories.shape}")
     for name, a in (("trajectories", trajectories), ("future", future)):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name}: expected finite values, found NaN or inf")

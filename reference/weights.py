@@ -21,6 +21,7 @@ single source of truth for names. Files are `.npz`, written and read with
 from __future__ import annotations
 
 import os
+import zipfile
 from collections.abc import Mapping
 
 import numpy as np
@@ -157,7 +158,7 @@ def load_weights(path: str | os.PathLike, config: Config | None = None) -> tuple
     """
     try:
         archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise ValueError(f"load_weights: {os.fspath(path)!r} is not a readable .npz file ({exc})") from exc
     with archive:
         names = list(archive.files)
@@ -170,6 +171,8 @@ def load_weights(path: str | os.PathLike, config: Config | None = None) -> tuple
             weights = {n: archive[n] for n in names if n not in _META_KEYS}
         except ValueError as exc:  # object arrays: refused rather than unpickled
             raise ValueError(f"load_weights: {os.fspath(path)!r} holds an entry that would need pickle ({exc})") from exc
+        except (OSError, zipfile.BadZipFile, EOFError) as exc:  # a torn file: the directory reads, an entry does not
+            raise ValueError(f"load_weights: {os.fspath(path)!r} is truncated or corrupt ({exc})") from exc
     if config is not None and config != stored:
         diff = {k: (v, stored.to_dict()[k]) for k, v in config.to_dict().items() if stored.to_dict()[k] != v}
         raise ValueError(f"load_weights: the file's configuration differs from the one given: {diff} (given, file)")

@@ -65,3 +65,8 @@ def test_score_loss_is_stable_for_extreme_logits():
 def test_bad_inputs_are_named(args, message):
     with pytest.raises(ValueError, match=message):
         loss(*args)
+
+
+def test_an_empty_batch_is_refused():
+    with pytest.raises(ValueError, match="at least one sample"):
+        loss(np.zeros((0, 2, 2, 2)), np.zeros((0, 2)), np.zeros((0, 2, 2)))

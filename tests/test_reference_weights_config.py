@@ -139,3 +139,13 @@ def test_importing_the_reference_never_imports_torch():
     code = "import sys, mmtp.reference, mmtp.reference.layers, mmtp.reference.model; print('torch' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "False"
+
+
+def test_a_truncated_weight_file_is_an_error_not_a_traceback(tmp_path):
+    c = small_config()
+    save_weights(tmp_path / "w.npz", init_weights(c, 0), c)
+    data = (tmp_path / "w.npz").read_bytes()
+    for cut in (len(data) // 2, len(data) - 30):
+        (tmp_path / "torn.npz").write_bytes(data[:cut])
+        with pytest.raises(ValueError, match="torn.npz"):
+            load_weights(tmp_path / "torn.npz")

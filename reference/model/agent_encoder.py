@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..layers import conv1d, dropout, elu, lstm
+from ..layers import conv1d, elu, lstm
 
 
-def agent_encoder(agents: np.ndarray, params: dict[str, np.ndarray], rate: float = 0.0,
-                  rng: np.random.Generator | None = None) -> np.ndarray:
+def agent_encoder(agents: np.ndarray, params: dict[str, np.ndarray]) -> np.ndarray:
     """a_n = LSTM(ELU(Conv1d(s_n)))_T   -- the LSTM's last output is agent n's feature.
+
+    Neither the convolution nor the LSTM is a fully connected layer, so no dropout here
+    (the paper puts dropout after every fully connected layer).
 
     Args:
         agents: (B, N, T_h, S) agent histories (padded slots already zero)
@@ -20,6 +22,6 @@ def agent_encoder(agents: np.ndarray, params: dict[str, np.ndarray], rate: float
         (B, N, E) one feature per agent (padded agents get a feature too; it is masked later).
     """
     x = conv1d(agents, params["conv.weight"], params["conv.bias"])  # [B, N, T_h, S] -> [B, N, T_h - k + 1, C]
-    x = dropout(elu(x), rate, rng)
+    x = elu(x)
     _, last = lstm(x, params["lstm.input_weight"], params["lstm.recurrent_weight"], params["lstm.bias"])
     return last  # [B, N, E]

@@ -55,7 +55,7 @@ def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config,
     w = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}
     rate = config.dropout if rng is not None else 0.0
 
-    agent_features = agent_encoder(x["agents"], subtree(w, "agent_encoder"), rate, rng)  # [B, N, E]
+    agent_features = agent_encoder(x["agents"], subtree(w, "agent_encoder"))  # [B, N, E]
     waypoint_features = map_encoder(
         x["lanes"], x["lane_attributes"], subtree(w, "map_encoder"), config.lane_attribute_classes, rate, rng
     )  # [B, L, W, E]

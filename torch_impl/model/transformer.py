@@ -108,7 +108,7 @@ class MultiModalTransformer(nn.Module):
         c = self.config = config
         self.attention = attention
         e = c.embed_dim
-        self.agent_encoder = AgentEncoder(c.agent_state_dim, c.conv_channels, c.conv_kernel, e, c.dropout)
+        self.agent_encoder = AgentEncoder(c.agent_state_dim, c.conv_channels, c.conv_kernel, e)
         self.map_encoder = MapEncoder(c.waypoint_dim, c.waypoint_hidden, c.lane_attribute_classes,
                                       c.lane_attribute_hidden, e, c.dropout)
         self.agent_agent = AgentAgentEncoder(e, c.num_heads, c.head_dim, c.ffn_dim, c.dropout, c.layer_norm_eps,
