@@ -1,0 +1,33 @@
+"""The README's "validate a third-party port" example runs as written and passes the suite."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+from mmtp.conformance import run_suite
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _readme_block(first_line: str) -> str:
+    text = README.read_text()
+    start = text.index(first_line)
+    return text[start : text.index("```", start)]
+
+
+def test_readme_port_adapter_passes_and_reports_missing_capabilities(tmp_path, monkeypatch):
+    source = _readme_block("# mypkg/port_adapter.py")
+    path = tmp_path / "readme_port_adapter.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("readme_port_adapter", path)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "readme_port_adapter", module)
+    spec.loader.exec_module(module)
+
+    report = run_suite(module.make_adapter, profile="ci", checks=["equivalence.outputs", "masking", "loss", "wta"])
+    statuses = {r.name: r.status for r in report.results}
+    assert report.passed, report.table()
+    assert statuses["equivalence.outputs"] == "passed"
+    assert statuses["masking.agents"] == "passed" and statuses["masking.lanes"] == "passed"
+    assert statuses["loss.brute_force"] == "not supported"
+    assert statuses["wta.model_gradients"] == "not supported"
