@@ -221,17 +221,33 @@ class EncodeReport:
                 f"{self.workers} worker{'s' if self.workers != 1 else ''}) -> {self.out_dir}")
 
 
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write `path` through a temporary file in the same folder and an atomic rename."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
 def _check_manifest(out: Path, settings: EncodeSettings) -> None:
     path = out / "manifest.json"
     want = settings.manifest()
     if path.exists():
-        have = json.loads(path.read_text())
-        if have != want:
+        try:
+            have = json.loads(path.read_text())
+        except ValueError as exc:
+            raise ValueError(f"{path}: not a readable manifest ({exc}); delete the folder or encode into a new "
+                             f"one") from None
+        if not isinstance(have, dict) or have != want:
+            have = have if isinstance(have, dict) else {}
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
             raise ValueError(f"{out}: already holds samples encoded with different settings ({diff}); encode into a "
                              f"new folder, or delete this one")
     else:
-        path.write_text(json.dumps(want, indent=2, sort_keys=True))
+        write_text_atomic(path, json.dumps(want, indent=2, sort_keys=True))
 
 
 def _clean_tmp(out: Path) -> int:
@@ -259,7 +275,12 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: expected an int >= 1, got {workers!r}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: is a file; the output is a folder (one cache file per scenario)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file in the way, no permission, ...
+        raise ValueError(f"{out}: cannot use it as the output folder ({exc.strerror or exc})") from None
     _check_manifest(out, settings)
     _clean_tmp(out)
     items_iter = discover(source) if isinstance(source, (str, Path)) else iter(source)
@@ -330,9 +351,7 @@ def write_index(out: Path, new_counts: dict[str, int] | None = None) -> dict[str
                 with np.load(entry.path, allow_pickle=False) as data:
                     known[entry.name] = int(data["current_step"].shape[0])
             index[entry.name] = int(known[entry.name])
-    tmp = path.with_name(f".index.json.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(index, indent=0, sort_keys=True))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(index, indent=0, sort_keys=True))
     return index
 
 

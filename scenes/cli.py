@@ -15,6 +15,7 @@ import argparse
 import collections
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -26,8 +27,26 @@ from .sources import detect, discover, load_item, parse_shard, select, synthetic
 
 
 def _config(args: argparse.Namespace) -> Config:
-    base = Config.from_json(open(args.config).read()) if args.config else Config()
+    base = Config()
+    if args.config:
+        try:
+            text = Path(args.config).read_text()
+        except OSError as exc:
+            raise ValueError(f"--config {args.config}: cannot read it ({exc.strerror or exc})") from None
+        try:
+            base = Config.from_json(text)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"--config {args.config}: not a model configuration in JSON ({exc})") from None
     return windows_config(args.windows, base) if args.windows else base
+
+
+def _synthetic_seed(path: str, default: int) -> int:
+    if ":" not in path:
+        return default
+    try:
+        return int(path.split(":", 1)[1])
+    except ValueError:
+        raise ValueError(f"{path}: expected synthetic:SEED with an integer seed") from None
 
 
 def _options(args: argparse.Namespace) -> EncodingOptions:
@@ -120,8 +139,9 @@ def _encode(args: argparse.Namespace) -> int:
 
     config, options = _config(args), _options(args)
     if args.path == "synthetic" or args.path.startswith("synthetic:"):
-        seed = int(args.path.split(":", 1)[1]) if ":" in args.path else args.seed
-        source = synthetic_items(args.synthetic, seed)
+        if args.synthetic < 1:
+            raise ValueError(f"--synthetic: expected a number of scenes >= 1, got {args.synthetic}")
+        source = synthetic_items(args.synthetic, _synthetic_seed(args.path, args.seed))
     else:
         source = args.path
     report = encode_dataset(source, args.out, config, options, workers=args.workers, limit=args.limit,

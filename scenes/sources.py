@@ -101,6 +101,8 @@ def synthetic_items(num_scenes: int, seed: int = 0) -> list[SourceItem]:
 
 def select(items, *, limit: int | None = None, shard: tuple[int, int] | None = None) -> Iterator[SourceItem]:
     """Items of shard (i, n) (every n-th, from the i-th), then at most `limit` of them."""
+    if limit is not None and (not isinstance(limit, int) or limit < 0):
+        raise ValueError(f"limit (--limit): expected None or an int >= 0, got {limit!r}")
     if shard is not None:
         i, n = shard
         if not (isinstance(n, int) and n >= 1 and 0 <= i < n):

@@ -198,6 +198,28 @@ def test_cli_inspect_and_encode_synthetic(tmp_path, capsys):
     assert main(["scenes", "encode", "synthetic", str(tmp_path / "o"), "--synthetic", "3", "--no-progress"]) == 2
 
 
+@pytest.mark.parametrize("args, message", [
+    (["encode", "synthetic", "{tmp}/a-file"], "is a file; the output is a folder"),
+    (["encode", "synthetic", "{tmp}/a-file/below"], "cannot use it as the output folder"),
+    (["encode", "synthetic:abc", "{tmp}/o"], "synthetic:abc: expected synthetic:SEED with an integer seed"),
+    (["encode", "synthetic", "{tmp}/o", "--synthetic", "-3"], "--synthetic: expected a number of scenes >= 1"),
+    (["encode", "synthetic", "{tmp}/o", "--limit", "-1"], "--limit.*expected None or an int >= 0"),
+    (["inspect", "synthetic", "--config", "{tmp}/a-file"], "--config .*a-file: not a model configuration in JSON"),
+    (["inspect", "synthetic", "--config", "{tmp}/none.json"], "--config .*none.json: cannot read it"),
+    (["encode", "synthetic", "{tmp}/torn", "--synthetic", "1"], "torn/manifest.json: not a readable manifest"),
+])
+def test_cli_bad_paths_and_values_are_exit_code_2_with_a_message(tmp_path, capsys, args, message):
+    import re
+
+    (tmp_path / "a-file").write_text("not json")
+    (tmp_path / "torn").mkdir()
+    (tmp_path / "torn" / "manifest.json").write_text('{"format_version": 1, "con')  # a write cut short
+    assert main(["scenes"] + [a.format(tmp=tmp_path) for a in args] + (["--no-progress"] if args[0] == "encode"
+                                                                      else [])) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and "Traceback" not in err, err
+
+
 def test_cli_encode_exit_code_reports_failures(tmp_path, capsys):
     src = tmp_path / "src"
     src.mkdir()
