@@ -279,6 +279,9 @@ class SceneEncoder:
         lanes when already computed (`samples` computes them for all pairs at once)."""
         scene, config, tr = self.scene, self.config, self.scene.tracks
         i = tr.index(track) if isinstance(track, str) else int(track)
+        if not 0 <= i < tr.num_tracks:  # a negative index would silently pick a track from the end
+            raise ValueError(f"{scene.path or scene.scene_id}: track index {track!r} is outside 0 .. "
+                             f"{tr.num_tracks - 1} (pass a track id as a string, such as {tr.ids[0]!r})")
         step = int(step)
         reason = self.why_not(i, step)
         if reason is not None:

@@ -96,7 +96,12 @@ def discover(path: str | Path) -> Iterator[SourceItem]:
 
 
 def synthetic_items(num_scenes: int, seed: int = 0) -> list[SourceItem]:
-    return [SourceItem("synthetic", f"synthetic:{seed * 1_000_003 + k}") for k in range(num_scenes)]
+    """The scenes `synthetic_samples(config, n, seed)` draws from, as items."""
+    from .synthetic import scene_seed
+
+    if num_scenes < 0:
+        raise ValueError(f"synthetic_items: expected num_scenes >= 0, got {num_scenes}")
+    return [SourceItem("synthetic", f"synthetic:{scene_seed(seed, k)}") for k in range(num_scenes)]
 
 
 def select(items, *, limit: int | None = None, shard: tuple[int, int] | None = None) -> Iterator[SourceItem]:

@@ -36,12 +36,13 @@ import numpy as np
 from mmtp.reference.config import Config
 
 from .encoding import EncodingOptions, Sample, SceneEncoder, stack_samples
-from .frame import wrap_angle
+from .frame import rotation, wrap_angle
 from .lanes import TURN_THRESHOLD_DEG
 from .map_protocol import Lane, LaneSet
 from .scene import Scene, Tracks
 
 DT = 0.1
+MAX_EMPTY_SCENES = 100
 
 
 @dataclass(frozen=True)
@@ -247,8 +248,7 @@ def generate_scene(seed: int = 0, num_steps: int = 50, history_steps: int = 20,
     # place the scene at a random city pose
     psi = rng.uniform(-math.pi, math.pi)
     offset = rng.uniform(-3000, 3000, 2)
-    c, s = math.cos(psi), math.sin(psi)
-    rot = np.array([[c, -s], [s, c]])
+    rot = rotation(psi)
     states = np.stack(states)
     states[..., 0:2] = states[..., 0:2] @ rot.T + offset
     states[..., 2:4] = states[..., 2:4] @ rot.T
@@ -262,10 +262,10 @@ def generate_scene(seed: int = 0, num_steps: int = 50, history_steps: int = 20,
                  heading_source="generator (route tangent)", velocity_source="generator (speed along the route)")
 
 
-def synthetic_scenes(config: Config, num_scenes: int, seed: int = 0):
-    """`num_scenes` scenes sized for `config` (T_h + T_f steps), seeds seed*1_000_003 + k."""
-    for k in range(num_scenes):
-        yield generate_scene(seed * 1_000_003 + k, config.history_steps + config.future_steps, config.history_steps)
+def scene_seed(seed: int, k: int) -> int:
+    """The generator seed of the k-th scene of a run seeded `seed` (`synthetic_samples`, and the
+    `synthetic:SEED` items of `mmtp scenes encode synthetic`)."""
+    return seed * 1_000_003 + k
 
 
 def synthetic_samples(config: Config, n: int, seed: int = 0, options: EncodingOptions | None = None) -> list[Sample]:
@@ -277,7 +277,10 @@ def synthetic_samples(config: Config, n: int, seed: int = 0, options: EncodingOp
     out: list[Sample] = []
     k = 0
     while len(out) < n:
-        scene = generate_scene(seed * 1_000_003 + k, config.history_steps + config.future_steps, config.history_steps)
+        if k == MAX_EMPTY_SCENES and not out:  # options that select nothing would loop forever
+            raise ValueError(f"synthetic_samples: {k} scenes gave no sample with {options}; the options select "
+                             f"nothing the generator makes")
+        scene = generate_scene(scene_seed(seed, k), config.history_steps + config.future_steps, config.history_steps)
         out.extend(SceneEncoder(scene, config, options).samples()[: n - len(out)])
         k += 1
     return out
@@ -289,4 +292,4 @@ def synthetic_batch(config: Config, n: int = 8, seed: int = 0, options: Encoding
     return stack_samples(synthetic_samples(config, n, seed, options), meta=meta)
 
 
-__all__ = ["SyntheticSpec", "generate_scene", "synthetic_batch", "synthetic_samples", "synthetic_scenes"]
+__all__ = ["SyntheticSpec", "generate_scene", "scene_seed", "synthetic_batch", "synthetic_samples"]

@@ -173,6 +173,11 @@ def test_ineligible_targets_are_refused_with_the_reason():
     pedestrians = EncodingOptions(target_types=("pedestrian",))
     with pytest.raises(ValueError, match="not a target type"):
         encode_sample(scene, config, "car0", 5, options=pedestrians)
+    # a track given by index: in range, or refused (a negative index would pick the last track)
+    assert encode_sample(hand_scene(), config, 1, 19).target_id == "car1"
+    for bad in (-1, 3):
+        with pytest.raises(ValueError, match=f"track index {bad} is outside 0 .. 2"):
+            encode_sample(scene, config, bad, 19)
 
 
 def test_selection_modes():

@@ -9,6 +9,7 @@ import pytest
 from test_scenes_oracles import angle_diff, polyline_distance
 
 from mmtp.reference import Config, small_config, validate_batch
+from mmtp.scenes.encoding import EncodingOptions
 from mmtp.scenes.lanes import turn_direction
 from mmtp.scenes.synthetic import generate_scene, synthetic_batch, synthetic_samples
 
@@ -112,6 +113,14 @@ def test_synthetic_samples_are_valid_batches_of_exactly_n(config):
     assert np.array_equal(batch["agents"], np.stack([s.agents for s in samples]))  # deterministic
     assert batch["lanes_mask"].sum(axis=1).min() == config.num_lanes
     assert batch["agents_mask"][:, 1:].any()  # neighbours are there
+
+
+def test_synthetic_samples_refuse_options_that_select_nothing(monkeypatch):
+    from mmtp.scenes import synthetic
+
+    monkeypatch.setattr(synthetic, "MAX_EMPTY_SCENES", 3)
+    with pytest.raises(ValueError, match="3 scenes gave no sample"):  # no buses in these scenes: never ends otherwise
+        synthetic_samples(small_config(), 5, options=EncodingOptions(targets="all", target_types=("bus",)))
 
 
 def test_synthetic_samples_are_fast_enough_for_an_embedded_default():
