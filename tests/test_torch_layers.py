@@ -38,6 +38,23 @@ def test_masked_softmax_gradient():
     assert torch.autograd.gradcheck(lambda x: masked_softmax(x, mask), (s,))
 
 
+@pytest.mark.filterwarnings("ignore:Anomaly Detection has been enabled:UserWarning")
+def test_masked_softmax_never_overflows_at_masked_positions():
+    """Present scores far below 0 (km-scale logits): nothing masked is exponentiated into inf,
+    so the backward pass has no 0 * inf = NaN anywhere, even in branches it discards
+    (`detect_anomaly` checks every backward function's output)."""
+    scores = torch.tensor([[-1000.0, -1001.0, 5.0, float("nan")]], requires_grad=True)
+    mask = torch.tensor([[True, True, False, False]])
+    with torch.autograd.detect_anomaly():
+        out = masked_softmax(scores, mask)
+        (out * torch.tensor([[1.0, 2.0, 3.0, 4.0]])).sum().backward()
+    p = 1.0 / (1.0 + np.exp(-1.0))  # softmax of (-1000, -1001) = (sigmoid(1), sigmoid(-1))
+    assert np.allclose(out.detach().numpy(), [[p, 1.0 - p, 0.0, 0.0]], rtol=1e-6, atol=0)
+    # d/ds_0 of (1 a_0 + 2 a_1) = a_0 (1 - (a_0 + 2 a_1)), d/ds_1 = a_1 (2 - (a_0 + 2 a_1))
+    mean = p + 2.0 * (1.0 - p)
+    assert np.allclose(scores.grad.numpy(), [[p * (1.0 - mean), (1.0 - p) * (2.0 - mean), 0.0, 0.0]], rtol=1e-5)
+
+
 @pytest.mark.parametrize("formulation", ["fast", "literal"])
 def test_multi_head_attention_matches_reference(formulation):
     torch.manual_seed(0)

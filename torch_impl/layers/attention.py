@@ -42,7 +42,9 @@ def masked_softmax(scores: Tensor, key_mask: Tensor) -> Tensor:
     s_max is the largest unmasked score (a constant shift, so it is detached: the value and
     the gradient are those of the plain softmax); masked entries get exactly 0 and an
     all-masked row gets all zeros. Scores at masked positions never enter the arithmetic,
-    so whatever they hold (inf, NaN) changes neither the values nor the gradients.
+    so whatever they hold (inf, NaN) changes neither the values nor the gradients; they are
+    replaced by s_max, so that nothing exponentiated overflows (exp(0 - s_max) would be inf
+    for s_max < -88 in float32, and its backward 0 * inf = NaN, which `detect_anomaly` reports).
 
     Args:
         scores: (..., K)
@@ -54,7 +56,7 @@ def masked_softmax(scores: Tensor, key_mask: Tensor) -> Tensor:
     neg_inf = torch.full((), float("-inf"), dtype=scores.dtype, device=scores.device)
     s_max = torch.where(key_mask, scores, neg_inf).amax(dim=-1, keepdim=True).detach()  # [..., 1]
     s_max = torch.where(torch.isfinite(s_max), s_max, torch.zeros_like(s_max))  # all-masked rows
-    safe = torch.where(key_mask, scores, torch.zeros_like(scores))
+    safe = torch.where(key_mask, scores, s_max)  # masked positions: exp(0), discarded below
     e = torch.where(key_mask, torch.exp(safe - s_max), torch.zeros_like(scores))  # [..., K]
     total = e.sum(dim=-1, keepdim=True)  # [..., 1]
     return e / torch.where(total > 0, total, torch.ones_like(total))
