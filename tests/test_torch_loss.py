@@ -115,6 +115,10 @@ def test_loss_errors_name_the_argument():
     with pytest.raises(ValueError, match="scores: expected finite values"):
         loss(y, s_inf, f)
     assert torch.isnan(loss(y_nan, s, f, validate=False)["loss"])
+    with pytest.raises(ValueError, match=r"trajectories: expected B, M, T >= 1, got \(0, 3, 4, 2\)"):
+        loss(y[:0], s[:0], f[:0])  # an empty batch: a mean over nothing, not a NaN loss
+    with pytest.raises(ValueError, match=r"trajectories: expected B, M, T >= 1, got \(2, 0, 4, 2\)"):
+        loss(y[:, :0], s[:, :0], f)
 
 
 def _model_loss(model, batch):

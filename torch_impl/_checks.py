@@ -31,15 +31,16 @@ def check_finite(name: str, x: Tensor) -> None:
         raise ValueError(f"{name}: expected finite values, found NaN or inf")
 
 
-def check_trajectories_future(trajectories: Tensor, future: Tensor, *, need_batch: bool) -> None:
+def check_trajectories_future(trajectories: Tensor, future: Tensor) -> None:
+    """trajectories (B, M, T, 2) and future (B, T, 2) with B, M, T >= 1 (a mean over no
+    sample would be NaN: the reference refuses an empty batch too)."""
     if trajectories.dim() != 4 or trajectories.shape[-1] != 2:
         raise ValueError(f"trajectories: expected shape (B, M, T, 2), got {tuple(trajectories.shape)}")
     b, m, t, _ = trajectories.shape
     if tuple(future.shape) != (b, t, 2):
         raise ValueError(f"future: expected shape ({b}, {t}, 2) to match trajectories, got {tuple(future.shape)}")
-    if m < 1 or t < 1 or (need_batch and b < 1):
-        what = "B, M, T >= 1" if need_batch else "at least one mode and one step"
-        raise ValueError(f"trajectories: expected {what}, got {tuple(trajectories.shape)}")
+    if b < 1 or m < 1 or t < 1:
+        raise ValueError(f"trajectories: expected B, M, T >= 1, got {tuple(trajectories.shape)}")
 
 
 def decision_dtype(device: torch.device) -> torch.dtype:

@@ -46,7 +46,7 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = 0.
     trajectories = as_float_tensor("trajectories", trajectories)
     future = as_float_tensor("future", future, like=None).to(trajectories.device)
     scores = as_float_tensor("scores", scores, like=None)
-    check_trajectories_future(trajectories, future, need_batch=False)
+    check_trajectories_future(trajectories, future)
     b, m = trajectories.shape[:2]
     if tuple(scores.shape) != (b, m):
         raise ValueError(f"scores: expected shape ({b}, {m}) to match trajectories, got {tuple(scores.shape)}")

@@ -29,7 +29,7 @@ def _validate(trajectories, future, probabilities, k, miss_threshold, convention
     trajectories = as_float_tensor("trajectories", trajectories)
     trajectories = trajectories.detach().to(decision_dtype(trajectories.device))  # as the reference: float64
     future = as_float_tensor("future", future, like=trajectories)
-    check_trajectories_future(trajectories, future, need_batch=True)
+    check_trajectories_future(trajectories, future)
     b, m = trajectories.shape[:2]
     check_finite("trajectories", trajectories)
     check_finite("future", future)
