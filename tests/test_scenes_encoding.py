@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from test_scenes_oracles import angle_diff, check_nearest, rotate, to_city, to_local
+from test_scenes_oracles import angle_diff, check_nearest, check_waypoints, rotate, to_city, to_local
 
 from mmtp.reference import Config, small_config, validate_batch
 from mmtp.scenes.encoding import (EncodingOptions, SceneEncoder, encode_sample, encode_scene, stack_samples,
@@ -68,6 +68,7 @@ def check_sample(scene, sample, config):
         city = to_city(sample.lanes[slot, :, :2], origin, heading)
         assert np.allclose(city[0], lane.centerline[0], atol=1e-9) and np.allclose(city[-1], lane.centerline[-1],
                                                                                    atol=1e-9)
+        check_waypoints(sample.lanes[slot], lane.centerline, origin, heading, atol=1e-9)
     # the future: the raw rows after the inverse transform
     future_city = to_city(sample.future, origin, heading)
     assert np.abs(future_city - tr.states[i, c + 1: c + 1 + config.future_steps, :2]).max() < 1e-9

@@ -253,15 +253,20 @@ def test_sensor_log_track_with_gaps_stays_gapped(log_dir, scene):
     ts = table.column("timestamp_ns").to_numpy()
     uuid = table.column("track_uuid").to_numpy(zero_copy_only=False)
     sweeps = np.unique(ts)
-    target = uuid[0]
+    # a moving track observed at steps 8 .. 14, so the gap at 10 .. 12 has neighbours on both sides
+    target = next(f"uuid-{tid}" for k, tid in enumerate(scene.tracks.ids) if tid.startswith("vehicle")
+                  and scene.tracks.present[k, 8:15].all())
     drop = (uuid == target) & np.isin(ts, sweeps[10:13])
+    assert drop.sum() == 3
     feather.write_feather(table.filter(pa.array(~drop)), log_dir / "annotations.feather")
     log = load_sensor_log(log_dir)
     j = log.tracks.index(target)
     assert not log.tracks.present[j, 10:13].any() and np.all(log.tracks.states[j, 10:13] == 0.0)
-    if log.tracks.present[j, 13] and log.tracks.present[j, 14]:  # after the gap: a forward difference
-        want = (log.tracks.states[j, 14, :2] - log.tracks.states[j, 13, :2]) / 0.1
-        assert np.allclose(log.tracks.states[j, 13, 2:4], want, atol=0.05 * np.abs(want).max() + 1e-6)
+    assert log.tracks.present[j, [8, 9, 13, 14]].all()
+    p, v, t = log.tracks.states[j, :, :2], log.tracks.states[j, :, 2:4], (sweeps - sweeps[0]) / 1e9
+    # before the gap: a backward difference; after it: a forward one; never across it
+    assert np.allclose(v[9], (p[9] - p[8]) / (t[9] - t[8]), atol=1e-9)
+    assert np.allclose(v[13], (p[14] - p[13]) / (t[14] - t[13]), atol=1e-9)
 
 
 def test_sensor_log_boundary_with_one_point(log_dir):

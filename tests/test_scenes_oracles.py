@@ -74,6 +74,20 @@ def resample(polyline, n) -> np.ndarray:
     return np.stack([np.interp(u, s, p[:, 0]), np.interp(u, s, p[:, 1])], axis=-1)
 
 
+def check_waypoints(encoded, centerline, origin, heading, atol) -> None:
+    """One encoded lane (W, 3) against its raw centreline: W points evenly spaced in arc length
+    (np.interp on the cumulative length), in the target frame (complex numbers), and the
+    direction at each, numpy.gradient's tangent (central inside, one-sided at the ends),
+    relative to the target's heading."""
+    w = len(encoded)
+    assert w >= 2, "the oracle covers W >= 2"
+    want = resample(centerline, w)
+    assert np.abs(encoded[:, :2] - to_local(want, origin, heading)).max() < atol
+    g = np.gradient(want, axis=0)
+    assert np.all(angle_diff(encoded[:, 2], np.arctan2(g[:, 1], g[:, 0]) - heading) < atol)
+    assert np.all(np.abs(encoded[:, 2]) <= math.pi)  # wrapped
+
+
 # ---- tests of the oracles themselves -----------------------------------------------------
 
 def test_complex_frame_oracle_by_hand():

@@ -18,7 +18,7 @@ import pyarrow.feather as feather
 import pyarrow.parquet as pq
 import pytest
 from scipy.spatial.transform import Rotation
-from test_scenes_oracles import angle_diff, check_nearest, resample, rotate, to_city, to_local
+from test_scenes_oracles import angle_diff, check_nearest, check_waypoints, resample, rotate, to_city, to_local
 
 from mmtp.cli import main
 from mmtp.reference import Config, validate_batch
@@ -87,6 +87,24 @@ def raw_map_lanes(path: Path, derive: bool = False) -> dict:
     return lanes
 
 
+def raw_lane_intersections(path: Path) -> dict:
+    return {str(seg["id"]): int(seg["is_intersection"]) for seg in json.loads(path.read_text())["lane_segments"].values()}
+
+
+def raw_sweep_times(folder: Path) -> np.ndarray:
+    """Seconds since the first annotated sweep, one per step (these logs drop no sweep)."""
+    sweeps = sorted(set(feather.read_table(folder / "annotations.feather").column("timestamp_ns").to_pylist()))
+    return np.array([(t - sweeps[0]) / 1e9 for t in sweeps])
+
+
+def differenced_velocity(track_rows: dict, t: int, times: np.ndarray) -> np.ndarray:
+    """The stated rule from raw rows: backward difference, forward at the first step of a run, else 0."""
+    a, b = (t - 1, t) if t - 1 in track_rows else (t, t + 1) if t + 1 in track_rows else (None, None)
+    if a is None:
+        return np.zeros(2)
+    return (np.array(track_rows[b][:2]) - np.array(track_rows[a][:2])) / (times[b] - times[a])
+
+
 def raw_sensor_log(folder: Path):
     """City-frame rows per track and sweep index, by scipy's Rotation (not our quaternion code)."""
     ann = feather.read_table(folder / "annotations.feather").to_pydict()
@@ -119,8 +137,9 @@ def raw_sensor_log(folder: Path):
     return rows, dynamic
 
 
-def check_real_sample(sample, rows, dynamic, lanes, config, velocities=True):
-    """The done-when properties of one sample, against the raw rows."""
+def check_real_sample(sample, rows, dynamic, lanes, config, velocities=True, sweep_times=None, intersections=None):
+    """The done-when properties of one sample, against the raw rows. Velocities: the raw
+    fields (`velocities`), or differences of the raw positions over `sweep_times`."""
     c = sample.current_step
     target = rows[sample.target_id]
     origin, heading = np.array(target[c][:2]), target[c][-1]
@@ -150,10 +169,21 @@ def check_real_sample(sample, rows, dynamic, lanes, config, velocities=True):
             raw = rows[tid][t]
             assert np.abs(to_local(np.array(raw[:2]), origin, heading) - got_row[:2]).max() < 1e-6
             assert angle_diff(got_row[4], raw[-1] - heading) < 1e-9
-            if velocities:
+            if sweep_times is not None:
+                want_v = differenced_velocity(rows[tid], t, sweep_times)
+                assert np.abs(rotate(want_v, -heading) - got_row[2:4]).max() < 1e-6
+            elif velocities:
                 assert np.abs(rotate(np.array(raw[2:4]), -heading) - got_row[2:4]).max() < 1e-9
-    # lanes: the 40 nearest, by brute force
+    # lanes: the 40 nearest, by brute force; waypoints and directions from the raw polylines
     check_nearest(sample.lane_ids, origin, lanes, config.num_lanes, tol=1e-6)
+    for slot, lane_id in enumerate(sample.lane_ids):
+        if not lane_id:
+            assert not sample.lanes_mask[slot] and np.all(sample.lanes[slot] == 0.0)
+            continue
+        check_waypoints(sample.lanes[slot], lanes[lane_id], origin, heading, atol=1e-6)
+        assert sample.lane_attributes[slot, 2] == -1  # Argoverse 2 records no traffic control
+        if intersections is not None:
+            assert sample.lane_attributes[slot, 1] == intersections[lane_id]
     # the ground-truth future: the raw rows after the inverse transform, to within 1e-6 m
     want = np.array([target[t][:2] for t in range(c + 1, c + 1 + config.future_steps)])
     assert np.abs(to_city(sample.future, origin, heading) - want).max() < 1e-6
@@ -171,7 +201,8 @@ def test_scenario_focal_sample(scenario_dir, config):
     assert scene.focal_id == focal == "138951" and scene.default_current_step == 49
     sample = encode_sample(scene, config)
     assert sample.target_id == focal and sample.current_step == 49
-    check_real_sample(sample, rows, dynamic, lanes, config)
+    check_real_sample(sample, rows, dynamic, lanes, config,
+                      intersections=raw_lane_intersections(next(scenario_dir.glob("log_map_archive_*.json"))))
 
 
 def test_scenario_any_agent_any_step(scenario_dir):
@@ -251,7 +282,9 @@ def test_sensor_logs_yield_thousands_of_correct_samples(log_dirs):
     total = 0
     for folder in log_dirs:
         rows, dynamic = raw_sensor_log(folder)
-        lanes = raw_map_lanes(next((folder / "map").glob("*.json")), derive=True)
+        map_path = next((folder / "map").glob("*.json"))
+        lanes, intersections = raw_map_lanes(map_path, derive=True), raw_lane_intersections(map_path)
+        times = raw_sweep_times(folder)
         scene = load_sensor_log(folder)
         assert scene.tracks.num_steps in (156, 157)
         total += len(SceneEncoder(scene, PAPER).selection())
@@ -259,7 +292,7 @@ def test_sensor_logs_yield_thousands_of_correct_samples(log_dirs):
         samples = encode_scene(scene, PAPER, EncodingOptions(max_samples_per_scene=60))
         assert len(samples) == 60
         for sample in samples:
-            check_real_sample(sample, rows, dynamic, lanes, PAPER, velocities=False)
+            check_real_sample(sample, rows, dynamic, lanes, PAPER, sweep_times=times, intersections=intersections)
     assert total > 3000, total
 
 
@@ -269,7 +302,7 @@ def test_sensor_log_velocities_and_av2_windows(log_dirs):
     lanes = raw_map_lanes(next((folder / "map").glob("*.json")), derive=True)
     scene = load_sensor_log(folder)
     for sample in encode_scene(scene, AV2, EncodingOptions(max_samples_per_scene=10)):
-        check_real_sample(sample, rows, dynamic, lanes, AV2, velocities=False)
+        check_real_sample(sample, rows, dynamic, lanes, AV2, sweep_times=raw_sweep_times(folder))
     # velocities: differences of consecutive city positions over the true sweep interval
     sweeps = np.unique(feather.read_table(folder / "annotations.feather").column("timestamp_ns").to_numpy())
     tid = scene.tracks.ids[0]
