@@ -147,6 +147,10 @@ def test_weight_files_round_trip_and_bad_files_are_named(tmp_path):
     torn.write_bytes(path.read_bytes()[: path.stat().st_size // 2])  # a file cut short on disk
     with pytest.raises(ValueError, match="torn.npz"):
         MultiModalTransformer.from_weights_file(torn)
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")  # np.load raises EOFError here
+    with pytest.raises(ValueError, match="empty.npz"):
+        MultiModalTransformer.from_weights_file(empty)
 
     with pytest.raises(ValueError, match="differs from the one given"):
         MultiModalTransformer.from_weights_file(path, config=Config())

@@ -264,3 +264,15 @@ def test_batch_to_tensors():
     broken["agents"][0, 0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite value in a present slot"):
         batch_to_tensors(broken, config=config)
+
+
+def test_forward_batch_is_forward_on_a_dict_of_tensors():
+    config = small_config()
+    model = make_model(config)
+    x = batch_to_tensors(random_batch(config, 3, seed=6), dtype=torch.float64)  # with a "future": ignored
+    with torch.no_grad():
+        by_dict, by_args = model.forward_batch(x), model(*(x[k] for k in INPUTS))
+    for key in ALL_KEYS:
+        assert torch.equal(by_dict[key], by_args[key]), key
+    with pytest.raises(ValueError, match=r"batch: missing keys \['lanes_mask'\]"):
+        model.forward_batch({k: v for k, v in x.items() if k != "lanes_mask"})

@@ -48,7 +48,7 @@ def name_table(config: Config) -> dict[str, tuple[str, tuple[int, ...], tuple[in
     return table
 
 
-def _problems(kind: str, missing: list[str], unexpected: list[str], wrong: list[str], extra: list[str]) -> str:
+def _problems(kind: str, missing: list[str], unexpected: list[str], wrong: list[str]) -> str:
     parts = []
     if missing:
         parts.append(f"missing {len(missing)}: {missing}")
@@ -56,7 +56,6 @@ def _problems(kind: str, missing: list[str], unexpected: list[str], wrong: list[
         parts.append(f"unexpected {len(unexpected)}: {unexpected}")
     if wrong:
         parts.append(f"wrong shape {len(wrong)}: {wrong}")
-    parts += extra
     return f"{kind} do not match the configuration: " + "; ".join(parts)
 
 
@@ -94,7 +93,7 @@ def state_dict_to_canonical(state_dict: Mapping[str, Tensor], config: Config) ->
     wrong = [f"{n}: expected {expected[n]}, got {tuple(state_dict[n].shape)}"
              for n in expected if n in state_dict and tuple(state_dict[n].shape) != expected[n]]
     if missing or unexpected or wrong:
-        raise ValueError(_problems("state_dict entries", missing, unexpected, wrong, []))
+        raise ValueError(_problems("state_dict entries", missing, unexpected, wrong))
     out = {}
     for name, (torch_name, _, _) in table.items():
         value = state_dict[torch_name].detach().cpu().numpy()
@@ -115,7 +114,7 @@ def parameter_counts(model: nn.Module) -> dict[str, int]:
     unexpected = sorted(n for n in params if n not in to_canonical)
     missing = [n for n in to_canonical if n not in params]
     if unexpected or missing:
-        raise ValueError(_problems("model parameters", missing, unexpected, [], []))
+        raise ValueError(_problems("model parameters", missing, unexpected, []))
     counts: dict[str, int] = {}
     for torch_name, name in to_canonical.items():
         layer = name.rsplit(".", 1)[0]

@@ -90,14 +90,11 @@ class TorchAdapter(Adapter):
     def _inputs(self, batch: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
         return self._to_tensors(batch, dtype=self.torch_dtype)
 
-    def _run(self, x: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return self.model(x["agents"], x["agents_mask"], x["lanes"], x["lane_attributes"], x["lanes_mask"])
-
     @_threads
     def forward(self, batch: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         self.model.eval()
         with torch.no_grad():
-            out = self._run(self._inputs(batch))
+            out = self.model.forward_batch(self._inputs(batch))
         return {k: _numpy(v) for k, v in out.items()}
 
     # ---- loss and metrics ------------------------------------------------------------------------
@@ -144,7 +141,7 @@ class TorchAdapter(Adapter):
         self.model.eval()  # gradients of the inference function: dropout off
         x = self._inputs(batch)
         with torch.enable_grad():
-            out = self._run(x)
+            out = self.model.forward_batch(x)
             terms = self.loss_fn(out["trajectories"], out["scores"], x["future"], alpha=alpha, beta=beta)
             wrt = {k: out[k] for k in ("map_heads", "decoder_input", "trajectories", "scores")}
             return self._grads(terms, wrt)

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from mmtp.reference.batch import INPUT_KEYS
 from mmtp.reference.config import Config
 from mmtp.reference.model.forward import INTERMEDIATE_KEYS, OUTPUT_KEYS
 
@@ -173,11 +174,10 @@ class MultiModalTransformer(nn.Module):
 
     def forward_batch(self, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """`forward` on a dict of tensors (as `batch_to_tensors` gives); extra keys such as "future" are ignored."""
-        missing = [k for k in ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask") if k not in batch]
+        missing = [k for k in INPUT_KEYS if k not in batch]
         if missing:
             raise ValueError(f"batch: missing keys {missing}")
-        return self(batch["agents"], batch["agents_mask"], batch["lanes"], batch["lane_attributes"],
-                    batch["lanes_mask"])
+        return self(*(batch[k] for k in INPUT_KEYS))
 
     # ---- canonical weights (see mmtp.torch_impl.bridge) ------------------------------------
     def load_canonical(self, weights: Mapping[str, np.ndarray]) -> "MultiModalTransformer":
@@ -207,7 +207,7 @@ class MultiModalTransformer(nn.Module):
 
         try:
             weights, stored = load_weights(path, config)
-        except (zipfile.BadZipFile, EOFError) as exc:  # a file cut short: load_weights lets these through
+        except (zipfile.BadZipFile, EOFError) as exc:  # load_weights lets these through: an empty file, a corrupt entry
             raise ValueError(f"weights file {os.fspath(path)!r} is not a readable .npz file ({exc})") from exc
         return cls(stored, attention).to(dtype=dtype, device=device).load_canonical(weights)
 
