@@ -18,7 +18,7 @@ Importing this package imports neither torch nor hypothesis; `run_suite` needs h
 
 from __future__ import annotations
 
-from .adapter import BUILTINS, CAPABILITIES, Adapter, NotSupported, load_adapter
+from .adapter import BUILTINS, CAPABILITIES, Adapter, AdapterError, NotSupported, load_adapter
 
 _LAZY = {"run_suite": "runner", "Report": "runner", "PROFILES": "runner", "all_checks": "checks"}
 
@@ -31,5 +31,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["Adapter", "BUILTINS", "CAPABILITIES", "NotSupported", "PROFILES", "Report", "all_checks", "load_adapter",
+__all__ = ["Adapter", "AdapterError", "BUILTINS", "CAPABILITIES", "NotSupported", "PROFILES", "Report", "all_checks", "load_adapter",
            "run_suite"]

@@ -79,6 +79,13 @@ class NotSupported(Exception):
     """Raised by an adapter (or the suite) when a capability is missing."""
 
 
+class AdapterError(TypeError, ValueError):
+    """The implementation under test cannot be loaded: its module does not import, its
+    factory raises, or what it returns is not an adapter. A ValueError, so that `mmtp
+    conform` exits 2 (a usage error, not a verdict) with this message; a TypeError, as a
+    non-adapter is."""
+
+
 @runtime_checkable
 class AdapterProtocol(Protocol):
     name: str
@@ -140,7 +147,7 @@ def validate_adapter(adapter: Any) -> None:
         if np.dtype(adapter.dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
             problems.append(f"dtype must be float32 or float64, got {adapter.dtype!r}")
     if problems:
-        raise TypeError(f"not a conformance adapter ({type(adapter).__name__}): " + "; ".join(problems))
+        raise AdapterError(f"not a conformance adapter ({type(adapter).__name__}): " + "; ".join(problems))
 
 
 def resolve_factory(spec: str) -> tuple[str, Callable[[Config], Any]]:
@@ -151,8 +158,8 @@ def resolve_factory(spec: str) -> tuple[str, Callable[[Config], Any]]:
     module_name, _, attr = target.partition(":")
     try:
         module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise ValueError(f"--impl {spec!r}: cannot import {module_name!r} ({exc})") from exc
+    except Exception as exc:  # not found, or the module itself raises on import
+        raise AdapterError(f"--impl {spec!r}: cannot import {module_name!r} ({type(exc).__name__}: {exc})") from exc
     factory = module
     for part in attr.split("."):
         if not hasattr(factory, part):
@@ -165,18 +172,23 @@ def resolve_factory(spec: str) -> tuple[str, Callable[[Config], Any]]:
 
 def load_adapter(impl: Any, config: Config) -> Any:
     """Build an adapter from a built-in name, a "module:callable" string, a factory, or pass one through."""
-    if isinstance(impl, str):
-        _, factory = resolve_factory(impl)
-        adapter = factory(config)
-    elif isinstance(impl, AdapterProtocol) and not isinstance(impl, type):
+    if isinstance(impl, AdapterProtocol) and not isinstance(impl, type):
         adapter = impl
-    elif callable(impl):
-        adapter = impl(config)
     else:
-        raise TypeError(f"impl: expected a name, 'module:callable', a factory or an adapter, got {impl!r}")
+        if isinstance(impl, str):
+            _, factory = resolve_factory(impl)
+        elif callable(impl):
+            factory = impl
+        else:
+            raise AdapterError(f"impl: expected a name, 'module:callable', a factory or an adapter, got {impl!r}")
+        try:
+            adapter = factory(config)
+        except Exception as exc:
+            label = f"--impl {impl!r}" if isinstance(impl, str) else f"impl {factory!r}"
+            raise AdapterError(f"{label}: the factory raised {type(exc).__name__}: {exc}") from exc
     validate_adapter(adapter)
     return adapter
 
 
-__all__ = ["Adapter", "AdapterProtocol", "BUILTINS", "CAPABILITIES", "NotSupported", "load_adapter",
+__all__ = ["Adapter", "AdapterError", "AdapterProtocol", "BUILTINS", "CAPABILITIES", "NotSupported", "load_adapter",
            "resolve_factory", "validate_adapter"]

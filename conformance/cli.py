@@ -8,8 +8,9 @@
 
 `module:factory` is imported with the current folder on the path (as `python -m` would).
 
-Exit codes: 0 every check passed or is not supported; 1 a check failed, errored, or an
-expected failure passed; 2 a usage error (unknown implementation, check or file).
+Exit codes: 0 no check failed (passed, not supported, skipped or xfail); 1 a check failed,
+errored, or an expected failure passed; 2 a usage error (an unknown check or file, an
+implementation that cannot be loaded).
 Nothing here imports hypothesis or torch until the command runs.
 """
 

@@ -134,6 +134,12 @@ def test_cli_usage_errors_exit_2(capsys):
     assert mmtp_main(["conform", "--impl", "reference", "--check", "no.such.check"]) == 2
     assert mmtp_main(["conform"]) == 2
     capsys.readouterr()
+    # an implementation that cannot be loaded is a usage error with a message, not a traceback
+    # with exit 1 (which would read as "a check failed")
+    code, _, err = _cli(capsys, "--impl", "builtins:repr")  # the factory returns a str
+    assert code == 2 and "not a conformance adapter (str): missing attribute 'name'" in err
+    code, _, err = _cli(capsys, "--impl", "builtins:dict")  # the factory raises
+    assert code == 2 and "--impl 'builtins:dict': the factory raised TypeError" in err
 
 
 def test_cli_list(capsys):
