@@ -49,6 +49,10 @@ def _conform(args: argparse.Namespace) -> int:
         print("mmtp conform: error: --impl is required (reference, torch, torch64, or package.module:factory)",
               file=sys.stderr)
         return 2
+    if args.json:  # refused before the run, not after minutes of checks
+        target = Path(args.json)
+        if target.is_dir() or not target.parent.is_dir():
+            raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
     configs = [_config_arg(c) for c in args.config] if args.config else None
     skip = [p for f in args.skip for p in read_id_list(f)]
     xfail = [p for f in args.xfail for p in read_id_list(f)]
@@ -62,7 +66,11 @@ def _conform(args: argparse.Namespace) -> int:
                        configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress)
     print(report.table())
     if args.json:
-        report.write_json(args.json)
+        try:
+            report.write_json(args.json)
+        except OSError as exc:  # say so rather than a traceback; the table above holds the verdict
+            print(f"mmtp conform: error: --json {args.json!r}: cannot write the report ({exc})", file=sys.stderr)
+            return 2
         print(f"report written to {args.json}")
     return report.exit_code
 

@@ -142,6 +142,13 @@ def test_cli_usage_errors_exit_2(capsys):
     assert code == 2 and "--impl 'builtins:dict': the factory raised TypeError" in err
 
 
+def test_cli_refuses_a_json_path_it_cannot_write_before_running(capsys, tmp_path):
+    for path in (tmp_path, tmp_path / "no_such_folder" / "report.json"):
+        code, out, err = _cli(capsys, "--impl", "reference", "--json", str(path), "--quiet")
+        assert code == 2 and "--json" in err and "expected a file path in an existing folder" in err
+        assert "verdict" not in out  # nothing ran
+
+
 def test_cli_list(capsys):
     code, out, _ = _cli(capsys, "--list")
     assert code == 0 and "equivalence.outputs" in out and "wta.model_gradients" in out
