@@ -218,6 +218,24 @@ def test_not_supported_raised_at_run_time():
     assert result.status == "not supported" and "metrics are computed elsewhere" in result.message
 
 
+def test_model_gradients_that_leave_out_a_tensor_fail_rather_than_pass():
+    """The protocol asks for the gradients w.r.t. map_heads, decoder_input, trajectories and
+    scores: a comparison the adapter makes impossible by leaving one out is a failure."""
+    pytest.importorskip("torch")
+    from mmtp.conformance.adapters.pytorch import TorchAdapter
+
+    class NoTrajectoryGradients(TorchAdapter):
+        def model_gradients(self, batch, alpha=0.5, beta=1.0):
+            got = super().model_gradients(batch, alpha, beta)
+            return {term: {k: v for k, v in g.items() if k != "trajectories"} for term, g in got.items()}
+
+    report = run_suite(lambda config: NoTrajectoryGradients(config), checks=["wta.model_gradients"])
+    result = report.result("wta.model_gradients")
+    assert result.status == "failed" and not report.passed
+    failed = {c.quantity for c in result.comparisons if not c.passed}
+    assert failed == {"d trajectory_loss / d trajectories", "d score_loss / d trajectories"}
+
+
 def test_an_adapter_that_raises_is_an_error_and_fails():
     class Crashes(ReferenceAdapter):
         def forward(self, batch):

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import assume
-from hypothesis import strategies as st
 
 from .. import brute_force
 from ..compare import Comparison, compare, condition
@@ -116,23 +115,23 @@ def model_gradients(ctx: Context, spec) -> list[Comparison]:
     ctx.use_weights(0)
     got = ctx.call("model_gradients", {k: np.array(v, copy=True) for k, v in batch.items()}, alpha=ALPHA, beta=BETA)
     exact = ctx.tol("exact", "gradient")
-    result = []
+    absent = [(term, wrt) for term, wrt in (("trajectory_loss", "map_heads"), ("trajectory_loss", "decoder_input"),
+                                            ("trajectory_loss", "trajectories"), ("score_loss", "trajectories"))
+              if wrt not in got[term]]
+    result = [condition(f"d {term} / d {wrt}", np.array([False]), "not returned") for term, wrt in absent]
+    if absent:  # the protocol asks for every one of them: a comparison left out is a failure, not a pass
+        return result
     for wrt in ("map_heads", "decoder_input"):
-        if wrt not in got["trajectory_loss"]:
-            result.append(condition(f"d trajectory_loss / d {wrt}", np.array([False]), "not returned"))
-            continue
         g = _grad(got, "trajectory_loss", wrt)  # [B, M, E] / [B, M, 3E]
         best = _best_mask(fdes, g.shape)
         result.append(compare(f"d trajectory_loss / d {wrt} [other modes]", g, np.zeros_like(g), exact, where=~best))
         norm = np.sqrt(np.sum(np.where(best, g, 0.0) ** 2, axis=(1, 2)))
         result.append(condition(f"d trajectory_loss / d {wrt} [best mode] is nonzero", norm > 0,
                                 "the best mode gets no gradient", reason="the winner takes the gradient"))
-    if "trajectories" in got["score_loss"]:
-        g = _grad(got, "score_loss", "trajectories")
-        result.append(compare("d score_loss / d trajectories (model)", g, np.zeros_like(g), exact))
-    if "trajectories" in got["trajectory_loss"]:
-        want = brute_force.loss_gradients(y, out["scores"], batch["future"], alpha=ALPHA, beta=BETA)
-        result.append(compare("d trajectory_loss / d trajectories (model)", _grad(got, "trajectory_loss", "trajectories"),
-                              want["trajectory_loss"]["trajectories"],
-                              ctx.tol("brute_force", "d trajectory_loss / d trajectories")))
+    g = _grad(got, "score_loss", "trajectories")
+    result.append(compare("d score_loss / d trajectories (model)", g, np.zeros_like(g), exact))
+    want = brute_force.loss_gradients(y, out["scores"], batch["future"], alpha=ALPHA, beta=BETA)
+    result.append(compare("d trajectory_loss / d trajectories (model)", _grad(got, "trajectory_loss", "trajectories"),
+                          want["trajectory_loss"]["trajectories"],
+                          ctx.tol("brute_force", "d trajectory_loss / d trajectories")))
     return result
