@@ -5,16 +5,20 @@
 walks `source` (`sources.discover`, streamed), and for each scenario, log or CSV writes
 `out/<key>.npz` holding all of that item's samples. Scaling to the full datasets:
 
-- one file per item, written to `out/.<key>.npz.tmp-<pid>` and renamed into place
-  (`os.replace`, atomic on one filesystem): a file that exists is complete. An interrupted run
-  is resumed by running the same command again: existing files are skipped without being
-  opened, stale temporary files are removed.
+- one file per item, written to `out/.<key>.npz.tmp-<host>-<pid>` and renamed into place
+  (`os.replace`, atomic on one filesystem): a file that exists is complete (against an
+  interrupted or killed run; there is no fsync, so not against a power cut). An interrupted
+  run is resumed by running the same command again: existing files are skipped without being
+  opened; stale temporaries (this host's whose process is gone, anyone's older than an hour)
+  are removed, those of runs still writing into the folder (other shards) are not.
 - `out/manifest.json` records the format version, the model Config and the EncodingOptions.
   Encoding into a folder made with different settings raises ValueError instead of mixing
   samples of two encodings.
 - parallel over processes (concurrent.futures.ProcessPoolExecutor), at most 4 items per worker
   in flight, so memory stays that of a few scenarios whatever the dataset size; each worker
-  loads its own inputs and writes its own file, and only a small summary comes back.
+  loads its own inputs and writes its own file, and only a small summary comes back. Samples
+  go one at a time into the file's arrays (`SceneEncoder.iter_samples`), so a worker holds
+  one scene and its stored arrays, not every sample of it in float64 as well.
 - a progress bar (tqdm) over items, with samples so far.
 - a bad item (ValueError and the like from a loader) does not stop the run: it is recorded in
   `out/failures.jsonl` with its error, writes no file (so the next run retries it), and the
@@ -43,8 +47,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import socket
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +64,9 @@ from .encoding import INPUT_KEYS, EncodingOptions, Sample, SceneEncoder
 from .sources import SourceItem, discover, load_item, select
 
 FORMAT_VERSION = 1
+STALE_TMP_SECONDS = 3600.0
+_HOST = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname()) or "host"
+_TMP_NAME = re.compile(r"\..+\.tmp-(?:(?P<host>[A-Za-z0-9_]+)-)?(?P<pid>[0-9]+)")
 FLOAT_KEYS = ("agents", "lanes", "future")
 DTYPES = ("float32", "float64")
 
@@ -80,37 +89,57 @@ class EncodeSettings:
                 "av1_map": self.av1_map}
 
 
-def sample_arrays(samples: Sequence[Sample], config: Config, dtype: str = "float32") -> dict[str, np.ndarray]:
-    """The arrays of a cache file for `samples` (any number, 0 included)."""
+def sample_arrays(samples: Iterable[Sample], config: Config, dtype: str = "float32",
+                  count: int | None = None) -> dict[str, np.ndarray]:
+    """The arrays of a cache file for `samples` (any number, 0 included).
+
+    With `count`, `samples` may be an iterator (`SceneEncoder.iter_samples`): each sample is
+    written into arrays allocated once, so only the stored arrays and one sample are in memory.
+    """
     if dtype not in DTYPES:
         raise ValueError(f"dtype: expected one of {DTYPES}, got {dtype!r}")
+    if count is None:
+        samples = list(samples)
+        count = len(samples)
     n, t_h, t_f = config.num_agents, config.history_steps, config.future_steps
     l, w = config.num_lanes, config.waypoints_per_lane
     shapes = {"agents": (n, t_h, 5), "agents_mask": (n,), "lanes": (l, w, 3), "lane_attributes": (l, 3),
               "lanes_mask": (l,), "future": (t_f, 2)}
     types = {"agents_mask": np.bool_, "lanes_mask": np.bool_, "lane_attributes": np.int8}
-    out = {}
-    for key in INPUT_KEYS:
-        kind = types.get(key, np.dtype(dtype))
-        out[key] = (np.stack([getattr(s, key) for s in samples]).astype(kind) if samples
-                    else np.zeros((0,) + shapes[key], dtype=kind))
-    out["origin"] = np.array([s.origin for s in samples], dtype=np.float64).reshape(-1, 2)
-    out["heading"] = np.array([s.heading for s in samples], dtype=np.float64)
-    out["current_step"] = np.array([s.current_step for s in samples], dtype=np.int64)
+    out = {key: np.zeros((count,) + shapes[key], dtype=types.get(key, np.dtype(dtype))) for key in INPUT_KEYS}
+    out["origin"] = np.zeros((count, 2), dtype=np.float64)
+    out["heading"] = np.zeros(count, dtype=np.float64)
+    out["current_step"] = np.zeros(count, dtype=np.int64)
+    agent_ids, lane_ids = [], []
+    for k, s in enumerate(samples):
+        if k >= count:
+            raise ValueError(f"sample_arrays: more than the {count} samples announced")
+        for key in INPUT_KEYS:
+            out[key][k] = getattr(s, key)
+        out["origin"][k], out["heading"][k], out["current_step"][k] = s.origin, s.heading, s.current_step
+        agent_ids.append(s.agent_ids)
+        lane_ids.append(s.lane_ids)
+    if len(agent_ids) != count:
+        raise ValueError(f"sample_arrays: {len(agent_ids)} samples, {count} announced")
     # ids as indices into per-file tables (a uuid per slot would outweigh the sample itself)
-    for table_key, index_key, attr, width in (("track_ids", "agent_index", "agent_ids", n),
-                                              ("lane_table", "lane_index", "lane_ids", l)):
-        table = sorted({v for s in samples for v in getattr(s, attr) if v})
+    for table_key, index_key, rows, width in (("track_ids", "agent_index", agent_ids, n),
+                                              ("lane_table", "lane_index", lane_ids, l)):
+        table = sorted({v for row in rows for v in row if v})
         lookup = {v: k for k, v in enumerate(table)}
         out[table_key] = np.array(table, dtype=np.str_).reshape(-1)
-        out[index_key] = np.array([[lookup.get(v, -1) for v in getattr(s, attr)] for s in samples],
-                                  dtype=np.int32).reshape(-1, width)
+        out[index_key] = np.array([[lookup.get(v, -1) for v in row] for row in rows], dtype=np.int32).reshape(-1, width)
     return out
+
+
+def temporary_name(path: Path) -> Path:
+    """`.<name>.tmp-<host>-<pid>` beside `path`: hidden, and traceable to the process writing it,
+    so a run never removes the temporary of another run in progress (`_clean_tmp`)."""
+    return path.with_name(f".{path.name}.tmp-{_HOST}-{os.getpid()}")
 
 
 def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
     """Write `path` through a temporary file in the same folder and an atomic rename."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = temporary_name(path)
     try:
         with open(tmp, "wb") as f:
             (np.savez_compressed if compress else np.savez)(f, **arrays)
@@ -120,11 +149,12 @@ def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compress: bool =
             tmp.unlink()
 
 
-def save_samples(path: str | Path, samples: Sequence[Sample], config: Config, *, meta: dict[str, Any] | None = None,
-                 dtype: str = "float32", compress: bool = False) -> Path:
-    """One cache file holding `samples` (all from one scene), written atomically."""
+def save_samples(path: str | Path, samples: Iterable[Sample], config: Config, *, meta: dict[str, Any] | None = None,
+                 dtype: str = "float32", compress: bool = False, count: int | None = None) -> Path:
+    """One cache file holding `samples` (all from one scene), written atomically. `count`: see
+    `sample_arrays` (needed when `samples` is an iterator)."""
     path = Path(path)
-    arrays = sample_arrays(samples, config, dtype)
+    arrays = sample_arrays(samples, config, dtype, count)
     arrays["meta"] = np.array(json.dumps({"format_version": FORMAT_VERSION, **(meta or {})}, sort_keys=True))
     write_npz_atomic(path, arrays, compress)
     return path
@@ -186,13 +216,14 @@ def encode_item(item: SourceItem, out_dir: str, settings: EncodeSettings) -> Ite
     try:
         scene = load_item(item, settings.config, av1_map=settings.av1_map, allow_empty_map=settings.allow_empty_map,
                           on_bad_lane=settings.on_bad_lane)
-        samples = SceneEncoder(scene, settings.config, settings.options).samples()
+        encoder = SceneEncoder(scene, settings.config, settings.options)
+        pairs = encoder.selection()
         meta = {"key": item.key, "kind": item.kind, "path": item.path, "scene_id": scene.scene_id,
                 "source": scene.source, "city": scene.city, "config": settings.config.to_dict(),
                 "options": settings.options.to_dict()}
-        save_samples(Path(out_dir) / f"{item.key}.npz", samples, settings.config, meta=meta, dtype=settings.dtype,
-                     compress=settings.compress)
-        result.samples = len(samples)
+        save_samples(Path(out_dir) / f"{item.key}.npz", encoder.iter_samples(pairs), settings.config, meta=meta,
+                     dtype=settings.dtype, compress=settings.compress, count=len(pairs))
+        result.samples = len(pairs)
     except (ValueError, FileNotFoundError, OSError, KeyError) as exc:
         result.error = f"{type(exc).__name__}: {exc}"
     result.seconds = time.perf_counter() - start
@@ -223,7 +254,7 @@ class EncodeReport:
 
 def write_text_atomic(path: Path, text: str) -> None:
     """Write `path` through a temporary file in the same folder and an atomic rename."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = temporary_name(path)
     try:
         tmp.write_text(text)
         os.replace(tmp, path)
@@ -250,12 +281,34 @@ def _check_manifest(out: Path, settings: EncodeSettings) -> None:
         write_text_atomic(path, json.dumps(want, indent=2, sort_keys=True))
 
 
-def _clean_tmp(out: Path) -> int:
-    n = 0
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def _clean_tmp(out: Path, stale_seconds: float = STALE_TMP_SECONDS) -> int:
+    """Remove the temporaries of runs that ended without renaming them: those of this host
+    whose process is gone, and any older than `stale_seconds` (another machine's, writing into
+    a shared folder, say with --shard). Temporaries of runs in progress are left alone."""
+    n, now = 0, time.time()
     for entry in os.scandir(out):
-        if entry.name.startswith(".") and ".npz.tmp-" in entry.name:
-            os.unlink(entry.path)
-            n += 1
+        match = _TMP_NAME.fullmatch(entry.name)
+        if not match:
+            continue
+        host, pid = match.group("host"), int(match.group("pid"))
+        mine = host is None or host == _HOST  # no host: the format of version 1's first writers
+        try:
+            stale = (mine and not _pid_alive(pid)) or now - entry.stat().st_mtime > stale_seconds
+            if stale:
+                os.unlink(entry.path)
+                n += 1
+        except FileNotFoundError:  # renamed or removed meanwhile by its own run
+            continue
     return n
 
 

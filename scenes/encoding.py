@@ -29,8 +29,7 @@ and Argoverse's targets are), and it is observed at every future step c + 1 .. c
 from __future__ import annotations
 
 import dataclasses
-import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -333,12 +332,19 @@ class SceneEncoder:
                       target_id=tr.ids[i], current_step=step, origin=origin, heading=frame.heading,
                       agent_ids=agent_ids, lane_ids=lane_ids)
 
-    def samples(self) -> list[Sample]:
-        pairs = self.selection()
+    def iter_samples(self, pairs: Sequence[tuple[int, int]] | None = None) -> Iterator[Sample]:
+        """The samples of `pairs` (default `selection()`), one at a time: a consumer that writes
+        them out holds one sample, not the scene's thousands. The nearest lanes of all pairs
+        are found at once, up front."""
+        pairs = self.selection() if pairs is None else list(pairs)
         states = self.scene.tracks.states
         points = np.array([states[a, c, :2] for a, c in pairs]).reshape(-1, 2)
         lanes = self.scene.lane_map.nearest_many(points, self.config.num_lanes)
-        return [self.sample(a, c, lane_indices=idx) for (a, c), idx in zip(pairs, lanes)]
+        for (a, c), idx in zip(pairs, lanes):
+            yield self.sample(a, c, lane_indices=idx)
+
+    def samples(self) -> list[Sample]:
+        return list(self.iter_samples())
 
 
 def encode_scene(scene: Scene, config: Config, options: EncodingOptions | None = None) -> list[Sample]:
@@ -361,16 +367,7 @@ def encode_sample(scene: Scene, config: Config, target: int | str | None = None,
     return SceneEncoder(scene, config, options).sample(target, step)
 
 
-def options_json(config: Config, options: EncodingOptions) -> str:
-    return json.dumps({"config": config.to_dict(), "options": options.to_dict()}, sort_keys=True)
-
-
-def iter_samples(scenes: Iterable[Scene], config: Config, options: EncodingOptions | None = None):
-    for scene in scenes:
-        yield from encode_scene(scene, config, options)
-
-
 __all__ = [
     "EncodingOptions", "INPUT_KEYS", "Sample", "SceneEncoder", "WINDOWS", "check_config", "encode_sample",
-    "encode_scene", "iter_samples", "options_json", "sample_meta", "stack_samples", "windows_config",
+    "encode_scene", "sample_meta", "stack_samples", "windows_config",
 ]

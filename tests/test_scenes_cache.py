@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -35,6 +39,12 @@ def test_save_and_load_round_trip_without_pickle(tmp_path):
             assert np.array_equal(getattr(a, key), getattr(b, key)), key
         assert (a.target_id, a.agent_ids, a.lane_ids, a.current_step, a.heading) == (
             b.target_id, b.agent_ids, b.lane_ids, b.current_step, b.heading)
+    streamed = load_samples(save_samples(tmp_path / "s.npz", iter(samples), CONFIG, dtype="float64", count=9))
+    assert all(np.array_equal(a.lanes, b.lanes) and a.lane_ids == b.lane_ids for a, b in zip(samples, streamed))
+    for count in (8, 10):
+        with pytest.raises(ValueError, match="announced"):
+            save_samples(tmp_path / "t.npz", iter(samples), CONFIG, count=count)
+    assert not (tmp_path / "t.npz").exists()
     f32 = load_samples(save_samples(tmp_path / "b.npz", samples, CONFIG))
     assert f32[0].agents.dtype == np.float32 and np.allclose(f32[0].future, samples[0].future, atol=1e-4)
     empty = save_samples(tmp_path / "c.npz", [], CONFIG)
@@ -89,6 +99,87 @@ def test_encode_dataset_in_parallel_then_resume(tmp_path):
     assert (again.encoded, again.skipped) == (1, 5)
     assert not list(out.glob(".*tmp*")) and os.stat(out / f"{items[0].key}.npz").st_mtime_ns == mtime
     assert json.loads((out / "index.json").read_text()) == index
+
+
+def cache_contents(folder):
+    return {p.name: load_cache_file(p)[0] for p in sorted(folder.glob("*.npz"))}
+
+
+def assert_same_contents(a, b):
+    assert a.keys() == b.keys()
+    for name in a:
+        assert a[name].keys() == b[name].keys() and all(np.array_equal(a[name][k], b[name][k]) for k in a[name]), name
+
+
+def test_a_run_interrupted_mid_write_resumes_where_it_stopped(tmp_path, monkeypatch):
+    items = synthetic_items(6, seed=4)
+    out = tmp_path / "out"
+    real_savez, calls = np.savez, []
+
+    def savez(f, **arrays):  # Ctrl-C while the fourth file is half written
+        calls.append(1)
+        if len(calls) == 4:
+            f.write(b"partial")
+            raise KeyboardInterrupt
+        real_savez(f, **arrays)
+
+    monkeypatch.setattr(np, "savez", savez)
+    with pytest.raises(KeyboardInterrupt):
+        encode_dataset(items, out, CONFIG, ALL, workers=1, progress=False)
+    monkeypatch.undo()
+    done = sorted(f"{i.key}.npz" for i in items[:3])
+    assert sorted(p.name for p in out.glob("*.npz")) == done and not list(out.glob(".*tmp*"))
+    index = json.loads((out / "index.json").read_text())  # the interrupted run still wrote its index
+    assert sorted(index) == done and all(len(load_samples(out / name)) == index[name] for name in done)
+    mtimes = {name: os.stat(out / name).st_mtime_ns for name in done}
+    again = encode_dataset(items, out, CONFIG, ALL, workers=2, progress=False)
+    assert (again.encoded, again.skipped, again.failed) == (3, 3, 0)
+    assert {name: os.stat(out / name).st_mtime_ns for name in done} == mtimes  # not rewritten
+    fresh = tmp_path / "fresh"
+    encode_dataset(items, fresh, CONFIG, ALL, workers=1, progress=False)
+    assert_same_contents(cache_contents(out), cache_contents(fresh))
+    assert json.loads((out / "index.json").read_text()) == json.loads((fresh / "index.json").read_text())
+
+
+def test_a_killed_run_resumes(tmp_path):
+    out, config_file = tmp_path / "out", tmp_path / "small.json"
+    config_file.write_text(CONFIG.to_json())
+    proc = subprocess.Popen([sys.executable, "-m", "mmtp", "scenes", "encode", "synthetic", str(out), "--synthetic",
+                             "30", "--config", str(config_file), "--targets", "all", "--no-progress"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while len(list(out.glob("*.npz"))) < 3 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGKILL)  # no finally, no index: whatever it was writing stays half done
+    proc.wait()
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("*.npz")}
+    assert 3 <= len(before) < 30, len(before)
+    for name in before:
+        load_cache_file(out / name)  # every file there is complete
+    items = synthetic_items(30)
+    report = encode_dataset(items, out, CONFIG, ALL, progress=False)  # the same settings as the killed command
+    assert (report.skipped, report.encoded, report.failed) == (len(before), 30 - len(before), 0)
+    assert {name: (out / name).stat().st_mtime_ns for name in before} == before
+    assert not list(out.glob(".*tmp*"))
+    fresh = tmp_path / "fresh"
+    encode_dataset(items, fresh, CONFIG, ALL, progress=False)
+    assert_same_contents(cache_contents(out), cache_contents(fresh))
+
+
+def test_only_stale_temporaries_are_removed(tmp_path):
+    encode_dataset(synthetic_items(1), tmp_path, CONFIG, ALL, progress=False)
+    host = cache_module._HOST
+    running = tmp_path / f".argoverse2-x.npz.tmp-{host}-{os.getpid()}"  # this very process: in progress
+    other = tmp_path / ".argoverse2-y.npz.tmp-otherhost-12"  # another machine's shard, fresh
+    old = tmp_path / ".argoverse2-z.npz.tmp-otherhost-13"  # another machine's, two hours old
+    gone = subprocess.Popen([sys.executable, "-c", ""])
+    gone.wait()
+    dead = tmp_path / f".argoverse2-w.npz.tmp-{host}-{gone.pid}"  # a process of this host that has ended
+    for path in (running, other, old, dead):
+        path.write_bytes(b"half")
+    os.utime(old, (time.time() - 7200, time.time() - 7200))
+    encode_dataset(synthetic_items(1), tmp_path, CONFIG, ALL, progress=False)
+    assert running.exists() and other.exists() and not old.exists() and not dead.exists()
 
 
 def test_encode_refuses_a_folder_of_other_settings(tmp_path):
@@ -229,9 +320,6 @@ def test_cli_encode_exit_code_reports_failures(tmp_path, capsys):
 
 
 def test_cache_module_never_imports_torch():
-    import subprocess
-    import sys
-
     code = ("import sys, mmtp.scenes, mmtp.scenes.cache, mmtp.scenes.cli; "
             "assert 'torch' not in sys.modules and 'pyarrow' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
