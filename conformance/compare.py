@@ -139,13 +139,6 @@ def compare_exact(quantity: str, actual, expected, reason: str = "must be equal"
                       f"{a[tuple(idx)]!r}, expected {e[tuple(idx)]!r}", int(a.size))
 
 
-def require(comparisons: list[Comparison]) -> list[Comparison]:
-    """Raise CheckFailure if any comparison failed; return them otherwise."""
-    if any(not c.passed for c in comparisons):
-        raise CheckFailure(comparisons)
-    return comparisons
-
-
 @dataclass
 class Worst:
     """The worst comparison seen for each quantity over a check's examples."""
@@ -168,7 +161,7 @@ def _key(c: Comparison) -> tuple:
     return (not c.passed, c.ratio if not math.isnan(c.ratio) else math.inf, c.max_abs)
 
 
-__all__ = ["CheckFailure", "Comparison", "Worst", "compare", "compare_exact", "condition", "missing", "require"]
+__all__ = ["CheckFailure", "Comparison", "Worst", "compare", "compare_exact", "condition", "missing"]
 
 
 def missing(quantity: str, tol: Tolerance, what: str = "not returned") -> Comparison:

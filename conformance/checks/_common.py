@@ -19,6 +19,7 @@ PREDICTIONS = ("trajectories", "probabilities", "scores")
 # sees every scale everywhere, and float32 sees "far" in the masking, normalisation,
 # interface and determinism checks.
 FLOAT32_SCALES = ("realistic", "realistic", "realistic", "tiny", "zero")
+ATTENTION = ("agent_attention", "map_attention")
 
 
 def order_sensitive_scales(ctx: Context):
@@ -32,7 +33,6 @@ def specs_for(ctx: Context, **kwargs):
 
     scales = order_sensitive_scales(ctx)
     return batch_specs(ctx.config, **kwargs) if scales is None else batch_specs(ctx.config, scales=scales, **kwargs)
-ATTENTION = ("agent_attention", "map_attention")
 
 
 def compared_keys(ctx: Context, out: dict) -> list[str]:

@@ -35,10 +35,6 @@ class Check:
     budget: float = 1.0  # multiplies the profile's number of examples
     uses_model: bool = True  # False: depends on no configuration (loss and metrics on arrays)
 
-    @property
-    def section(self) -> str:
-        return self.name.split(".")[0]
-
 
 REGISTRY: dict[str, Check] = {}
 

@@ -41,7 +41,7 @@ def independence(ctx: Context, example) -> list[Comparison]:
     expected = ctx.forward(batch)
     out = ctx.forward(shuffled)
     actual = take_samples(out, position)
-    return compare_outputs(ctx, "self", actual, expected, batch, keys=[k for k in compared_keys(ctx, out)],
+    return compare_outputs(ctx, "self", actual, expected, batch, keys=compared_keys(ctx, out),
                            suffix=" (among other samples)")
 
 

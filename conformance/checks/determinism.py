@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..compare import Comparison, compare, condition
+from ..compare import Comparison, condition
 from ..strategies import batch_specs
 from ._common import compare_outputs
 from .base import Context, register

@@ -23,6 +23,7 @@ from ..strategies import BatchSpec
 from ._common import ATTENTION, PREDICTIONS, compare_outputs, specs_for
 from .base import Context, register
 
+
 def strategy(ctx: Context):
     return st.tuples(specs_for(ctx), st.sampled_from(ctx.weight_seeds))
 

@@ -7,13 +7,10 @@ Checked first for any input the strategies make, including the edge cases: a tar
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import strategies as st
-
-from mmtp.reference.model.forward import INTERMEDIATE_KEYS
 
 from ..compare import Comparison, condition
 from ..strategies import BatchSpec, batch_specs
-from ._common import ATTENTION, PREDICTIONS
+from ._common import compared_keys
 from .base import Context, register
 
 
@@ -51,11 +48,8 @@ def outputs(ctx: Context, spec: BatchSpec) -> list[Comparison]:
     batch = spec.build(ctx.config)
     out = ctx.forward(batch)
     shapes = expected_shapes(ctx, batch)
-    keys = list(PREDICTIONS) + (list(ATTENTION) if ctx.has("attention") else [])
-    if ctx.has("intermediates"):
-        keys += [k for k in INTERMEDIATE_KEYS if k in out]
     result = []
-    for key in keys:
+    for key in compared_keys(ctx, out):
         if key not in out:
             result.append(condition(f"{key} shape", np.array([False]), "not returned"))
             continue

@@ -32,7 +32,7 @@ from hypothesis import strategies as st
 
 from .. import brute_force
 from ..compare import Comparison, compare, compare_exact, condition
-from ..strategies import PredictionSpec, prediction_specs
+from ..strategies import prediction_specs
 from .base import Context, Example, register
 
 LOSS_TERMS = ("loss", "score_loss", "trajectory_loss")

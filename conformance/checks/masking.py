@@ -14,7 +14,7 @@ import numpy as np
 from hypothesis import strategies as st
 
 from ..compare import Comparison
-from ..strategies import BatchSpec, batch_specs
+from ..strategies import batch_specs
 from ._common import compare_outputs
 from .base import Context, register
 
