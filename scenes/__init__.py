@@ -13,6 +13,7 @@ Modules, one concept each:
     map_protocol  the map protocol (Lane, LaneMap) and the query-ready LaneSet
     scene         Tracks + map: the common form every loader produces
     kinematics    velocities and headings for sources without them
+    tables        row tables -> track grids (columns, first-appearance order, one row per step)
     encoding      the single encoder: scene + target + step -> Sample
     argoverse2    Argoverse 2 scenario parquet + map JSON
     sensor_logs   Argoverse 2 sensor logs (annotations, ego poses, map)

@@ -25,7 +25,7 @@ the test split has only the first 20). `load_argoverse1(csv, lane_map)` returns 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,7 @@ import numpy as np
 from .kinematics import headings_from_displacement, velocities_from_positions
 from .map_protocol import Lane, LaneSet, as_lane_set
 from .scene import Scene, Tracks
+from .tables import check_one_row_per_step, column, first_appearance, require_columns
 
 AV1_COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
 AV1_TYPES = {"AGENT": "vehicle", "AV": "vehicle", "OTHERS": "other"}
@@ -90,15 +91,8 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
             column_types={"TRACK_ID": pa.string(), "OBJECT_TYPE": pa.string(), "CITY_NAME": pa.string()}))
     except pa.ArrowInvalid as exc:
         raise ValueError(f"{path}: not a readable CSV ({exc})") from None
-    missing = [c for c in AV1_COLUMNS if c not in table.column_names]
-    if missing:
-        raise ValueError(f"{path}: missing column(s) {missing}; an Argoverse 1 sequence has {list(AV1_COLUMNS)}")
-    out = {}
-    for c in AV1_COLUMNS:
-        col = table.column(c)
-        if col.null_count:
-            raise ValueError(f"{path}: column {c!r} has {col.null_count} empty values")
-        out[c] = col.to_numpy(zero_copy_only=False)
+    require_columns(table.column_names, AV1_COLUMNS, path, "an Argoverse 1 sequence has")
+    out = {c: column(table, c, path) for c in AV1_COLUMNS}
     if len(out["TIMESTAMP"]) == 0:
         raise ValueError(f"{path}: no rows")
     for c in ("TIMESTAMP", "X", "Y"):
@@ -141,13 +135,8 @@ def load_argoverse1(path: str | Path, lane_map: Any = None, *, allow_empty_map: 
     step = grid[np.searchsorted(times, rows["TIMESTAMP"])]
     track_id = rows["TRACK_ID"].astype(str)
     kind = rows["OBJECT_TYPE"].astype(str)
-    uniq, first, inverse = np.unique(track_id, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    track = rank[inverse]
-    ids = uniq[order].tolist()
-    raw_types = kind[first[order]].tolist()
+    ids, track, first = first_appearance(track_id)
+    raw_types = kind[first].tolist()
     for k in range(len(ids)):
         kinds = np.unique(kind[track == k])
         if len(kinds) != 1:
@@ -159,10 +148,7 @@ def load_argoverse1(path: str | Path, lane_map: Any = None, *, allow_empty_map: 
     if unknown:
         raise ValueError(f"{path}: unknown OBJECT_TYPE {unknown}; expected {sorted(AV1_TYPES)}")
     num_steps = int(grid[-1]) + 1
-    flat = track * num_steps + step
-    if len(np.unique(flat)) != len(flat):
-        dup = np.flatnonzero(np.bincount(flat) > 1)[0]
-        raise ValueError(f"{path}: track {ids[dup // num_steps]} has several rows at step {dup % num_steps}")
+    check_one_row_per_step(track, step, num_steps, ids, path)
     a = len(ids)
     positions = np.zeros((a, num_steps, 2))
     present = np.zeros((a, num_steps), dtype=bool)
@@ -191,7 +177,4 @@ def load_argoverse1(path: str | Path, lane_map: Any = None, *, allow_empty_map: 
                  velocity_source="finite differences of positions over timestamps", notes=notes)
 
 
-MapProvider = Callable[[str], Any]
-
-__all__ = ["AV1_COLUMNS", "AV1_TYPES", "Argoverse1Map", "MapProvider", "TURN_CODES", "lanes_from_av1_segments",
-           "load_argoverse1"]
+__all__ = ["AV1_COLUMNS", "AV1_TYPES", "Argoverse1Map", "TURN_CODES", "lanes_from_av1_segments", "load_argoverse1"]

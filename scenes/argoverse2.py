@@ -34,6 +34,7 @@ import numpy as np
 from .lanes import centreline_from_boundaries, turn_direction
 from .map_protocol import Lane, LaneSet
 from .scene import OBJECT_TYPES, Scene, Tracks
+from .tables import check_one_row_per_step, column, first_appearance, require_columns
 
 SCENARIO_COLUMNS = ("track_id", "object_type", "timestep", "position_x", "position_y", "heading",
                     "velocity_x", "velocity_y", "observed", "focal_track_id")
@@ -128,44 +129,27 @@ def scenario_files(path: str | Path) -> tuple[Path, Path]:
     return parquets[0], maps[0]
 
 
-def _column(table, name: str, path: Path) -> np.ndarray:
-    col = table.column(name)
-    if col.null_count:
-        raise ValueError(f"{path}: column {name!r} has {col.null_count} null values")
-    return col.to_numpy(zero_copy_only=False)
-
-
 def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     """The tracks of a scenario parquet, and what else the file says (focal id, city, ...)."""
     import pyarrow.parquet as pq
 
     path = Path(path)
     schema = pq.read_schema(path)
-    missing = [c for c in SCENARIO_COLUMNS if c not in schema.names]
-    if missing:
-        raise ValueError(f"{path}: missing column(s) {missing}; an Argoverse 2 scenario needs {list(SCENARIO_COLUMNS)}")
+    require_columns(schema.names, SCENARIO_COLUMNS, path, "an Argoverse 2 scenario needs")
     columns = list(SCENARIO_COLUMNS) + [c for c in OPTIONAL_COLUMNS if c in schema.names]
     table = pq.read_table(path, columns=columns)
     if table.num_rows == 0:
         raise ValueError(f"{path}: no rows")
-    track_id = _column(table, "track_id", path).astype(str)
-    timestep = _column(table, "timestep", path)
+    track_id = column(table, "track_id", path).astype(str)
+    timestep = column(table, "timestep", path)
     if not np.issubdtype(timestep.dtype, np.integer):
         raise ValueError(f"{path}: column 'timestep' must be integers, got {timestep.dtype}")
     if timestep.min() < 0:
         raise ValueError(f"{path}: negative timestep {int(timestep.min())}")
-    uniq, first, inverse = np.unique(track_id, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")  # tracks in order of first appearance
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    track = rank[inverse]
-    ids = uniq[order]
+    ids, track, first = first_appearance(track_id)
     num_steps = int(timestep.max()) + 1
-    flat = track * num_steps + timestep
-    if len(np.unique(flat)) != len(flat):
-        dup = np.flatnonzero(np.bincount(flat) > 1)[0]
-        raise ValueError(f"{path}: track {ids[dup // num_steps]} has several rows at timestep {dup % num_steps}")
-    values = np.stack([_column(table, c, path).astype(np.float64)
+    check_one_row_per_step(track, timestep, num_steps, ids, path, unit="timestep")
+    values = np.stack([column(table, c, path).astype(np.float64)
                        for c in ("position_x", "position_y", "velocity_x", "velocity_y", "heading")], axis=-1)
     bad = ~np.all(np.isfinite(values), axis=1)
     if np.any(bad):
@@ -175,25 +159,25 @@ def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     present = np.zeros((len(ids), num_steps), dtype=bool)
     states[track, timestep] = values
     present[track, timestep] = True
-    object_type = _column(table, "object_type", path).astype(str)
-    raw_types = object_type[first[order]]
+    object_type = column(table, "object_type", path).astype(str)
+    raw_types = object_type[first]
     types = [t if t in OBJECT_TYPES else "unknown" for t in raw_types]
-    focal = np.unique(_column(table, "focal_track_id", path).astype(str))
+    focal = np.unique(column(table, "focal_track_id", path).astype(str))
     if len(focal) != 1:
         raise ValueError(f"{path}: expected one focal_track_id, found {focal.tolist()[:5]}")
     focal_id = str(focal[0])
-    if focal_id not in set(ids.tolist()):
+    if focal_id not in set(ids):
         raise ValueError(f"{path}: focal track {focal_id!r} (column focal_track_id) is not among the "
                          f"{len(ids)} tracks")
-    observed = _column(table, "observed", path).astype(bool)
+    observed = column(table, "observed", path).astype(bool)
     focal_rows = (track_id == focal_id) & observed
     info = {
         "focal_id": focal_id,
         "default_current_step": int(timestep[focal_rows].max()) if np.any(focal_rows) else None,
-        "city": str(_column(table, "city", path)[0]) if "city" in columns else "",
-        "scenario_id": str(_column(table, "scenario_id", path)[0]) if "scenario_id" in columns else "",
+        "city": str(column(table, "city", path)[0]) if "city" in columns else "",
+        "scenario_id": str(column(table, "scenario_id", path)[0]) if "scenario_id" in columns else "",
     }
-    return Tracks(ids=tuple(ids.tolist()), types=tuple(types), states=states, present=present,
+    return Tracks(ids=tuple(ids), types=tuple(types), states=states, present=present,
                   raw_types=tuple(raw_types.tolist())), info
 
 

@@ -38,6 +38,7 @@ import numpy as np
 from .argoverse2 import load_av2_map
 from .kinematics import velocities_from_positions
 from .scene import Scene, Tracks
+from .tables import check_one_row_per_step, column, first_appearance, require_columns
 
 ANNOTATION_COLUMNS = ("timestamp_ns", "track_uuid", "category", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
 POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
@@ -60,13 +61,17 @@ CATEGORY_TYPES = {
 }
 
 
-def quaternion_matrices(qw, qx, qy, qz, where: str = "quaternion") -> np.ndarray:
-    """Rotation matrices of (w, x, y, z) quaternions, normalised first. (K,) x 4 -> (K, 3, 3)"""
+def quaternion_matrices(qw, qx, qy, qz, where: str = "quaternion", name=None) -> np.ndarray:
+    """Rotation matrices of (w, x, y, z) quaternions, normalised first. (K,) x 4 -> (K, 3, 3)
+
+    A zero or non-finite quaternion is a ValueError naming `where` and `name(k)` (default "row k").
+    """
     q = np.stack([np.asarray(v, dtype=np.float64) for v in (qw, qx, qy, qz)], axis=-1)
     norm = np.linalg.norm(q, axis=-1)
     if np.any(~np.isfinite(norm) | (norm < 1e-9)):
         k = int(np.flatnonzero(~np.isfinite(norm) | (norm < 1e-9))[0])
-        raise ValueError(f"{where}: row {k} has a zero or non-finite quaternion {q[k].tolist()}")
+        raise ValueError(f"{where}: {name(k) if name else f'row {k}'} has a zero or non-finite quaternion "
+                         f"{q[k].tolist()}")
     w, x, y, z = np.moveaxis(q / norm[:, None], -1, 0)
     return np.stack([
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
@@ -94,16 +99,8 @@ def _read_feather(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]
     import pyarrow.feather as feather
 
     table = feather.read_table(path)
-    missing = [c for c in columns if c not in table.column_names]
-    if missing:
-        raise ValueError(f"{path}: missing column(s) {missing}; expected {list(columns)}")
-    out = {}
-    for c in columns:
-        col = table.column(c)
-        if col.null_count:
-            raise ValueError(f"{path}: column {c!r} has {col.null_count} null values")
-        out[c] = col.to_numpy()
-    return out
+    require_columns(table.column_names, columns, path, "expected")
+    return {c: column(table, c, path) for c in columns}
 
 
 def sweep_steps(timestamps_ns: np.ndarray, where: str = "log") -> np.ndarray:
@@ -143,35 +140,34 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
         raise ValueError(f"{pose_path}: no ego pose at sweep timestamp {int(sweeps[np.flatnonzero(missing)[0]])} ns "
                          f"({int(missing.sum())} sweeps without a pose)")
     pose_rows = order[at]
-    r_ego = quaternion_matrices(*(pose[c][pose_rows] for c in ("qw", "qx", "qy", "qz")), where=str(pose_path))
+    r_ego = quaternion_matrices(*(pose[c][pose_rows] for c in ("qw", "qx", "qy", "qz")), where=str(pose_path),
+                                name=lambda k: f"the pose at sweep {int(sweeps[k])} ns (row {int(pose_rows[k])})")
     t_ego = np.stack([pose[c][pose_rows] for c in ("tx_m", "ty_m", "tz_m")], axis=-1).astype(np.float64)
 
     category = ann["category"].astype(str)
     keep = category != "EGO_VEHICLE"
+    file_row = np.flatnonzero(keep)  # kept row -> row of the file, for messages
+
+    def cuboid(k: int) -> str:
+        r = int(file_row[k])
+        return f"row {r} (track {ann['track_uuid'][r]}, {int(ann['timestamp_ns'][r])} ns)"
+
     sweep_of_row = np.searchsorted(sweeps, ann["timestamp_ns"].astype(np.int64)[keep])
-    r_obj = quaternion_matrices(*(ann[c][keep] for c in ("qw", "qx", "qy", "qz")), where=str(ann_path))
+    r_obj = quaternion_matrices(*(ann[c][keep] for c in ("qw", "qx", "qy", "qz")), where=str(ann_path), name=cuboid)
     t_obj = np.stack([ann[c][keep] for c in ("tx_m", "ty_m", "tz_m")], axis=-1).astype(np.float64)
     if not np.all(np.isfinite(t_obj)):
-        raise ValueError(f"{ann_path}: non-finite cuboid centre in row {int(np.flatnonzero(~np.isfinite(t_obj))[0] // 3)}")
+        raise ValueError(f"{ann_path}: {cuboid(int(np.flatnonzero(~np.all(np.isfinite(t_obj), axis=1))[0]))} has a "
+                         f"non-finite cuboid centre")
     r_city = np.einsum("kij,kjl->kil", r_ego[sweep_of_row], r_obj)
     t_city = np.einsum("kij,kj->ki", r_ego[sweep_of_row], t_obj) + t_ego[sweep_of_row]
     yaw = np.arctan2(r_city[:, 1, 0], r_city[:, 0, 0])
 
     uuid = ann["track_uuid"].astype(str)[keep]
-    uniq, first, inverse = np.unique(uuid, return_index=True, return_inverse=True)
-    order_tracks = np.argsort(first, kind="stable")
-    rank = np.empty_like(order_tracks)
-    rank[order_tracks] = np.arange(len(order_tracks))
-    track = rank[inverse]
-    ids = uniq[order_tracks].tolist()
-    raw_types = category[keep][first[order_tracks]].tolist()
+    ids, track, first = first_appearance(uuid)
+    raw_types = category[keep][first].tolist()
     num_steps = int(steps[-1]) + 1
     step_of_row = steps[sweep_of_row]
-    flat = track * num_steps + step_of_row
-    if len(np.unique(flat)) != len(flat):
-        dup = np.flatnonzero(np.bincount(flat) > 1)[0]
-        raise ValueError(f"{ann_path}: track {ids[dup // num_steps]} has several cuboids in one sweep "
-                         f"(step {dup % num_steps})")
+    check_one_row_per_step(track, step_of_row, num_steps, ids, ann_path, rows="cuboids")
     a = len(ids) + (1 if include_ego else 0)
     states = np.zeros((a, num_steps, 5))
     present = np.zeros((a, num_steps), dtype=bool)

@@ -231,6 +231,24 @@ def test_sensor_log_missing_column(log_dir, name, column):
         load_sensor_log(log_dir)
 
 
+@pytest.mark.parametrize("name, column, value, match", [
+    ("annotations.feather", "tx_m", np.nan, "annotations.feather: row 7 \\(track uuid-.*, 3159.* ns\\) has a non-finite "
+                                            "cuboid centre"),
+    ("annotations.feather", "qw", np.inf, "annotations.feather: row 7 \\(track uuid-.*\\) has a zero or non-finite "
+                                          "quaternion"),
+    ("city_SE3_egovehicle.feather", "qz", np.nan, "city_SE3_egovehicle.feather: the pose at sweep 3159.* ns .* has a "
+                                                  "zero or non-finite quaternion"),
+])
+def test_sensor_log_bad_values_name_the_row_and_track(log_dir, name, column, value, match):
+    table = feather.read_table(log_dir / name)
+    values = table.column(column).to_numpy().copy()
+    values[7 if name == "annotations.feather" else 6] = value  # the poses alternate sweep, midpoint
+    feather.write_feather(table.set_column(table.schema.get_field_index(column), column, pa.array(values)),
+                          log_dir / name)
+    with pytest.raises(ValueError, match=match):
+        load_sensor_log(log_dir)
+
+
 def test_sensor_log_sweep_without_ego_pose(log_dir):
     table = feather.read_table(log_dir / "city_SE3_egovehicle.feather")
     feather.write_feather(table.slice(1), log_dir / "city_SE3_egovehicle.feather")  # sorted: the first sweep
@@ -251,7 +269,7 @@ def test_sensor_log_off_grid_sweep(log_dir):
 def test_sensor_log_track_with_gaps_stays_gapped(log_dir, scene):
     table = feather.read_table(log_dir / "annotations.feather")
     ts = table.column("timestamp_ns").to_numpy()
-    uuid = table.column("track_uuid").to_numpy(zero_copy_only=False)
+    uuid = table.column("track_uuid").to_numpy()
     sweeps = np.unique(ts)
     # a moving track observed at steps 8 .. 14, so the gap at 10 .. 12 has neighbours on both sides
     target = next(f"uuid-{tid}" for k, tid in enumerate(scene.tracks.ids) if tid.startswith("vehicle")
