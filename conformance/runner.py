@@ -340,6 +340,21 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
 
 # ---- running the suite -------------------------------------------------------------------------
 
+def implementation_label(impl: Any) -> str:
+    """How a report names `impl`: the string it was given, else a factory's or an adapter's class name."""
+    return impl if isinstance(impl, str) else getattr(impl, "__qualname__", None) or type(impl).__name__
+
+
+def reproduce_command(impl: Any, profile: str, seed: int, check: str, config_name: str, name_config: bool) -> str:
+    """The command (for a named implementation) or the call (for a factory or an adapter) that
+    runs `check` again as it ran."""
+    if isinstance(impl, str):
+        return (f"mmtp conform --impl {impl} --profile {profile} --seed {seed} --check {check}"
+                + (f" --config {config_name}" if name_config else ""))
+    return (f"run_suite({implementation_label(impl)}, profile={profile!r}, seed={seed}, checks=[{check!r}], "
+            f"configs=[{config_name!r}])")
+
+
 def _config(name_or_config) -> tuple[str, Config]:
     if isinstance(name_or_config, Config):
         return ("custom" if name_or_config not in (small_config(), Config()) else
@@ -372,7 +387,7 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
     config_list = [_config(c) for c in (configs if configs is not None else prof.configs)]
     if is_instance and len(config_list) > 1:
         raise ValueError("an adapter instance serves one configuration; pass its factory to run on several")
-    impl_label = impl if isinstance(impl, str) else getattr(impl, "__qualname__", None) or type(impl).__name__
+    impl_label = implementation_label(impl)
     start = time.perf_counter()
     results: list[CheckResult] = []
     adapter = None
@@ -385,13 +400,8 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
             if any(_matches(p, check.name) for p in skip):
                 results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
                 continue
-            if isinstance(impl, str):
-                repro = f"mmtp conform --impl {impl} --profile {profile} --seed {seed} --check {check.name}"
-                if configs is not None or len(config_list) > 1:
-                    repro += f" --config {config_name}"
-            else:
-                repro = (f"run_suite({impl_label}, profile={profile!r}, seed={seed}, checks=[{check.name!r}], "
-                         f"configs=[{config_name!r}])")
+            repro = reproduce_command(impl, profile, seed, check.name, config_name,
+                                      name_config=configs is not None or len(config_list) > 1)
             r = run_check(check, ctx, profile=prof, seed=seed, shrink=shrink, config_name=config_name,
                           reproduce=repro)
             if any(_matches(p, check.name) for p in xfail):
@@ -412,5 +422,5 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
     )
 
 
-__all__ = ["CONFIGS", "CheckResult", "PROFILES", "Profile", "REPORT_FORMAT", "Report", "read_id_list", "run_check",
-           "run_suite", "select"]
+__all__ = ["CONFIGS", "CheckResult", "PROFILES", "Profile", "REPORT_FORMAT", "Report", "implementation_label",
+           "read_id_list", "reproduce_command", "run_check", "run_suite", "select"]

@@ -23,6 +23,23 @@ if not IMPL:
                 "MMTP_IMPL=reference or MMTP_IMPL=package.module:factory", returncode=4)
 
 
+def _profile() -> str:
+    from mmtp.conformance.runner import PROFILES
+
+    name = os.environ.get("MMTP_PROFILE", "ci").strip()
+    if name not in PROFILES:
+        raise ValueError(f"MMTP_PROFILE: expected one of {sorted(PROFILES)}, got {name!r}")
+    return name
+
+
+def _seed() -> int:
+    text = os.environ.get("MMTP_SEED", "0").strip()
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"MMTP_SEED: expected an integer, got {text!r}") from None
+
+
 def _xfail() -> list[str]:
     path = os.environ.get("MMTP_XFAIL")
     if not path:
@@ -32,5 +49,4 @@ def _xfail() -> list[str]:
     return read_id_list(path)
 
 
-test_conformance = pytest_tests(IMPL, os.environ.get("MMTP_PROFILE", "ci"), seed=int(os.environ.get("MMTP_SEED", "0")),
-                                xfail=_xfail())
+test_conformance = pytest_tests(IMPL, _profile(), seed=_seed(), xfail=_xfail())

@@ -14,6 +14,7 @@ adapter cannot run (a missing capability) is skipped with "not supported: ..." a
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import pytest
@@ -22,10 +23,15 @@ import pytest
 def pytest_tests(impl: Any, profile: str = "ci", *, seed: int = 0, configs=None, checks=None, xfail=(), shrink=True):
     """A pytest test function parametrized over the suite's checks for `impl`."""
     from .adapter import load_adapter
-    from .checks import Context
-    from .runner import PROFILES, _config, _matches, run_check, select
+    from .checks import Context, all_checks
+    from .runner import PROFILES, _config, _matches, reproduce_command, run_check, select
 
+    if profile not in PROFILES:
+        raise ValueError(f"profile: expected one of {sorted(PROFILES)}, got {profile!r}")
     prof = PROFILES[profile]
+    for pattern in xfail:
+        if not any(_matches(pattern, c.name) for c in all_checks()):
+            warnings.warn(f"mmtp.conformance: xfail entry {pattern!r} matches no check", stacklevel=2)
     config_list = [_config(c) for c in (configs if configs is not None else prof.configs)]
     cases = []
     for index, (config_name, config) in enumerate(config_list):
@@ -38,8 +44,7 @@ def pytest_tests(impl: Any, profile: str = "ci", *, seed: int = 0, configs=None,
     def test_conformance(check, config_name, config):
         if config_name not in contexts:
             contexts[config_name] = Context(load_adapter(impl, config), config)
-        label = impl if isinstance(impl, str) else type(impl).__name__
-        repro = f"mmtp conform --impl {label} --profile {profile} --seed {seed} --check {check.name} --config {config_name}"
+        repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=True)
         result = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink,
                            config_name=config_name, reproduce=repro)
         expected_failure = any(_matches(p, check.name) for p in xfail)

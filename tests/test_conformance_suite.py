@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import broken_adapters
 from mmtp.cli import main as mmtp_main
 from mmtp.conformance import Adapter, NotSupported, brute_force, load_adapter
 from mmtp.conformance.adapters.reference import ReferenceAdapter
@@ -301,6 +302,19 @@ def test_pytest_tests_helper_in_a_project(tmp_path):
     assert "equivalence.outputs" in run.stdout and "reproduce: mmtp conform" in run.stdout
 
 
+def test_pytest_tests_name_a_factory_in_the_reproduction_and_refuse_a_bad_profile():
+    from mmtp.conformance.checks import REGISTRY
+    from mmtp.conformance.testing import pytest_tests
+
+    test = pytest_tests(broken_adapters.heads_averaged, checks=["equivalence.outputs"])
+    with pytest.raises(pytest.fail.Exception, match=r"reproduce: run_suite\(heads_averaged, profile='ci', seed=0"):
+        test(REGISTRY["equivalence.outputs"], "small", small_config())  # it was "mmtp conform --impl function"
+    with pytest.raises(ValueError, match=r"profile: expected one of \['ci', 'thorough'\], got 'thorogh'"):
+        pytest_tests("reference", "thorogh")
+    with pytest.warns(UserWarning, match="xfail entry 'no.such' matches no check"):
+        pytest_tests("reference", xfail=["no.such"])
+
+
 # ---- comparisons and tolerances --------------------------------------------------------------------
 
 def test_compare_measures_abs_rel_and_fraction_of_tolerance():
@@ -495,4 +509,12 @@ def test_an_adapter_instance_runs_on_its_own_configuration():
     adapter = ReferenceAdapter(small_config())
     report = run_suite(adapter, profile="thorough", checks=["determinism.forward"])
     assert report.passed and list(report.configs) == ["small"]
-    assert "run_suite(ReferenceAdapter" in (report.results[0].reproduce or "") or report.results[0].status == "passed"
+    assert report.results[0].config == "small" and report.implementation == "ReferenceAdapter"
+    with pytest.raises(ValueError, match="an adapter instance serves one configuration"):
+        run_suite(adapter, configs=["small", "paper"], checks=["determinism.forward"])
+    # a failure of an instance (or a factory) is reproduced by the call, not by a CLI line
+    broken = broken_adapters.mean_pool(small_config())
+    failed = run_suite(broken, checks=["equivalence.outputs"], shrink=False).result("equivalence.outputs")
+    assert failed.status == "failed"
+    assert failed.reproduce == ("run_suite(BrokenForward, profile='ci', seed=0, checks=['equivalence.outputs'], "
+                                "configs=['small'])")
