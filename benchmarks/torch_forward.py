@@ -1,7 +1,7 @@
 """Time the torch model's forward pass: literal vs fast attention (float32, eval, no_grad).
 
     /tmp/venv/bin/python benchmarks/torch_forward.py [--batch 64] [--repeats 10] [--config small]
-                                                     [--profile] [--compile]
+                                                     [--dtype float64] [--profile] [--compile]
 
 Prints the median and best wall time of each formulation, the speed-up, the largest
 difference between their outputs, with --profile the time per top-level part, and with
@@ -51,10 +51,17 @@ def profile_parts(model: MultiModalTransformer, args: tuple, repeats: int) -> di
     return {name: statistics.median(ts) for name, ts in spent.items()}
 
 
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--batch", type=int, default=64)
-    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--batch", type=positive_int, default=64)
+    parser.add_argument("--repeats", type=positive_int, default=10)
     parser.add_argument("--config", choices=("paper", "small"), default="paper")
     parser.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     parser.add_argument("--profile", action="store_true", help="also time each top-level part")

@@ -385,6 +385,8 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
     if is_instance and configs is None and isinstance(getattr(impl, "config", None), Config):
         configs = [impl.config]  # an adapter built for one configuration runs on that one
     config_list = [_config(c) for c in (configs if configs is not None else prof.configs)]
+    if not config_list:
+        raise ValueError("configs: expected at least one configuration, got none")
     if is_instance and len(config_list) > 1:
         raise ValueError("an adapter instance serves one configuration; pass its factory to run on several")
     impl_label = implementation_label(impl)
