@@ -19,9 +19,8 @@ import torch
 
 from mmtp.conformance.batches import random_batch
 from mmtp.reference import Config, init_weights, small_config
+from mmtp.reference.batch import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
-
-INPUTS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask")
 
 
 def time_forward(model: torch.nn.Module, args: tuple, repeats: int, warmup: int = 2) -> list[float]:

@@ -12,9 +12,9 @@ import torch
 
 from mmtp.conformance.batches import random_batch
 from mmtp.reference import init_weights, small_config
+from mmtp.reference.batch import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
 
-INPUTS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask")
 # The exported graph runs the same ops as eager (observed: bit-identical); Inductor fuses and
 # reorders float32 arithmetic, so the compiled model agrees to rounding. Errors are relative
 # to each output's scale, as in test_torch_forward.

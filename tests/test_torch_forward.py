@@ -15,9 +15,9 @@ import torch
 
 from mmtp.conformance.batches import random_batch
 from mmtp.reference import INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, forward, init_weights, small_config
+from mmtp.reference.batch import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
 
-INPUTS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask")
 ALL_KEYS = OUTPUT_KEYS + INTERMEDIATE_KEYS
 TOLERANCE = {torch.float64: 1e-10, torch.float32: 1e-5}
 CONFIGS = {"small": small_config(), "paper": Config()}

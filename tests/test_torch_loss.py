@@ -9,9 +9,9 @@ import torch
 from mmtp.conformance.batches import random_batch
 from mmtp.reference import init_weights, small_config
 from mmtp.reference import loss as reference_loss
+from mmtp.reference.batch import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors, loss
 
-INPUTS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask")
 TERMS = ("loss", "score_loss", "trajectory_loss")
 
 
