@@ -264,9 +264,12 @@ def test_adapter_validation_names_what_is_missing():
 
 def test_mmtp_conformance_imports_neither_torch_nor_hypothesis():
     code = ("import sys, mmtp.conformance, mmtp.conformance.cli, mmtp.conformance.adapters.reference; "
-            "print('torch' in sys.modules, 'hypothesis' in sys.modules)")
+            "print('torch' in sys.modules, 'hypothesis' in sys.modules); "
+            "import mmtp.conformance.runner, mmtp.conformance.testing, mmtp.conformance.strategies; "
+            "from mmtp.conformance import run_suite; run_suite('reference', checks=['determinism.forward']); "
+            "print('torch' in sys.modules)")  # the suite itself, run on the reference: still no torch
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.split() == ["False", "False"]
+    assert out.split() == ["False", "False", "False"]
 
 
 # ---- the pytest entry point ---------------------------------------------------------------------------
