@@ -23,7 +23,7 @@ from mmtp.reference.batch import validate_batch
 from mmtp.reference.config import Config
 
 from .encoding import EncodingOptions, SceneEncoder, stack_samples, windows_config
-from .sources import detect, discover, load_item, parse_shard, select, synthetic_items
+from .sources import detect, discover, load_item, parse_shard, synthetic_items
 
 
 def _config(args: argparse.Namespace) -> Config:
@@ -119,8 +119,13 @@ def _inspect(args: argparse.Namespace) -> int:
     if detect(args.path) is not None:
         items = list(discover(args.path))
     else:
-        items = list(select(discover(args.path), limit=args.limit))
-        kinds = collections.Counter(i.kind for i in discover(args.path))
+        if args.limit is not None and args.limit < 0:
+            raise ValueError(f"--limit: expected an int >= 0, got {args.limit}")
+        items, kinds = [], collections.Counter()
+        for item in discover(args.path):  # one walk: the first --limit items, and a count of all
+            kinds[item.kind] += 1
+            if args.limit is None or len(items) < args.limit:
+                items.append(item)
         if not kinds:
             raise ValueError(f"{args.path}: no scenarios, sensor logs or Argoverse 1 CSVs found")
         print(f"{args.path}: " + ", ".join(f"{v} {k}" for k, v in kinds.items()) +

@@ -20,9 +20,10 @@ frame, at a denser set of timestamps that includes every sweep) and `map/log_map
   a track of its own, "ego" (type vehicle), from the ego poses at the sweeps; EGO_VEHICLE
   annotation rows (log 3b3570b4 has them, at the ego origin) are dropped as duplicates of it.
 - object types: `CATEGORY_TYPES` maps the sensor taxonomy onto the forecasting one. BICYCLE,
-  MOTORCYCLE, WHEELED_DEVICE and STROLLER are the vehicle without its rider (riders are
-  annotated separately as BICYCLIST, MOTORCYCLIST, WHEELED_RIDER), all parked in the shared
-  logs, so they are not dynamic; an unlisted category becomes "unknown".
+  MOTORCYCLE and WHEELED_DEVICE are the vehicle without its rider (riders are annotated
+  separately as BICYCLIST, MOTORCYCLIST, WHEELED_RIDER), all parked in the shared logs:
+  "riderless_bicycle", not dynamic. STROLLER, WHEELCHAIR, DOG, ANIMAL and any unlisted category
+  become "unknown" (not dynamic either).
 - map: `argoverse2.load_av2_map`, every centreline derived from its boundaries.
 - no focal track and no default current step: every eligible track at every eligible step
   is a sample (targets="all", steps="all").
