@@ -146,7 +146,10 @@ def _encode(args: argparse.Namespace) -> int:
     if args.path == "synthetic" or args.path.startswith("synthetic:"):
         if args.synthetic < 1:
             raise ValueError(f"--synthetic: expected a number of scenes >= 1, got {args.synthetic}")
-        source = synthetic_items(args.synthetic, _synthetic_seed(args.path, args.seed))
+        seed = _synthetic_seed(args.path, args.seed)
+        if seed < 0:
+            raise ValueError(f"{args.path} (--seed): expected a seed >= 0, got {seed}")
+        source = synthetic_items(args.synthetic, seed)
     else:
         source = args.path
     report = encode_dataset(source, args.out, config, options, workers=args.workers, limit=args.limit,

@@ -202,6 +202,8 @@ def generate_scene(seed: int = 0, num_steps: int = 50, history_steps: int = 20,
                    spec: SyntheticSpec | None = None) -> Scene:
     """A synthetic junction scene with `num_steps` steps at 10 Hz; its focal track is a vehicle
     observed at every step, and its default current step is history_steps - 1."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"generate_scene: expected an integer seed >= 0, got {seed!r}")
     if num_steps < 2 or not 0 < history_steps <= num_steps:
         raise ValueError(f"generate_scene: expected num_steps >= 2 and 0 < history_steps <= num_steps, got "
                          f"{num_steps}, {history_steps}")

@@ -293,6 +293,8 @@ def test_cli_inspect_and_encode_synthetic(tmp_path, capsys):
     (["encode", "synthetic", "{tmp}/a-file"], "is a file; the output is a folder"),
     (["encode", "synthetic", "{tmp}/a-file/below"], "cannot use it as the output folder"),
     (["encode", "synthetic:abc", "{tmp}/o"], "synthetic:abc: expected synthetic:SEED with an integer seed"),
+    (["encode", "synthetic:-1", "{tmp}/o"], "expected a seed >= 0, got -1"),
+    (["inspect", "synthetic:-5"], "generate_scene: expected an integer seed >= 0, got -5"),
     (["encode", "synthetic", "{tmp}/o", "--synthetic", "-3"], "--synthetic: expected a number of scenes >= 1"),
     (["encode", "synthetic", "{tmp}/o", "--limit", "-1"], "--limit.*expected None or an int >= 0"),
     (["inspect", "synthetic", "--config", "{tmp}/a-file"], "--config .*a-file: not a model configuration in JSON"),
