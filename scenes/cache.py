@@ -67,7 +67,6 @@ FORMAT_VERSION = 1
 STALE_TMP_SECONDS = 3600.0
 _HOST = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname()) or "host"
 _TMP_NAME = re.compile(r"\..+\.tmp-(?:(?P<host>[A-Za-z0-9_]+)-)?(?P<pid>[0-9]+)")
-FLOAT_KEYS = ("agents", "lanes", "future")
 DTYPES = ("float32", "float64")
 
 
@@ -301,7 +300,7 @@ def _clean_tmp(out: Path, stale_seconds: float = STALE_TMP_SECONDS) -> int:
         if not match:
             continue
         host, pid = match.group("host"), int(match.group("pid"))
-        mine = host is None or host == _HOST  # no host: the format of version 1's first writers
+        mine = host is None or host == _HOST  # no host: named before temporaries carried one
         try:
             stale = (mine and not _pid_alive(pid)) or now - entry.stat().st_mtime > stale_seconds
             if stale:
