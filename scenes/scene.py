@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .map_protocol import LaneSet
+from .map_protocol import LaneSet, as_lane_set
 
 OBJECT_TYPES = ("vehicle", "bus", "motorcyclist", "cyclist", "pedestrian", "other", "riderless_bicycle",
                 "static", "background", "construction", "unknown")
@@ -88,6 +88,7 @@ class Scene:
     or None. `default_current_step`: the source's own "now" (Argoverse 2: the focal track's
     last observed step, 49; Argoverse 1: step 19), or None when every step is as good.
     `heading_source` / `velocity_source`: where those state columns came from, for reports.
+    `lane_map`: a `LaneSet`, or any `LaneMap`, which is validated into one here.
     """
 
     scene_id: str
@@ -104,6 +105,7 @@ class Scene:
     notes: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        self.lane_map = as_lane_set(self.lane_map, f"{self.path or self.scene_id} map")
         if self.focal_id is not None:
             self.focal_id = str(self.focal_id)
             if self.focal_id not in self.tracks.ids:

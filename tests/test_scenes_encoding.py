@@ -202,6 +202,20 @@ def test_selection_modes():
     assert SceneEncoder(no_focal, config).selection() == pairs  # default: all targets, all steps
 
 
+def test_a_scene_takes_any_lane_map():
+    class MyMap:
+        def lanes(self):
+            return hand_scene().lane_map.lanes()
+
+    config = Config()
+    own = hand_scene()
+    scene = Scene("mine", "test", own.tracks, MyMap(), focal_id="car0", default_current_step=19)
+    assert isinstance(scene.lane_map, LaneSet)
+    assert np.array_equal(encode_sample(scene, config).lanes, encode_sample(own, config).lanes)
+    with pytest.raises(ValueError, match="no map given"):
+        Scene("none", "test", own.tracks, None)
+
+
 def test_an_empty_map_gives_every_lane_masked():
     config = Config()
     scene = hand_scene()
