@@ -219,6 +219,16 @@ def test_not_supported_raised_at_run_time():
     assert result.status == "not supported" and "metrics are computed elsewhere" in result.message
 
 
+def test_torch_adapter_refuses_a_precision_without_tolerances():
+    torch = pytest.importorskip("torch")
+    from mmtp.conformance.adapters.pytorch import TorchAdapter
+
+    with pytest.raises(ValueError, match="dtype: expected torch.float32 or torch.float64, got torch.float16"):
+        TorchAdapter(small_config(), torch.float16)  # was labelled float64 and held to its tolerances
+    with pytest.raises(ValueError, match="num_threads: expected an int >= 1 or None, got 0"):
+        TorchAdapter(small_config(), num_threads=0)
+
+
 def test_model_gradients_that_leave_out_a_tensor_fail_rather_than_pass():
     """The protocol asks for the gradients w.r.t. map_heads, decoder_input, trajectories and
     scores: a comparison the adapter makes impossible by leaving one out is a failure."""

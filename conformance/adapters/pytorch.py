@@ -33,6 +33,7 @@ from mmtp.reference.config import Config
 from ..adapter import Adapter
 
 _TERMS = ("loss", "score_loss", "trajectory_loss")
+_NUMPY_DTYPE = {torch.float32: np.float32, torch.float64: np.float64}
 
 
 def _numpy(value):
@@ -57,11 +58,16 @@ class TorchAdapter(Adapter):
     def __init__(self, config: Config, dtype: torch.dtype = torch.float32, attention: str = "fast",
                  num_threads: int | None = 1):
         super().__init__(config)
+        if dtype not in _NUMPY_DTYPE:  # the dtype picks the tolerance column: no other is defined
+            raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype!r}")
+        if num_threads is not None and (not isinstance(num_threads, int) or isinstance(num_threads, bool)
+                                        or num_threads < 1):
+            raise ValueError(f"num_threads: expected an int >= 1 or None, got {num_threads!r}")
         self.num_threads = num_threads
         from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors, evaluate, loss
 
         self.torch_dtype = dtype
-        self.dtype = np.float32 if dtype == torch.float32 else np.float64
+        self.dtype = _NUMPY_DTYPE[dtype]
         self.attention = attention
         self.name = f"torch {str(dtype).replace('torch.', '')} ({attention})"
         self.version = f"mmtp {getattr(mmtp, '__version__', 'unknown')} torch_impl, torch {torch.__version__}"
