@@ -135,16 +135,26 @@ def validate_adapter(adapter: Any) -> None:
         if not hasattr(adapter, attr):
             problems.append(f"missing attribute {attr!r}")
     if not problems:
-        caps = set(adapter.capabilities)
+        try:
+            if isinstance(adapter.capabilities, str):
+                raise TypeError("a str")
+            caps = set(adapter.capabilities)
+        except TypeError:
+            caps = set()
+            problems.append(f"capabilities must be a set of names, got {adapter.capabilities!r}")
         unknown = sorted(caps - set(CAPABILITIES))
         if unknown:
             problems.append(f"unknown capabilities {unknown}; known are {sorted(CAPABILITIES)}")
-        if "forward" not in caps:
+        if caps and "forward" not in caps:
             problems.append("capabilities must include 'forward'")
         for cap in sorted(caps & {"loss", "metrics", "loss_gradients", "model_gradients"}):
             if not callable(getattr(adapter, cap, None)):
                 problems.append(f"declares {cap!r} but has no method {cap}()")
-        if np.dtype(adapter.dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
+        try:
+            known_dtype = np.dtype(adapter.dtype) in (np.dtype(np.float32), np.dtype(np.float64))
+        except TypeError:  # not a dtype at all
+            known_dtype = False
+        if not known_dtype:
             problems.append(f"dtype must be float32 or float64, got {adapter.dtype!r}")
     if problems:
         raise AdapterError(f"not a conformance adapter ({type(adapter).__name__}): " + "; ".join(problems))

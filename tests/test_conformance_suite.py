@@ -271,6 +271,14 @@ def test_adapter_validation_names_what_is_missing():
     with pytest.raises(TypeError, match="unknown capabilities \\['telepathy'\\]"):
         load_adapter(UnknownCapability, small_config())
 
+    class Malformed(ReferenceAdapter):
+        capabilities = "forward"  # a str, not a set of names
+        dtype = "float33"
+
+    with pytest.raises(TypeError, match="capabilities must be a set of names, got 'forward'; dtype must be float32 "
+                                        "or float64, got 'float33'"):
+        load_adapter(Malformed, small_config())
+
 
 def test_mmtp_conformance_imports_neither_torch_nor_hypothesis():
     code = ("import sys, mmtp.conformance, mmtp.conformance.cli, mmtp.conformance.adapters.reference; "
