@@ -21,7 +21,6 @@ single source of truth for names. Files are `.npz`, written and read with
 from __future__ import annotations
 
 import os
-import zipfile
 from collections.abc import Mapping
 
 import numpy as np
@@ -151,31 +150,58 @@ def save_weights(path: str | os.PathLike, weights: Mapping[str, np.ndarray], con
         np.savez(f, **arrays)
 
 
+def _read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Every entry of an `.npz` file, read with `allow_pickle=False`.
+
+    The one place weight files are opened. Whatever a damaged file makes NumPy or zipfile
+    raise (a torn archive, a flipped byte in an entry's header, an empty file) becomes a
+    ValueError naming the file; an entry that would need pickle is refused, never unpickled.
+    """
+    where = repr(os.fspath(path))
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # noqa: BLE001 -- whatever NumPy raises on a file that is no archive
+        raise ValueError(f"load_weights: {where} is not a readable .npz file ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(archive, np.lib.npyio.NpzFile):  # a bare .npy array, not an archive of named entries
+        raise ValueError(f"load_weights: {where} is not a readable .npz file (a single array, not named entries)")
+    try:
+        with archive:
+            return {name: archive[name] for name in archive.files}
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise ValueError(f"load_weights: {where} holds an entry that would need pickle ({exc})") from exc
+        raise ValueError(f"load_weights: {where} is truncated or corrupt ({exc})") from exc
+    except Exception as exc:  # noqa: BLE001 -- any failure to parse an entry is the file's fault
+        raise ValueError(f"load_weights: {where} is truncated or corrupt ({type(exc).__name__}: {exc})") from exc
+
+
 def load_weights(path: str | os.PathLike, config: Config | None = None) -> tuple[dict[str, np.ndarray], Config]:
     """Read an `.npz` weight file with `allow_pickle=False`; check it against its configuration.
 
-    If `config` is given it must equal the one stored in the file.
+    If `config` is given it must equal the one stored in the file. Every problem is a
+    ValueError naming the file (or, for the arrays, every offending entry).
     """
+    where = repr(os.fspath(path))
+    entries = _read_npz(path)
+    fmt = entries.get("__format__")
+    if fmt is None or fmt.shape != () or fmt.dtype.kind != "U" or str(fmt) != FORMAT:
+        raise ValueError(f"load_weights: {where} has no '__format__' entry equal to {FORMAT!r}")
+    stored_json = entries.get("__config__")
+    if stored_json is None or stored_json.shape != () or stored_json.dtype.kind != "U":
+        raise ValueError(f"load_weights: {where} has no '__config__' entry (a JSON string)")
     try:
-        archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise ValueError(f"load_weights: {os.fspath(path)!r} is not a readable .npz file ({exc})") from exc
-    with archive:
-        names = list(archive.files)
-        if "__format__" not in names or str(archive["__format__"]) != FORMAT:
-            raise ValueError(f"load_weights: {os.fspath(path)!r} has no '__format__' entry equal to {FORMAT!r}")
-        if "__config__" not in names:
-            raise ValueError(f"load_weights: {os.fspath(path)!r} has no '__config__' entry")
-        stored = Config.from_json(str(archive["__config__"]))
-        try:
-            weights = {n: archive[n] for n in names if n not in _META_KEYS}
-        except ValueError as exc:  # object arrays: refused rather than unpickled
-            raise ValueError(f"load_weights: {os.fspath(path)!r} holds an entry that would need pickle ({exc})") from exc
-        except (OSError, zipfile.BadZipFile, EOFError) as exc:  # a torn file: the directory reads, an entry does not
-            raise ValueError(f"load_weights: {os.fspath(path)!r} is truncated or corrupt ({exc})") from exc
+        stored = Config.from_json(str(stored_json))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"load_weights: {where} has an unusable '__config__' entry ({exc})") from exc
+    weights = {n: a for n, a in entries.items() if n not in _META_KEYS}
     if config is not None and config != stored:
         diff = {k: (v, stored.to_dict()[k]) for k, v in config.to_dict().items() if stored.to_dict()[k] != v}
         raise ValueError(f"load_weights: the file's configuration differs from the one given: {diff} (given, file)")
+    bad_dtype = sorted(n for n, a in weights.items() if a.dtype.kind != "f")
+    if bad_dtype:
+        raise ValueError(f"load_weights: {where}: entries that are not floating point: {bad_dtype}")
     check_weights(weights, stored)
     return weights, stored
 

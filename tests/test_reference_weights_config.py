@@ -149,3 +149,30 @@ def test_a_truncated_weight_file_is_an_error_not_a_traceback(tmp_path):
         (tmp_path / "torn.npz").write_bytes(data[:cut])
         with pytest.raises(ValueError, match="torn.npz"):
             load_weights(tmp_path / "torn.npz")
+
+
+def test_every_single_byte_corruption_is_a_value_error_or_loads_cleanly(tmp_path):
+    """Flip bytes all over a small weight file: each read either succeeds or is a ValueError
+    naming the file (a fuzz over header, directory and data bytes)."""
+    c = small_config()
+    save_weights(tmp_path / "w.npz", init_weights(c, 0), c)
+    data = bytearray((tmp_path / "w.npz").read_bytes())
+    rng = np.random.default_rng(0)
+    positions = np.unique(np.concatenate([np.arange(0, 200), np.arange(len(data) - 400, len(data)),
+                                          rng.integers(0, len(data), 400)]))
+    target = tmp_path / "flipped.npz"
+    outcomes = {"loaded": 0, "refused": 0}
+    for pos in positions:
+        damaged = bytearray(data)
+        damaged[pos] ^= 0xFF
+        target.write_bytes(bytes(damaged))
+        try:
+            load_weights(target)
+            outcomes["loaded"] += 1
+        except ValueError as exc:
+            assert "flipped.npz" in str(exc) or "do not match" in str(exc) or "non-finite" in str(exc), str(exc)
+            outcomes["refused"] += 1
+    assert outcomes["refused"] > 0
+    (tmp_path / "empty.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match="empty.npz"):
+        load_weights(tmp_path / "empty.npz")
