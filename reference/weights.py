@@ -162,7 +162,7 @@ def _read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
         archive = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise
-    except Exception as exc:  # noqa: BLE001 -- whatever NumPy raises on a file that is no archive
+    except Exception as exc:  # whatever NumPy raises on a file that is no archive
         raise ValueError(f"load_weights: {where} is not a readable .npz file ({type(exc).__name__}: {exc})") from exc
     if not isinstance(archive, np.lib.npyio.NpzFile):  # a bare .npy array, not an archive of named entries
         raise ValueError(f"load_weights: {where} is not a readable .npz file (a single array, not named entries)")
@@ -173,7 +173,7 @@ def _read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
         if "allow_pickle" in str(exc):
             raise ValueError(f"load_weights: {where} holds an entry that would need pickle ({exc})") from exc
         raise ValueError(f"load_weights: {where} is truncated or corrupt ({exc})") from exc
-    except Exception as exc:  # noqa: BLE001 -- any failure to parse an entry is the file's fault
+    except Exception as exc:  # any failure to parse an entry is the file's fault
         raise ValueError(f"load_weights: {where} is truncated or corrupt ({type(exc).__name__}: {exc})") from exc
 
 

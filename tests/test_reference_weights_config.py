@@ -16,7 +16,9 @@ from mmtp.reference import (
 
 def paper_count_from_the_architecture(c: Config) -> int:
     """The parameter count written out layer by layer from the paper's description."""
-    dense = lambda i, o: i * o + o  # noqa: E731
+    def dense(i, o):
+        return i * o + o
+
     e = c.embed_dim
     conv = c.conv_kernel * c.agent_state_dim * c.conv_channels + c.conv_channels
     lstm = 4 * e * (c.conv_channels + e) + 4 * e  # one bias vector

@@ -329,8 +329,7 @@ def test_argoverse1_round_trip_with_a_map_through_the_protocol(scene, tmp_path):
 
 def test_argoverse1_parked_car_takes_the_lane_direction(scene, tmp_path):
     parked = [i for i in scene.tracks.ids if i.startswith("parked")]
-    if not parked:
-        pytest.skip("this seed has no parked car")
+    assert parked, "the fixture's seed must give a parked car, or this test checks nothing"
     loaded = load_argoverse1(write_argoverse1_csv(scene, tmp_path / "p.csv"), scene.lane_map)
     j, k = loaded.tracks.index(parked[0]), scene.tracks.index(parked[0])
     lane_dir = scene.lane_map.direction_at(scene.tracks.states[k, 0, :2])

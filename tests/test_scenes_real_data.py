@@ -76,7 +76,9 @@ def raw_map_lanes(path: Path, derive: bool = False) -> dict:
     data = json.loads(path.read_text())
     lanes = {}
     for seg in data["lane_segments"].values():
-        pts = lambda key: np.array([[p["x"], p["y"]] for p in seg[key]])  # noqa: E731
+        def pts(key, seg=seg):
+            return np.array([[p["x"], p["y"]] for p in seg[key]])
+
         if derive:
             left, right = pts("left_lane_boundary"), pts("right_lane_boundary")
             length = 0.5 * sum(np.hypot(*np.diff(b, axis=0).T).sum() for b in (left, right))
