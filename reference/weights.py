@@ -114,19 +114,13 @@ def init_weights(config: Config, seed: int = 0, dtype=np.float64) -> dict[str, n
     return weights
 
 
-def check_weights(weights: Mapping[str, np.ndarray], config: Config) -> None:
-    """Raise one ValueError naming every missing, unexpected and wrongly shaped entry."""
-    expected = parameter_shapes(config)
-    missing = [n for n in expected if n not in weights]
-    unexpected = sorted(n for n in weights if n not in expected)
-    wrong = [
-        f"{n}: expected {expected[n]}, got {tuple(np.shape(weights[n]))}"
-        for n in expected if n in weights and tuple(np.shape(weights[n])) != expected[n]
-    ]
-    bad_values = [
-        n for n in expected if n in weights and tuple(np.shape(weights[n])) == expected[n]
-        and not np.all(np.isfinite(np.asarray(weights[n], dtype=np.float64)))
-    ]
+def describe_mismatch(expected: Mapping[str, tuple[int, ...]], actual: Mapping[str, tuple[int, ...]]) -> list[str]:
+    """What differs between two name -> shape tables: every missing, unexpected and wrongly
+    shaped name, one phrase per kind (empty when they match). Shared by every format check."""
+    missing = [n for n in expected if n not in actual]
+    unexpected = sorted(n for n in actual if n not in expected)
+    wrong = [f"{n}: expected {tuple(expected[n])}, got {tuple(actual[n])}"
+             for n in expected if n in actual and tuple(actual[n]) != tuple(expected[n])]
     problems = []
     if missing:
         problems.append(f"missing {len(missing)}: {missing}")
@@ -134,6 +128,17 @@ def check_weights(weights: Mapping[str, np.ndarray], config: Config) -> None:
         problems.append(f"unexpected {len(unexpected)}: {unexpected}")
     if wrong:
         problems.append(f"wrong shape {len(wrong)}: {wrong}")
+    return problems
+
+
+def check_weights(weights: Mapping[str, np.ndarray], config: Config) -> None:
+    """Raise one ValueError naming every missing, unexpected, wrongly shaped and non-finite entry."""
+    expected = parameter_shapes(config)
+    problems = describe_mismatch(expected, {n: tuple(np.shape(a)) for n, a in weights.items()})
+    bad_values = [
+        n for n in expected if n in weights and tuple(np.shape(weights[n])) == expected[n]
+        and not np.all(np.isfinite(np.asarray(weights[n], dtype=np.float64)))
+    ]
     if bad_values:
         problems.append(f"non-finite values in {bad_values}")
     if problems:

@@ -26,7 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from mmtp.reference.config import Config
-from mmtp.reference.weights import check_weights, parameter_shapes
+from mmtp.reference.weights import check_weights, describe_mismatch, parameter_shapes
 
 _RENAMES = {
     "agent_encoder.lstm.input_weight": "agent_encoder.lstm.weight_ih",
@@ -46,17 +46,6 @@ def name_table(config: Config) -> dict[str, tuple[str, tuple[int, ...], tuple[in
         axes = _axes(len(shape))
         table[name] = (_RENAMES.get(name, name), tuple(shape), tuple(shape[a] for a in axes))
     return table
-
-
-def _problems(kind: str, missing: list[str], unexpected: list[str], wrong: list[str]) -> str:
-    parts = []
-    if missing:
-        parts.append(f"missing {len(missing)}: {missing}")
-    if unexpected:
-        parts.append(f"unexpected {len(unexpected)}: {unexpected}")
-    if wrong:
-        parts.append(f"wrong shape {len(wrong)}: {wrong}")
-    return f"{kind} do not match the configuration: " + "; ".join(parts)
 
 
 def canonical_to_state_dict(weights: Mapping[str, np.ndarray], config: Config) -> dict[str, Tensor]:
@@ -88,12 +77,9 @@ def state_dict_to_canonical(state_dict: Mapping[str, Tensor], config: Config) ->
         raise TypeError(f"state_dict: expected a mapping of names to tensors, got {type(state_dict).__name__}")
     table = name_table(config)
     expected = {torch_name: torch_shape for torch_name, _, torch_shape in table.values()}
-    missing = [n for n in expected if n not in state_dict]
-    unexpected = sorted(n for n in state_dict if n not in expected)
-    wrong = [f"{n}: expected {expected[n]}, got {tuple(state_dict[n].shape)}"
-             for n in expected if n in state_dict and tuple(state_dict[n].shape) != expected[n]]
-    if missing or unexpected or wrong:
-        raise ValueError(_problems("state_dict entries", missing, unexpected, wrong))
+    problems = describe_mismatch(expected, {n: tuple(t.shape) for n, t in state_dict.items()})
+    if problems:
+        raise ValueError("state_dict entries do not match the configuration: " + "; ".join(problems))
     out = {}
     for name, (torch_name, _, _) in table.items():
         value = state_dict[torch_name].detach().cpu().numpy()
@@ -111,10 +97,9 @@ def parameter_counts(model: nn.Module) -> dict[str, int]:
     config = model.config
     to_canonical = {torch_name: name for name, (torch_name, _, _) in name_table(config).items()}
     params = dict(model.named_parameters())
-    unexpected = sorted(n for n in params if n not in to_canonical)
-    missing = [n for n in to_canonical if n not in params]
-    if unexpected or missing:
-        raise ValueError(_problems("model parameters", missing, unexpected, []))
+    problems = describe_mismatch({n: () for n in to_canonical}, {n: () for n in params})
+    if problems:
+        raise ValueError("model parameters do not match the configuration: " + "; ".join(problems))
     counts: dict[str, int] = {}
     for torch_name, name in to_canonical.items():
         layer = name.rsplit(".", 1)[0]
