@@ -147,3 +147,11 @@ def test_subtree_strips_the_prefix():
     w = init_weights(CONFIG, 0)
     sub = subtree(w, "agent_encoder")
     assert set(sub) == {"conv.weight", "conv.bias", "lstm.input_weight", "lstm.recurrent_weight", "lstm.bias"}
+
+
+def test_config_defaults_to_the_papers_and_mismatched_weights_are_named():
+    paper = Config()
+    out = forward(init_weights(paper, 0), random_batch(paper, 1, seed=0))
+    assert out["trajectories"].shape == (1, 6, 30, 2)
+    with pytest.raises(ValueError, match="agent_encoder.conv.weight: expected \\(5, 5, 64\\), got \\(3, 5, 6\\)"):
+        forward(init_weights(CONFIG, 0), random_batch(paper, 1, seed=0))

@@ -33,7 +33,7 @@ INTERMEDIATE_KEYS = (
 )
 
 
-def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config,
+def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config | None = None,
             rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
     """Run the model (paper Fig. 1) in float64.
 
@@ -45,11 +45,14 @@ def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config,
         Y   = TrajectoryDecoder(x)                          (B, M, T_f, 2)
         p   = softmax_m(ScoreDecoder(x))                    (B, M)
 
-    `rng=None` is inference (dropout off); a generator turns training dropout on.
+    `config` defaults to the paper's (`Config()`); weights made for another configuration
+    are refused with the names of the entries that do not fit. `rng=None` is inference
+    (dropout off); a generator turns training dropout on.
 
     Returns:
         a dict with OUTPUT_KEYS and INTERMEDIATE_KEYS (see the tuples above for shapes).
     """
+    config = Config() if config is None else config
     check_weights(weights, config)
     x = validate_batch(batch, config)
     w = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}
