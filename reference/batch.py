@@ -36,6 +36,19 @@ def _array(batch: Mapping, key: str) -> np.ndarray:
     return np.asarray(batch[key])
 
 
+def real_array(name: str, value, dtype=np.float64) -> np.ndarray:
+    """`value` as a float array of `dtype`, or a ValueError naming `name`.
+
+    Only real numbers (ints and floats) are accepted: strings are not parsed, booleans are
+    not numbers here, and complex values are refused rather than silently losing their
+    imaginary part.
+    """
+    a = np.asarray(value)
+    if a.dtype == np.bool_ or not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+        raise ValueError(f"{name}: expected a real numeric array, got dtype {a.dtype}")
+    return a.astype(dtype)
+
+
 def _expect_ndim(name: str, a: np.ndarray, ndim: int, layout: str) -> None:
     if a.ndim != ndim:
         raise ValueError(f"batch[{name!r}]: expected shape {layout}, got {a.shape}")
@@ -107,12 +120,19 @@ def validate_batch(batch: Mapping, config: Config, *, require_future: bool = Fal
 
 def validate_future(future: np.ndarray, config: Config, batch_size: int | None = None,
                     dtype=np.float64) -> np.ndarray:
-    """Check a ground-truth future (B, T_f, 2): shape and finiteness."""
+    """Check a ground-truth future (B, T_f, 2): shape, a real numeric dtype and finiteness.
+
+    `batch_size`, when given, is the B it must have (the batch's); every problem is a
+    ValueError naming `future`.
+    """
     future = np.asarray(future)
-    want_b = future.shape[0] if batch_size is None or future.ndim == 0 else batch_size
+    if batch_size is not None:
+        want_b = batch_size
+    else:
+        want_b = future.shape[0] if future.ndim >= 1 else "B"
     if future.ndim != 3 or future.shape[1:] != (config.future_steps, 2) or future.shape[0] != want_b:
         raise ValueError(f"future: expected shape ({want_b}, {config.future_steps}, 2), got {future.shape}")
-    future = future.astype(dtype)
+    future = real_array("future", future, dtype)  # [B, T_f, 2]
     if not np.all(np.isfinite(future)):
         raise ValueError("future: expected finite values, found NaN or inf")
     return future

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .batch import real_array
 from .layers import softmax
 
 
 def _check(trajectories: np.ndarray, future: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    trajectories, future = np.asarray(trajectories, dtype=np.float64), np.asarray(future, dtype=np.float64)
+    """Both as float64 arrays, or a ValueError naming the one with a wrong dtype, shape or value."""
+    trajectories, future = real_array("trajectories", trajectories), real_array("future", future)
     if trajectories.ndim != 4 or trajectories.shape[-1] != 2:
         raise ValueError(f"trajectories: expected shape (B, M, T, 2), got {trajectories.shape}")
     b, m, t, _ = trajectories.shape
@@ -22,9 +26,15 @@ def _check(trajectories: np.ndarray, future: np.ndarray) -> tuple[np.ndarray, np
     return trajectories, future
 
 
+def _is_real_number(value) -> bool:
+    """A finite int or float (bool excluded)."""
+    return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+            and math.isfinite(value))
+
+
 def final_displacement_errors(trajectories: np.ndarray, future: np.ndarray) -> np.ndarray:
     """FDE_m = || Y_m[T] - Y_gt[T] ||_2 for every mode: (B, M, T, 2), (B, T, 2) -> (B, M)."""
-    return np.linalg.norm(trajectories[:, :, -1, :] - future[:, None, -1, :], axis=-1)
+    return np.linalg.norm(trajectories[:, :, -1, :] - future[:, None, -1, :], axis=-1)  # [B, M, 2] -> [B, M]
 
 
 def best_mode(trajectories: np.ndarray, future: np.ndarray) -> np.ndarray:
@@ -68,8 +78,12 @@ def loss(trajectories: np.ndarray, scores: np.ndarray, future: np.ndarray, alpha
         {"loss", "score_loss", "trajectory_loss"} (scalars), "best_mode" (B,), "soft_targets" (B, M),
         "final_displacement_errors" (B, M).
     """
+    if not (_is_real_number(alpha) and alpha >= 0):
+        raise ValueError(f"alpha: expected a finite number >= 0, got {alpha!r}")
+    if not (_is_real_number(beta) and beta > 0):
+        raise ValueError(f"beta: expected a finite number > 0, got {beta!r}")
     trajectories, future = _check(trajectories, future)
-    scores = np.asarray(scores, dtype=np.float64)
+    scores = real_array("scores", scores)
     b, m = trajectories.shape[:2]
     if scores.shape != (b, m):
         raise ValueError(f"scores: expected shape ({b}, {m}) to match trajectories, got {scores.shape}")

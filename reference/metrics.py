@@ -25,7 +25,11 @@ ADE_m = 1/T sum_t || Y_m[t] - Y_gt[t] ||_2,   FDE_m = || Y_m[T] - Y_gt[T] ||_2.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from .batch import real_array
 
 CONVENTIONS = ("argoverse1", "argoverse2")
 
@@ -36,8 +40,8 @@ def displacement_errors(trajectories: np.ndarray, future: np.ndarray) -> np.ndar
 
 
 def _validate(trajectories, future, probabilities, k, miss_threshold, convention):
-    trajectories = np.asarray(trajectories, dtype=np.float64)
-    future = np.asarray(future, dtype=np.float64)
+    """All inputs checked and converted (float64), or a ValueError naming the bad argument."""
+    trajectories, future = real_array("trajectories", trajectories), real_array("future", future)
     if trajectories.ndim != 4 or trajectories.shape[-1] != 2 or min(trajectories.shape) < 1:
         raise ValueError(f"trajectories: expected shape (B, M, T, 2) with B, M, T >= 1, got {trajectories.shape}")
     b, m, t, _ = trajectories.shape
@@ -48,12 +52,14 @@ def _validate(trajectories, future, probabilities, k, miss_threshold, convention
             raise ValueError(f"{name}: expected finite values, found NaN or inf")
     if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 1:
         raise ValueError(f"k: expected an int >= 1, got {k!r}")
-    if not (np.isfinite(miss_threshold) and miss_threshold >= 0):
+    if not (isinstance(miss_threshold, (int, float, np.integer, np.floating))
+            and not isinstance(miss_threshold, (bool, np.bool_))
+            and math.isfinite(miss_threshold) and miss_threshold >= 0):
         raise ValueError(f"miss_threshold: expected a finite number >= 0, got {miss_threshold!r}")
     if convention not in CONVENTIONS:
         raise ValueError(f"convention: expected one of {CONVENTIONS}, got {convention!r}")
     if probabilities is not None:
-        probabilities = np.asarray(probabilities, dtype=np.float64)
+        probabilities = real_array("probabilities", probabilities)
         if probabilities.shape != (b, m):
             raise ValueError(f"probabilities: expected shape ({b}, {m}) to match trajectories, got {probabilities.shape}")
         if not np.all(np.isfinite(probabilities)) or np.any(probabilities < 0):
@@ -96,22 +102,27 @@ def evaluate(trajectories: np.ndarray, future: np.ndarray, probabilities: np.nda
     errors = displacement_errors(candidates, future)  # [B, K', T]
     fde = errors[:, :, -1]  # [B, K']
     position = np.argmin(fde, axis=1)  # [B] first smallest, in candidate order
-    min_fde = fde[np.arange(b), position]
-    min_ade = np.mean(errors, axis=2)[np.arange(b), position]
-    miss = min_fde > miss_threshold
+    min_fde = fde[np.arange(b), position]  # [B]
+    min_ade = np.mean(errors, axis=2)[np.arange(b), position]  # [B, K', T] -> [B, K'] -> [B]
+    miss = min_fde > miss_threshold  # [B] bool, strictly greater
     out = {
         "min_ade": min_ade, "min_fde": min_fde, "miss": miss,
         "best_mode": order[np.arange(b), position],
         "minADE": float(np.mean(min_ade)), "minFDE": float(np.mean(min_fde)), "MR": float(np.mean(miss)),
     }
     if probabilities is not None:
-        p = probabilities[rows, order]  # [B, K']
-        total = np.sum(p, axis=1, keepdims=True)
+        p = probabilities[rows, order]  # [B, K'] in candidate order
+        with np.errstate(over="ignore"):  # an overflowing sum is reported below, not warned about
+            total = np.sum(p, axis=1, keepdims=True)  # [B, 1]
         if np.any(total <= 0):
             bad = np.flatnonzero(total[:, 0] <= 0).tolist()
             raise ValueError(f"probabilities: the scored modes' probabilities sum to 0 in samples {bad}; cannot renormalise")
-        p = p / total  # renormalised over the kept modes
-        best_p = p[np.arange(b), position]
+        if not np.all(np.isfinite(total)):
+            bad = np.flatnonzero(~np.isfinite(total[:, 0])).tolist()
+            raise ValueError(f"probabilities: the scored modes' probabilities sum to more than the largest float "
+                             f"in samples {bad}; cannot renormalise")
+        p = p / total  # [B, K'] renormalised over the kept modes
+        best_p = p[np.arange(b), position]  # [B]
         out["best_probability"] = best_p
         out["brier_min_fde"] = min_fde + (1.0 - best_p) ** 2
         out["brier-minFDE"] = float(np.mean(out["brier_min_fde"]))

@@ -70,3 +70,31 @@ def test_bad_inputs_are_named(args, message):
 def test_an_empty_batch_is_refused():
     with pytest.raises(ValueError, match="at least one sample"):
         loss(np.zeros((0, 2, 2, 2)), np.zeros((0, 2)), np.zeros((0, 2, 2)))
+
+
+def test_extreme_logits_give_the_exact_cross_entropy():
+    """log p = (0, -2e4) exactly, so L_score = 2e4 * p_gt[1] (no overflow, no lost precision)."""
+    out = loss(MODES, np.array([[1e4, -1e4]]), GT)
+    p_gt_1 = math.e ** 2 / (1.0 + math.e ** 2)  # softmax(-[3, 1])[1] = e^-1 / (e^-3 + e^-1)
+    assert out["score_loss"] == pytest.approx(2e4 * p_gt_1, rel=1e-12)
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    ({"alpha": float("nan")}, "alpha"), ({"alpha": -0.5}, "alpha"), ({"alpha": "0.5"}, "alpha"),
+    ({"beta": 0.0}, "beta"), ({"beta": -1.0}, "beta"), ({"beta": float("inf")}, "beta"),
+])
+def test_bad_weights_of_the_terms_are_named(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        loss(MODES, SCORES, GT, **kwargs)
+
+
+@pytest.mark.parametrize("args,message", [
+    ((MODES.astype(complex), SCORES, GT), "trajectories: expected a real numeric array"),
+    ((MODES.astype(str), SCORES, GT), "trajectories: expected a real numeric array"),
+    ((MODES, SCORES, GT.astype(complex)), "future: expected a real numeric array"),
+    ((MODES, SCORES > 0, GT), "scores: expected a real numeric array"),
+])
+def test_non_real_inputs_are_refused_not_converted(args, message):
+    with np.errstate(all="raise"):
+        with pytest.raises(ValueError, match=message):
+            loss(*args)

@@ -98,3 +98,38 @@ def test_argoverse2_convention_scores_all_modes_in_submitted_order():
 def test_bad_inputs_are_named(kwargs, message):
     with pytest.raises(ValueError, match=message):
         evaluate(offset_modes([1, 2]), GT, **kwargs)
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    ({"miss_threshold": "2.0"}, "miss_threshold"),
+    ({"miss_threshold": None}, "miss_threshold"),
+    ({"miss_threshold": True}, "miss_threshold"),
+    ({"probabilities": np.array([[0.5, 0.5]], dtype=complex)}, "probabilities: expected a real numeric"),
+    ({"probabilities": np.array([[1e308, 1e308]])}, "largest float"),
+])
+def test_more_bad_arguments_are_named_without_warnings(kwargs, message):
+    with np.errstate(all="raise"):
+        with pytest.raises(ValueError, match=message):
+            evaluate(offset_modes([1, 2]), GT, **kwargs)
+
+
+def test_non_real_trajectories_are_refused_not_converted():
+    with pytest.raises(ValueError, match="trajectories: expected a real numeric array"):
+        evaluate(offset_modes([1, 2]).astype(complex), GT)
+    with pytest.raises(ValueError, match="future: expected a real numeric array"):
+        evaluate(offset_modes([1, 2]), GT.astype(str))
+
+
+def test_unnormalised_probabilities_are_renormalised_over_the_kept_modes():
+    """Probabilities (2, 6) need not sum to one: only their ratios over the top K matter."""
+    out = evaluate(offset_modes([2.5, 0.5, 3.0]), GT, np.array([[2.0, 6.0, 1.0]]), k=2)
+    assert out["best_mode"].tolist() == [1]
+    assert out["brier-minFDE"] == pytest.approx(0.5 + (1 - 6.0 / 8.0) ** 2, rel=1e-15)
+
+
+def test_huge_coordinates_are_fine():
+    """1e6 m from the origin (a city-frame coordinate): errors are still exact, no warnings."""
+    shift = np.array([1e6, -1e6])
+    with np.errstate(all="raise"):
+        out = evaluate(offset_modes([3.0, 1.5]) + shift, GT + shift, np.array([[0.4, 0.6]]))
+    assert out["minFDE"] == pytest.approx(1.5, rel=1e-9) and out["MR"] == 0.0
