@@ -15,7 +15,8 @@ default configuration has exactly the 6,328,125 parameters the paper reports:
     LSTM with one bias vector (Keras' layout), not PyTorch's two
 
 `mmtp params` prints the count layer by layer. Several other plausible choices also reach
-6,328,125 (for example conv 192 x 3, waypoint 64, lane 32... see README); this one keeps
+6,328,125 (for example conv 192 x 3, head_dim 128, waypoint 64, lane attributes 128,
+decoders (768, 768, 256); the README lists it and a test counts it); this one keeps
 the per-head width equal in both encoders (the multi-modal attention needs 256 anyway:
 each head's output is a 256-wide mode feature that is added to the 256-wide query).
 
@@ -88,7 +89,7 @@ class Config:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"Config.{name}: expected a positive int, got {value!r}")
-        if not isinstance(self.max_neighbours, int) or self.max_neighbours < 0:
+        if not isinstance(self.max_neighbours, int) or isinstance(self.max_neighbours, bool) or self.max_neighbours < 0:
             raise ValueError(f"Config.max_neighbours: expected an int >= 0, got {self.max_neighbours!r}")
         if self.conv_kernel > self.history_steps:
             raise ValueError(

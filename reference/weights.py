@@ -96,7 +96,7 @@ def init_weights(config: Config, seed: int = 0, dtype=np.float64) -> dict[str, n
     purpose: a zero bias hides a bias bug. Parameter i is drawn from its own stream
     `default_rng([seed, i])`, so the values depend only on the seed and the canonical order.
     """
-    if not isinstance(seed, (int, np.integer)) or seed < 0:
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"init_weights: seed must be an int >= 0, got {seed!r}")
     weights = {}
     for i, (name, shape) in enumerate(parameter_shapes(config).items()):
@@ -131,14 +131,23 @@ def describe_mismatch(expected: Mapping[str, tuple[int, ...]], actual: Mapping[s
     return problems
 
 
+def _is_real(a: np.ndarray) -> bool:
+    """An int or float array (not bool, complex, string or object)."""
+    return a.dtype != np.bool_ and np.issubdtype(a.dtype, np.number) and not np.issubdtype(a.dtype, np.complexfloating)
+
+
 def check_weights(weights: Mapping[str, np.ndarray], config: Config) -> None:
-    """Raise one ValueError naming every missing, unexpected, wrongly shaped and non-finite entry."""
+    """Raise one ValueError naming every missing, unexpected, wrongly shaped, non-numeric and
+    non-finite entry. Integer arrays pass here (the torch bridge refuses them separately)."""
     expected = parameter_shapes(config)
     problems = describe_mismatch(expected, {n: tuple(np.shape(a)) for n, a in weights.items()})
-    bad_values = [
-        n for n in expected if n in weights and tuple(np.shape(weights[n])) == expected[n]
-        and not np.all(np.isfinite(np.asarray(weights[n], dtype=np.float64)))
-    ]
+    fitting = [n for n in expected if n in weights and tuple(np.shape(weights[n])) == expected[n]]
+    # strings are not parsed, booleans are not numbers, complex values would lose their imaginary part
+    bad_dtypes = [f"{n} ({np.asarray(weights[n]).dtype})" for n in fitting if not _is_real(np.asarray(weights[n]))]
+    if bad_dtypes:
+        problems.append(f"not real numbers: {bad_dtypes}")
+    bad_values = [n for n in fitting if _is_real(np.asarray(weights[n]))
+                  and not np.all(np.isfinite(np.asarray(weights[n], dtype=np.float64)))]
     if bad_values:
         problems.append(f"non-finite values in {bad_values}")
     if problems:
@@ -164,22 +173,27 @@ def _read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """
     where = repr(os.fspath(path))
     try:
-        archive = np.load(path, allow_pickle=False)
+        file = open(path, "rb")  # we own the handle, so a damaged file never leaks it
     except FileNotFoundError:
         raise
-    except Exception as exc:  # whatever NumPy raises on a file that is no archive
+    except OSError as exc:  # a directory, no permission, ...
         raise ValueError(f"load_weights: {where} is not a readable .npz file ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(archive, np.lib.npyio.NpzFile):  # a bare .npy array, not an archive of named entries
-        raise ValueError(f"load_weights: {where} is not a readable .npz file (a single array, not named entries)")
-    try:
-        with archive:
-            return {name: archive[name] for name in archive.files}
-    except ValueError as exc:
-        if "allow_pickle" in str(exc):
-            raise ValueError(f"load_weights: {where} holds an entry that would need pickle ({exc})") from exc
-        raise ValueError(f"load_weights: {where} is truncated or corrupt ({exc})") from exc
-    except Exception as exc:  # any failure to parse an entry is the file's fault
-        raise ValueError(f"load_weights: {where} is truncated or corrupt ({type(exc).__name__}: {exc})") from exc
+    with file:
+        try:
+            archive = np.load(file, allow_pickle=False)
+        except Exception as exc:  # whatever NumPy raises on a file that is no archive
+            raise ValueError(f"load_weights: {where} is not a readable .npz file ({type(exc).__name__}: {exc})") from exc
+        if not isinstance(archive, np.lib.npyio.NpzFile):  # a bare .npy array, not an archive of named entries
+            raise ValueError(f"load_weights: {where} is not a readable .npz file (a single array, not named entries)")
+        try:
+            with archive:
+                return {name: archive[name] for name in archive.files}
+        except ValueError as exc:
+            if "allow_pickle" in str(exc):
+                raise ValueError(f"load_weights: {where} holds an entry that would need pickle ({exc})") from exc
+            raise ValueError(f"load_weights: {where} is truncated or corrupt ({exc})") from exc
+        except Exception as exc:  # any failure to parse an entry is the file's fault
+            raise ValueError(f"load_weights: {where} is truncated or corrupt ({type(exc).__name__}: {exc})") from exc
 
 
 def load_weights(path: str | os.PathLike, config: Config | None = None) -> tuple[dict[str, np.ndarray], Config]:

@@ -155,3 +155,36 @@ def test_config_defaults_to_the_papers_and_mismatched_weights_are_named():
     assert out["trajectories"].shape == (1, 6, 30, 2)
     with pytest.raises(ValueError, match="agent_encoder.conv.weight: expected \\(5, 5, 64\\), got \\(3, 5, 6\\)"):
         forward(init_weights(CONFIG, 0), random_batch(paper, 1, seed=0))
+
+
+@pytest.mark.parametrize("agents,waypoints", [(1, 4), (4, 1), (1, 1)])
+def test_one_agent_and_one_waypoint_match_the_loop_model(agents, waypoints):
+    """N = 1 (the target alone: it attends to itself only) and W = 1 (a lane's max-pool is its point)."""
+    w = init_weights(CONFIG, seed=6)
+    batch = random_batch(CONFIG, batch_size=2, seed=5)
+    batch["agents"], batch["agents_mask"] = batch["agents"][:, :agents], batch["agents_mask"][:, :agents]
+    batch["lanes"] = batch["lanes"][:, :, :waypoints]
+    out = forward(w, batch, CONFIG)
+    if agents == 1:
+        np.testing.assert_array_equal(out["agent_attention"], 1.0)
+    for i in range(2):
+        expected = ind.forward_one(w, _sample(batch, i), CONFIG)
+        for key, value in expected.items():
+            np.testing.assert_allclose(out[key][i], value, rtol=1e-10, atol=1e-12, err_msg=key)
+
+
+def test_future_is_checked_with_its_name():
+    from mmtp.reference import validate_batch
+    batch = random_batch(CONFIG, 2, seed=0)
+    for bad, message in ((np.float64(1.0), "future: expected shape \\(2, 6, 2\\)"),
+                         (batch["future"].astype(str), "future: expected a real numeric array"),
+                         (batch["future"].astype(complex), "future: expected a real numeric array"),
+                         (batch["future"][:1], "future: expected shape \\(2, 6, 2\\)")):
+        with np.errstate(all="raise"):
+            with pytest.raises(ValueError, match=message):
+                validate_batch(dict(batch, future=bad), CONFIG)
+
+
+def test_a_config_that_is_not_a_config_is_named():
+    with pytest.raises(TypeError, match="config"):
+        forward(init_weights(CONFIG, 0), random_batch(CONFIG, 1, seed=0), CONFIG.to_dict())

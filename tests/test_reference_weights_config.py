@@ -178,3 +178,28 @@ def test_every_single_byte_corruption_is_a_value_error_or_loads_cleanly(tmp_path
     (tmp_path / "empty.npz").write_bytes(b"")
     with pytest.raises(ValueError, match="empty.npz"):
         load_weights(tmp_path / "empty.npz")
+
+
+def test_the_readmes_alternative_sizes_also_give_the_papers_count():
+    """README: conv 192 x 3, head width 128, waypoint 64, lane 128, decoders (768, 768, 256)."""
+    alternative = Config(conv_channels=192, conv_kernel=3, head_dim=128, waypoint_hidden=64,
+                         lane_attribute_hidden=128, decoder_hidden=(768, 768, 256))
+    assert paper_count_from_the_architecture(alternative) == PAPER_PARAMETER_COUNT
+    assert parameter_count(alternative) == PAPER_PARAMETER_COUNT
+
+
+@pytest.mark.parametrize("dtype", [complex, str, bool, object])
+def test_check_weights_names_entries_that_are_not_real_numbers(dtype):
+    c = small_config()
+    w = init_weights(c, 0)
+    w["map_encoder.fusion.bias"] = w["map_encoder.fusion.bias"].astype(dtype)
+    with np.errstate(all="raise"):
+        with pytest.raises(ValueError, match="not real numbers: \\['map_encoder.fusion.bias"):
+            check_weights(w, c)
+
+
+def test_boolean_seeds_and_counts_are_refused():
+    with pytest.raises(ValueError, match="seed"):
+        init_weights(small_config(), True)
+    with pytest.raises(ValueError, match="max_neighbours"):
+        Config(max_neighbours=True)

@@ -53,6 +53,8 @@ def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config | 
         a dict with OUTPUT_KEYS and INTERMEDIATE_KEYS (see the tuples above for shapes).
     """
     config = Config() if config is None else config
+    if not isinstance(config, Config):
+        raise TypeError(f"config: expected a mmtp.reference.Config, got {type(config).__name__}")
     check_weights(weights, config)
     x = validate_batch(batch, config)
     w = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}
