@@ -38,7 +38,7 @@ def lstm(x: np.ndarray, input_weight: np.ndarray, recurrent_weight: np.ndarray,
     outputs = []
     for t in range(x.shape[-2]):
         z = inputs[..., t, :] + h @ recurrent_weight  # [..., 4H]
-        i = sigmoid(z[..., 0 * hidden : 1 * hidden])
+        i = sigmoid(z[..., 0 * hidden : 1 * hidden])  # [..., 4H] -> [..., H], likewise f, g, o
         f = sigmoid(z[..., 1 * hidden : 2 * hidden])
         g = np.tanh(z[..., 2 * hidden : 3 * hidden])
         o = sigmoid(z[..., 3 * hidden : 4 * hidden])

@@ -10,8 +10,9 @@ from ..layers import conv1d, elu, lstm
 def agent_encoder(agents: np.ndarray, params: dict[str, np.ndarray]) -> np.ndarray:
     """a_n = LSTM(ELU(Conv1d(s_n)))_T   -- the LSTM's last output is agent n's feature.
 
-    Neither the convolution nor the LSTM is a fully connected layer, so no dropout here
-    (the paper puts dropout after every fully connected layer).
+    The ELU after the convolution is ours (the paper names ELU for its dense layers and is
+    silent on the convolution's activation). Neither the convolution nor the LSTM is a fully
+    connected layer, so no dropout here (the paper puts dropout after every fully connected layer).
 
     Args:
         agents: (B, N, T_h, S) agent histories (padded slots already zero)
@@ -23,5 +24,5 @@ def agent_encoder(agents: np.ndarray, params: dict[str, np.ndarray]) -> np.ndarr
     """
     x = conv1d(agents, params["conv.weight"], params["conv.bias"])  # [B, N, T_h, S] -> [B, N, T_h - k + 1, C]
     x = elu(x)
-    _, last = lstm(x, params["lstm.input_weight"], params["lstm.recurrent_weight"], params["lstm.bias"])
-    return last  # [B, N, E]
+    _, last = lstm(x, params["lstm.input_weight"], params["lstm.recurrent_weight"], params["lstm.bias"])  # [B, N, E]
+    return last

@@ -9,10 +9,19 @@ from ..layers import dropout, elu, linear
 
 def mlp(x: np.ndarray, params: dict[str, np.ndarray], rate: float = 0.0,
         rng: np.random.Generator | None = None) -> np.ndarray:
-    """x_{i+1} = Dropout(ELU(x_i W_i + b_i)) for the hidden layers; the last layer is linear."""
+    """x_{i+1} = Dropout(ELU(x_i W_i + b_i)) for the hidden layers i < n - 1; the last layer
+    is linear, with no activation and no dropout: y = x_{n-1} W_{n-1} + b_{n-1}.
+
+    Args:
+        x: (..., d_0); params: "layers.{i}.weight" (d_i, d_{i+1}), "layers.{i}.bias" (d_{i+1},)
+            for i = 0 .. n - 1 (n layers)
+
+    Returns:
+        (..., d_n), the last layer's width.
+    """
     n_layers = len([k for k in params if k.endswith(".weight")])
     for i in range(n_layers):
-        x = linear(x, params[f"layers.{i}.weight"], params[f"layers.{i}.bias"])
+        x = linear(x, params[f"layers.{i}.weight"], params[f"layers.{i}.bias"])  # [..., d_i] -> [..., d_{i+1}]
         if i < n_layers - 1:
             x = dropout(elu(x), rate, rng)
     return x
