@@ -28,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from mmtp.reference import Config
+from mmtp.spec import Config
 from mmtp.scenes.cache import encode_dataset
 from mmtp.scenes.encoding import EncodingOptions, SceneEncoder
 from mmtp.scenes.sensor_logs import load_sensor_log

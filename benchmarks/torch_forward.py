@@ -18,8 +18,8 @@ import time
 import torch
 
 from mmtp.conformance.batches import random_batch
-from mmtp.reference import Config, init_weights, small_config
-from mmtp.reference.batch import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
+from mmtp.spec import Config, init_weights, small_config
+from mmtp.spec import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
 
 

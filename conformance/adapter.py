@@ -14,10 +14,10 @@ not a requirement):
     dtype: numpy dtype            the precision it computes in (float32 or float64); it
                                   selects the tolerance column
     capabilities: set of str      what it can do, from CAPABILITIES below
-    load_weights(weights)         canonical weights (`mmtp.reference.weights`, float64
+    load_weights(weights)         canonical weights (`mmtp.spec.weights`, float64
                                   NumPy arrays by canonical name); cast as you need
     forward(batch) -> dict        inference (dropout off) on a NumPy batch
-                                  (`mmtp.reference.batch`): "trajectories", "probabilities",
+                                  (`mmtp.spec.batch`): "trajectories", "probabilities",
                                   "scores"; with "attention" also "agent_attention" and
                                   "map_attention"; with "intermediates" any of
                                   mmtp.reference.INTERMEDIATE_KEYS it has. NumPy arrays out.
@@ -52,7 +52,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 
 CAPABILITIES = {
     "forward": "inference on a NumPy batch: trajectories, probabilities, scores",

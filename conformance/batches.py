@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 
 
 def random_batch(config: Config, batch_size: int = 4, seed: int = 0, *, num_agents: int | None = None,

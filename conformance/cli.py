@@ -23,7 +23,7 @@ from pathlib import Path
 
 
 def _config_arg(value: str):
-    from mmtp.reference.config import Config
+    from mmtp.spec import Config
 
     from .runner import CONFIGS
 

@@ -41,7 +41,7 @@ import numpy as np
 from hypothesis import HealthCheck, Phase, Verbosity, given, settings
 from hypothesis.errors import UnsatisfiedAssumption
 
-from mmtp.reference.config import Config, small_config
+from mmtp.spec import Config, small_config
 
 from .adapter import AdapterProtocol, NotSupported, load_adapter
 from .checks import Check, Context, all_checks

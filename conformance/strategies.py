@@ -2,7 +2,7 @@
 
     from hypothesis import given
     from mmtp.conformance.strategies import batches, predictions
-    from mmtp.reference import small_config
+    from mmtp.spec import small_config
 
     @given(batches(small_config()))
     def test_my_model(batch): ...
@@ -16,7 +16,7 @@ The spec's repr is the falsifying example hypothesis reports, and it rebuilds th
 
 `batches` / `predictions` give the arrays directly; `batch_specs` / `prediction_specs` the specs.
 
-Batches (`mmtp.reference.batch` layout): 1 to 4 samples; 0 to 10 neighbours and 0 to 40
+Batches (`mmtp.spec.batch` layout): 1 to 4 samples; 0 to 10 neighbours and 0 to 40
 lanes (slot counts: padding may leave fewer present); padding anywhere except the target's
 slot (none, some, most, or all of the neighbours / lanes); partial histories (leading steps
 missing); coordinates realistic (metres around the target), tiny (1e-4 of that), zero
@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from hypothesis import strategies as st
 
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 from mmtp.reference.layers import softmax
 
 from .batches import SCALES, build_batch

@@ -2,51 +2,34 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from .batch import real_array
+from mmtp.spec import PAPER
+from mmtp.spec.arguments import loss_arguments, prediction_arrays
+
 from .layers import softmax
 
 
-def _check(trajectories: np.ndarray, future: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Both as float64 arrays, or a ValueError naming the one with a wrong dtype, shape or value."""
-    trajectories, future = real_array("trajectories", trajectories), real_array("future", future)
-    if trajectories.ndim != 4 or trajectories.shape[-1] != 2:
-        raise ValueError(f"trajectories: expected shape (B, M, T, 2), got {trajectories.shape}")
-    b, m, t, _ = trajectories.shape
-    if future.shape != (b, t, 2):
-        raise ValueError(f"future: expected shape ({b}, {t}, 2) to match trajectories, got {future.shape}")
-    if b < 1 or m < 1 or t < 1:
-        raise ValueError(f"trajectories: expected at least one sample, one mode and one step, got {trajectories.shape}")
-    for name, a in (("trajectories", trajectories), ("future", future)):
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name}: expected finite values, found NaN or inf")
-    return trajectories, future
-
-
-def _is_real_number(value) -> bool:
-    """A finite int or float (bool excluded)."""
-    return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-            and math.isfinite(value))
-
-
 def final_displacement_errors(trajectories: np.ndarray, future: np.ndarray) -> np.ndarray:
-    """FDE_m = || Y_m[T] - Y_gt[T] ||_2 for every mode: (B, M, T, 2), (B, T, 2) -> (B, M)."""
-    return np.linalg.norm(trajectories[:, :, -1, :] - future[:, None, -1, :], axis=-1)  # [B, M, 2] -> [B, M]
+    """FDE_m = || Y_m[T] - Y_gt[T] ||_2 for every mode: (B, M, T, 2), (B, T, 2) -> (B, M).
+
+    The norm is `hypot`, which never squares its arguments, so it is exact at 1e-300 and
+    finite at 1e200 where x^2 + y^2 would underflow or overflow."""
+    d = trajectories[:, :, -1, :] - future[:, None, -1, :]  # [B, M, 2]
+    return np.hypot(d[..., 0], d[..., 1])  # [B, M]
 
 
 def best_mode(trajectories: np.ndarray, future: np.ndarray) -> np.ndarray:
     """j* = argmin_m FDE_m, the first such m on ties (NumPy's argmin): (B,) int."""
-    trajectories, future = _check(trajectories, future)
+    trajectories, future, _, _ = prediction_arrays(trajectories, future)
     return np.argmin(final_displacement_errors(trajectories, future), axis=1)
 
 
 def smooth_l1(x: np.ndarray, beta: float = 1.0) -> np.ndarray:
     """SmoothL1_beta(x) = 0.5 x^2 / beta if |x| < beta else |x| - 0.5 beta   (element-wise)."""
     ax = np.abs(x)
-    return np.where(ax < beta, 0.5 * x * x / beta, ax - 0.5 * beta)
+    with np.errstate(over="ignore"):  # x * x may overflow where |x| >= beta; that branch is not taken there
+        return np.where(ax < beta, 0.5 * x * x / beta, ax - 0.5 * beta)
 
 
 def log_softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -55,8 +38,8 @@ def log_softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
     return shifted - np.log(np.sum(np.exp(shifted), axis=axis, keepdims=True))
 
 
-def loss(trajectories: np.ndarray, scores: np.ndarray, future: np.ndarray, alpha: float = 0.5,
-         beta: float = 1.0) -> dict[str, np.ndarray]:
+def loss(trajectories: np.ndarray, scores: np.ndarray, future: np.ndarray, alpha: float = PAPER.loss_alpha,
+         beta: float = PAPER.smooth_l1_beta) -> dict[str, np.ndarray]:
     """L = L_score + alpha * L_traj, with these reductions:
 
         FDE_bm    = || Y_bm[T_f] - Y_gt,b[T_f] ||_2
@@ -78,17 +61,9 @@ def loss(trajectories: np.ndarray, scores: np.ndarray, future: np.ndarray, alpha
         {"loss", "score_loss", "trajectory_loss"} (scalars), "best_mode" (B,), "soft_targets" (B, M),
         "final_displacement_errors" (B, M).
     """
-    if not (_is_real_number(alpha) and alpha >= 0):
-        raise ValueError(f"alpha: expected a finite number >= 0, got {alpha!r}")
-    if not (_is_real_number(beta) and beta > 0):
-        raise ValueError(f"beta: expected a finite number > 0, got {beta!r}")
-    trajectories, future = _check(trajectories, future)
-    scores = real_array("scores", scores)
-    b, m = trajectories.shape[:2]
-    if scores.shape != (b, m):
-        raise ValueError(f"scores: expected shape ({b}, {m}) to match trajectories, got {scores.shape}")
-    if not np.all(np.isfinite(scores)):
-        raise ValueError("scores: expected finite values, found NaN or inf")
+    alpha, beta = loss_arguments(alpha, beta)  # the checks: mmtp.spec.arguments
+    trajectories, future, scores, _ = prediction_arrays(trajectories, future, scores=scores)
+    b = trajectories.shape[0]
     fde = final_displacement_errors(trajectories, future)  # [B, M]
     j = np.argmin(fde, axis=1)  # [B]
     best = trajectories[np.arange(b), j]  # [B, T_f, 2]

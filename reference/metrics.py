@@ -25,55 +25,24 @@ ADE_m = 1/T sum_t || Y_m[t] - Y_gt[t] ||_2,   FDE_m = || Y_m[T] - Y_gt[T] ||_2.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from .batch import real_array
-
-CONVENTIONS = ("argoverse1", "argoverse2")
+from mmtp.spec import PAPER
+from mmtp.spec.arguments import (check_probabilities, check_renormalisable, metric_arguments,
+                                 prediction_arrays)
 
 
 def displacement_errors(trajectories: np.ndarray, future: np.ndarray) -> np.ndarray:
-    """d_mt = || Y_m[t] - Y_gt[t] ||_2:  (B, M, T, 2), (B, T, 2) -> (B, M, T)."""
-    return np.linalg.norm(trajectories - future[:, None, :, :], axis=-1)
+    """d_mt = || Y_m[t] - Y_gt[t] ||_2:  (B, M, T, 2), (B, T, 2) -> (B, M, T).
 
-
-def _validate(trajectories, future, probabilities, k, miss_threshold, convention):
-    """All inputs checked and converted (float64), or a ValueError naming the bad argument."""
-    trajectories, future = real_array("trajectories", trajectories), real_array("future", future)
-    if trajectories.ndim != 4 or trajectories.shape[-1] != 2 or min(trajectories.shape) < 1:
-        raise ValueError(f"trajectories: expected shape (B, M, T, 2) with B, M, T >= 1, got {trajectories.shape}")
-    b, m, t, _ = trajectories.shape
-    if future.shape != (b, t, 2):
-        raise ValueError(f"future: expected shape ({b}, {t}, 2) to match trajectories, got {future.shape}")
-    for name, a in (("trajectories", trajectories), ("future", future)):
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name}: expected finite values, found NaN or inf")
-    if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 1:
-        raise ValueError(f"k: expected an int >= 1, got {k!r}")
-    if not (isinstance(miss_threshold, (int, float, np.integer, np.floating))
-            and not isinstance(miss_threshold, (bool, np.bool_))
-            and math.isfinite(miss_threshold) and miss_threshold >= 0):
-        raise ValueError(f"miss_threshold: expected a finite number >= 0, got {miss_threshold!r}")
-    if convention not in CONVENTIONS:
-        raise ValueError(f"convention: expected one of {CONVENTIONS}, got {convention!r}")
-    if probabilities is not None:
-        probabilities = real_array("probabilities", probabilities)
-        if probabilities.shape != (b, m):
-            raise ValueError(f"probabilities: expected shape ({b}, {m}) to match trajectories, got {probabilities.shape}")
-        if not np.all(np.isfinite(probabilities)) or np.any(probabilities < 0):
-            raise ValueError("probabilities: expected finite values >= 0")
-    if convention == "argoverse2":
-        if m > k:
-            raise ValueError(f"trajectories: Argoverse 2 scores at most k = {k} modes, got {m}")
-        if probabilities is not None and np.any(probabilities > 1):
-            raise ValueError("probabilities: Argoverse 2 expects values in [0, 1]")
-    return trajectories, future, probabilities
+    `hypot` never squares its arguments: exact at 1e-300, finite at 1e200."""
+    d = trajectories - future[:, None, :, :]  # [B, M, T, 2]
+    return np.hypot(d[..., 0], d[..., 1])  # [B, M, T]
 
 
 def evaluate(trajectories: np.ndarray, future: np.ndarray, probabilities: np.ndarray | None = None,
-             k: int = 6, miss_threshold: float = 2.0, convention: str = "argoverse1") -> dict[str, np.ndarray]:
+             k: int = PAPER.num_modes, miss_threshold: float = PAPER.miss_threshold,
+             convention: str = "argoverse1") -> dict[str, np.ndarray]:
     """minADE, minFDE, brier-minFDE and miss rate (see the module docstring for the rules).
 
     Args:
@@ -87,8 +56,11 @@ def evaluate(trajectories: np.ndarray, future: np.ndarray, probabilities: np.nda
         modes), "brier_min_fde" and "best_probability" (with probabilities); and their means
         "minADE", "minFDE", "MR", "brier-minFDE" (floats).
     """
-    trajectories, future, probabilities = _validate(trajectories, future, probabilities, k, miss_threshold, convention)
+    trajectories, future, _, probabilities = prediction_arrays(trajectories, future, probabilities=probabilities)
     b, m = trajectories.shape[:2]
+    k, miss_threshold, convention = metric_arguments(k, miss_threshold, convention, m)  # mmtp.spec.arguments
+    if probabilities is not None:
+        check_probabilities(probabilities, convention)
     if convention == "argoverse1":
         kept = min(k, m)
         if probabilities is not None:
@@ -114,13 +86,7 @@ def evaluate(trajectories: np.ndarray, future: np.ndarray, probabilities: np.nda
         p = probabilities[rows, order]  # [B, K'] in candidate order
         with np.errstate(over="ignore"):  # an overflowing sum is reported below, not warned about
             total = np.sum(p, axis=1, keepdims=True)  # [B, 1]
-        if np.any(total <= 0):
-            bad = np.flatnonzero(total[:, 0] <= 0).tolist()
-            raise ValueError(f"probabilities: the scored modes' probabilities sum to 0 in samples {bad}; cannot renormalise")
-        if not np.all(np.isfinite(total)):
-            bad = np.flatnonzero(~np.isfinite(total[:, 0])).tolist()
-            raise ValueError(f"probabilities: the scored modes' probabilities sum to more than the largest float "
-                             f"in samples {bad}; cannot renormalise")
+        check_renormalisable(total)
         p = p / total  # [B, K'] renormalised over the kept modes
         best_p = p[np.arange(b), position]  # [B]
         out["best_probability"] = best_p

@@ -58,7 +58,7 @@ from typing import Any
 
 import numpy as np
 
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 
 from .encoding import INPUT_KEYS, EncodingOptions, Sample, SceneEncoder
 from .sources import SourceItem, discover, load_item, select

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mmtp.reference.batch import validate_batch
-from mmtp.reference.config import Config
+from mmtp.spec import validate_batch
+from mmtp.spec import Config
 
 from .encoding import EncodingOptions, SceneEncoder, stack_samples, windows_config
 from .sources import detect, discover, load_item, parse_shard, synthetic_items

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 
 from .cache import load_cache_file
 from .encoding import INPUT_KEYS, Sample

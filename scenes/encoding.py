@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 
 from .frame import Frame
 from .scene import DYNAMIC_TYPES, OBJECT_TYPES, Scene

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 
 from .scene import Scene
 

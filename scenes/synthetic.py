@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 
 from .encoding import EncodingOptions, Sample, SceneEncoder, stack_samples
 from .frame import rotation, wrap_angle

@@ -26,12 +26,12 @@ import numpy as np
 
 from mmtp.conformance.adapters.reference import ReferenceAdapter
 from mmtp.reference import evaluate
-from mmtp.reference.batch import validate_batch
+from mmtp.spec import validate_batch
 from mmtp.reference.layers import elu, linear, masked_softmax, softmax, transformer_encoder_block
 from mmtp.reference.layers.attention import split_heads
 from mmtp.reference.loss import log_softmax, smooth_l1
 from mmtp.reference.model import agent_agent_encoder, agent_encoder, one_hot_lane_attributes, score_decoder, trajectory_decoder
-from mmtp.reference.weights import subtree
+from mmtp.spec.weights import subtree
 
 
 # ---- the forward pass, re-wired from the reference's layers with switchable bugs -------------------

@@ -22,7 +22,8 @@ from mmtp.conformance.compare import compare, compare_exact
 from mmtp.conformance.runner import REPORT_FORMAT, run_suite
 from mmtp.conformance.strategies import BatchSpec, PredictionSpec
 from mmtp.conformance.tolerances import Tolerance, tolerance
-from mmtp.reference import evaluate, loss, small_config, validate_batch
+from mmtp.spec import small_config, validate_batch
+from mmtp.reference import evaluate, loss
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent

@@ -68,7 +68,7 @@ def test_bad_inputs_are_named(args, message):
 
 
 def test_an_empty_batch_is_refused():
-    with pytest.raises(ValueError, match="at least one sample"):
+    with pytest.raises(ValueError, match="B, M, T >= 1"):
         loss(np.zeros((0, 2, 2, 2)), np.zeros((0, 2)), np.zeros((0, 2, 2)))
 
 

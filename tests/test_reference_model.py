@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from mmtp.conformance.batches import random_batch
-from mmtp.reference import Config, forward, init_weights, small_config
+from mmtp.spec import Config, init_weights, small_config
+from mmtp.reference import forward
 from mmtp.reference.model import map_encoder, one_hot_lane_attributes
-from mmtp.reference.weights import subtree
+from mmtp.spec.weights import subtree
 
 import independent as ind
 
@@ -174,7 +175,7 @@ def test_one_agent_and_one_waypoint_match_the_loop_model(agents, waypoints):
 
 
 def test_future_is_checked_with_its_name():
-    from mmtp.reference import validate_batch
+    from mmtp.spec import validate_batch
     batch = random_batch(CONFIG, 2, seed=0)
     for bad, message in ((np.float64(1.0), "future: expected shape \\(2, 6, 2\\)"),
                          (batch["future"].astype(str), "future: expected a real numeric array"),
@@ -186,5 +187,7 @@ def test_future_is_checked_with_its_name():
 
 
 def test_a_config_that_is_not_a_config_is_named():
-    with pytest.raises(TypeError, match="config"):
+    with pytest.raises(ValueError, match="config: expected a mmtp.spec.Config, got dict"):
         forward(init_weights(CONFIG, 0), random_batch(CONFIG, 1, seed=0), CONFIG.to_dict())
+    with pytest.raises(ValueError, match="weights: expected a mapping of canonical names to arrays, got str"):
+        forward("weights", random_batch(CONFIG, 1, seed=0), CONFIG)

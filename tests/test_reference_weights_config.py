@@ -8,10 +8,7 @@ import numpy as np
 import pytest
 
 from mmtp.cli import main
-from mmtp.reference import (
-    PAPER_PARAMETER_COUNT, Config, check_weights, count_by_layer, init_weights, load_weights,
-    parameter_count, parameter_shapes, save_weights, small_config,
-)
+from mmtp.spec import PAPER_PARAMETER_COUNT, Config, check_weights, count_by_layer, init_weights, load_weights, parameter_count, parameter_shapes, save_weights, small_config
 
 
 def paper_count_from_the_architecture(c: Config) -> int:

@@ -15,7 +15,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from mmtp.cli import main
-from mmtp.reference import Config, small_config, validate_batch
+from mmtp.spec import Config, small_config, validate_batch
 from mmtp.scenes import cache as cache_module
 from mmtp.scenes.cache import encode_dataset, load_cache_file, load_samples, save_samples
 from mmtp.scenes.dataset import EncodedDataset, FileGroupedSampler, SampleDataset, collate

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_scenes_oracles import angle_diff, check_nearest, check_waypoints, rotate, to_city, to_local
 
-from mmtp.reference import Config, small_config, validate_batch
+from mmtp.spec import Config, small_config, validate_batch
 from mmtp.scenes.encoding import (EncodingOptions, SceneEncoder, encode_sample, encode_scene, stack_samples,
                                   windows_config)
 from mmtp.scenes.map_protocol import Lane, LaneSet

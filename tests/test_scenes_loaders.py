@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 from test_scenes_oracles import angle_diff
 
-from mmtp.reference import Config, validate_batch
+from mmtp.spec import Config, validate_batch
 from mmtp.scenes.argoverse1 import Argoverse1Map, load_argoverse1
 from mmtp.scenes.argoverse2 import load_av2_map, load_scenario
 from mmtp.scenes.encoding import EncodingOptions, encode_sample, encode_scene, stack_samples

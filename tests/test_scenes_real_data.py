@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 from test_scenes_oracles import angle_diff, check_nearest, check_waypoints, resample, rotate, to_city, to_local
 
 from mmtp.cli import main
-from mmtp.reference import Config, validate_batch
+from mmtp.spec import Config, validate_batch
 from mmtp.scenes.argoverse2 import load_scenario
 from mmtp.scenes.cache import load_samples, save_samples
 from mmtp.scenes.encoding import EncodingOptions, SceneEncoder, encode_sample, encode_scene, stack_samples

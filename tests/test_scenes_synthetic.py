@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_scenes_oracles import angle_diff, polyline_distance
 
-from mmtp.reference import Config, small_config, validate_batch
+from mmtp.spec import Config, small_config, validate_batch
 from mmtp.scenes.encoding import EncodingOptions
 from mmtp.scenes.lanes import turn_direction
 from mmtp.scenes.synthetic import generate_scene, synthetic_batch, synthetic_samples

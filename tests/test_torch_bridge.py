@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from mmtp.reference import (PAPER_PARAMETER_COUNT, Config, count_by_layer, init_weights, parameter_shapes,
-                            save_weights, small_config)
+from mmtp.spec import PAPER_PARAMETER_COUNT, Config, count_by_layer, init_weights, parameter_shapes, save_weights, small_config
 from mmtp.torch_impl import MultiModalTransformer, canonical_to_state_dict, state_dict_to_canonical
 
 CONFIGS = {"small": small_config(), "paper": Config()}
@@ -190,6 +189,6 @@ def test_cli_params_counts_the_torch_model():
 
 
 def test_importing_the_reference_never_imports_torch():
-    code = ("import sys, mmtp, mmtp.reference, mmtp.reference.cli, mmtp.cli; "
+    code = ("import sys, mmtp, mmtp.reference, mmtp.params, mmtp.cli; "
             "mmtp.cli.build_parser(); assert 'torch' not in sys.modules, 'torch was imported'")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from mmtp.conformance.batches import random_batch
-from mmtp.reference import init_weights, small_config
-from mmtp.reference.batch import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
+from mmtp.spec import init_weights, small_config
+from mmtp.spec import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
 
 # The exported graph runs the same ops as eager (observed: bit-identical); Inductor fuses and

@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from mmtp.conformance.batches import random_batch
-from mmtp.reference import INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, forward, init_weights, small_config
-from mmtp.reference.batch import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
+from mmtp.spec import INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, init_weights, small_config
+from mmtp.reference import forward
+from mmtp.spec import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
 
 ALL_KEYS = OUTPUT_KEYS + INTERMEDIATE_KEYS
@@ -226,15 +227,15 @@ def test_input_errors_name_the_argument():
     args = [x[k] for k in INPUTS]
     bad = list(args)
     bad[2] = args[2][..., :2]
-    with pytest.raises(ValueError, match=r"lanes: expected shape \(2, 5, 4, 3\)"):
+    with pytest.raises(ValueError, match=r"batch\[.lanes.\]: expected shape \(2, 5, 4, 3\)"):
         model(*bad)
     bad = list(args)
     bad[4] = args[4].long()
-    with pytest.raises(ValueError, match="lanes_mask: expected dtype torch.bool"):
+    with pytest.raises(ValueError, match=r"batch\[.lanes_mask.\]: expected dtype bool"):
         model(*bad)
     bad = list(args)
     bad[3] = args[3].double()
-    with pytest.raises(ValueError, match="lane_attributes: expected an integer dtype"):
+    with pytest.raises(ValueError, match=r"batch\[.lane_attributes.\]: expected an integer array"):
         model(*bad)
     bad = list(args)
     bad[0] = args[0].to("meta")

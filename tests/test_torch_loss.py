@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from mmtp.conformance.batches import random_batch
-from mmtp.reference import init_weights, small_config
+from mmtp.spec import init_weights, small_config
 from mmtp.reference import loss as reference_loss
-from mmtp.reference.batch import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
+from mmtp.spec import INPUT_KEYS as INPUTS  # the model's positional inputs, in order
 from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors, loss
 
 TERMS = ("loss", "score_loss", "trajectory_loss")
@@ -115,9 +115,9 @@ def test_loss_errors_name_the_argument():
     with pytest.raises(ValueError, match="scores: expected finite values"):
         loss(y, s_inf, f)
     assert torch.isnan(loss(y_nan, s, f, validate=False)["loss"])
-    with pytest.raises(ValueError, match=r"trajectories: expected B, M, T >= 1, got \(0, 3, 4, 2\)"):
+    with pytest.raises(ValueError, match=r"trajectories: expected shape \(B, M, T, 2\) with B, M, T >= 1, got \(0, 3, 4, 2\)"):
         loss(y[:0], s[:0], f[:0])  # an empty batch: a mean over nothing, not a NaN loss
-    with pytest.raises(ValueError, match=r"trajectories: expected B, M, T >= 1, got \(2, 0, 4, 2\)"):
+    with pytest.raises(ValueError, match=r"trajectories: expected shape \(B, M, T, 2\) with B, M, T >= 1, got \(2, 0, 4, 2\)"):
         loss(y[:, :0], s[:, :0], f)
 
 

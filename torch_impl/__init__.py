@@ -1,6 +1,6 @@
 """The production PyTorch model: the reference's function as a trainable, deployable `nn.Module`.
 
-    from mmtp.reference import Config, init_weights
+    from mmtp.spec import Config, init_weights
     from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors, loss, evaluate
 
     model = MultiModalTransformer(Config()).load_canonical(init_weights(Config(), seed=0)).eval()

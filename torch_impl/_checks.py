@@ -1,4 +1,9 @@
-"""Argument checks shared by the loss and the metrics: every error names the argument."""
+"""Torch-side adapters to the contract's argument checks (`mmtp.spec.arguments`).
+
+The checks themselves are written once, in the contract; here torch dtypes are named with
+the contract's kinds and values are handed over as NumPy arrays, so the torch loss and
+metrics refuse exactly what the reference refuses.
+"""
 
 from __future__ import annotations
 
@@ -6,41 +11,44 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mmtp.spec.arguments import check_finite, check_real_kind
 
-def as_float_tensor(name: str, x, like: Tensor | None = None) -> Tensor:
-    """`x` as a floating-point tensor (NumPy arrays are converted; `like` gives dtype and device)."""
+
+def torch_kind(dtype: torch.dtype) -> str:
+    """The contract's name for a torch dtype's kind (see `mmtp.spec.arguments.dtype_kind`)."""
+    if dtype == torch.bool:
+        return "bool"
+    if dtype.is_complex:
+        return "complex"
+    if dtype.is_floating_point:
+        return "float"
+    return "int"
+
+
+def as_float_tensor(name: str, x) -> Tensor:
+    """`x` as a floating-point tensor; NumPy arrays and lists are converted (float64 for ints).
+
+    Bool, complex, string and object inputs are refused by the contract's rule."""
     if not isinstance(x, Tensor):
-        try:
-            x = torch.as_tensor(np.asarray(x))
-        except (TypeError, ValueError, RuntimeError) as exc:
-            raise ValueError(f"{name}: expected a tensor or array of numbers ({exc})") from exc
-    if like is not None:
-        if not (x.dtype.is_floating_point or x.dtype in (torch.int8, torch.int16, torch.int32, torch.int64,
-                                                         torch.uint8)):
-            raise ValueError(f"{name}: expected a real numeric tensor, got dtype {x.dtype}")
-        return x.to(dtype=like.dtype, device=like.device)
-    if not x.dtype.is_floating_point:
-        if x.dtype in (torch.bool,) or x.dtype.is_complex:
-            raise ValueError(f"{name}: expected a real numeric tensor, got dtype {x.dtype}")
-        x = x.to(torch.float64)
-    return x
+        a = np.asarray(x)
+        from mmtp.spec.arguments import dtype_kind
+
+        check_real_kind(name, dtype_kind(a.dtype), str(a.dtype))
+        x = torch.as_tensor(a)
+    check_real_kind(name, torch_kind(x.dtype), str(x.dtype))
+    return x if x.dtype.is_floating_point else x.to(torch.float64)
 
 
-def check_finite(name: str, x: Tensor) -> None:
-    if not bool(torch.isfinite(x).all()):
-        raise ValueError(f"{name}: expected finite values, found NaN or inf")
+def as_numpy(x: Tensor) -> np.ndarray:
+    """The values of a tensor for a contract check (a view on the CPU, a copy elsewhere)."""
+    x = x.detach()
+    if x.dtype in (torch.bfloat16, torch.float16):
+        x = x.to(torch.float32)
+    return x.cpu().numpy()
 
 
-def check_trajectories_future(trajectories: Tensor, future: Tensor) -> None:
-    """trajectories (B, M, T, 2) and future (B, T, 2) with B, M, T >= 1 (a mean over no
-    sample would be NaN: the reference refuses an empty batch too)."""
-    if trajectories.dim() != 4 or trajectories.shape[-1] != 2:
-        raise ValueError(f"trajectories: expected shape (B, M, T, 2), got {tuple(trajectories.shape)}")
-    b, m, t, _ = trajectories.shape
-    if tuple(future.shape) != (b, t, 2):
-        raise ValueError(f"future: expected shape ({b}, {t}, 2) to match trajectories, got {tuple(future.shape)}")
-    if b < 1 or m < 1 or t < 1:
-        raise ValueError(f"trajectories: expected B, M, T >= 1, got {tuple(trajectories.shape)}")
+def check_finite_tensor(name: str, x: Tensor) -> None:
+    check_finite(name, as_numpy(x))
 
 
 def decision_dtype(device: torch.device) -> torch.dtype:
@@ -48,3 +56,9 @@ def decision_dtype(device: torch.device) -> torch.dtype:
     so that float32 predictions get the reference's decisions on the same numbers (a float32
     FDE can tie where the float64 one does not); float32 only where a device has no float64."""
     return torch.float32 if device.type == "mps" else torch.float64
+
+
+def hypot_norm(d: Tensor) -> Tensor:
+    """|| d ||_2 over the last axis (of size 2) as `hypot`: never squares, so it is exact at
+    1e-300 and finite at 1e200 (the reference's `np.hypot`)."""
+    return torch.hypot(d[..., 0], d[..., 1])

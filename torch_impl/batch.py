@@ -1,4 +1,4 @@
-"""NumPy batches (the layout of `mmtp.reference.batch`) to torch tensors."""
+"""NumPy batches (the layout of `mmtp.spec.batch`) to torch tensors."""
 
 from __future__ import annotations
 
@@ -8,10 +8,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from mmtp.reference.batch import INPUT_KEYS, validate_batch
-from mmtp.reference.config import Config
+from mmtp.spec import FUTURE_KEY, INPUT_KEYS, Config, validate_batch
 
-OPTIONAL_KEYS = ("future",)
+OPTIONAL_KEYS = (FUTURE_KEY,)
+# The NumPy dtype whose range a torch float dtype has (bfloat16's range is float32's).
+_RANGE_OF = {torch.float16: np.float16, torch.bfloat16: np.float32, torch.float32: np.float32,
+             torch.float64: np.float64}
 
 
 def batch_to_tensors(batch: Mapping[str, np.ndarray], dtype: torch.dtype = torch.float32, device="cpu",
@@ -21,13 +23,14 @@ def batch_to_tensors(batch: Mapping[str, np.ndarray], dtype: torch.dtype = torch
 
     Without `config` the arrays are converted as they are (padded slots keep whatever they
     hold; the model zeroes them), after checks of the keys and dtypes. With `config` the batch
-    is first validated and cleaned by `mmtp.reference.validate_batch` (shapes, finite present
-    slots, attribute ranges, a present target; padded slots zeroed).
+    is first validated and cleaned by the contract's `mmtp.spec.validate_batch` (shapes, finite
+    present slots, attribute ranges, a present target; padded slots zeroed), in the range of
+    `dtype`, so a coordinate that float32 cannot hold is refused rather than becoming inf.
 
     Raises ValueError naming the key for a missing or unknown key or a wrong dtype.
     """
     if not isinstance(batch, Mapping):
-        raise TypeError(f"batch: expected a mapping of arrays, got {type(batch).__name__}")
+        raise ValueError(f"batch: expected a mapping of arrays, got {type(batch).__name__}")
     if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
         raise ValueError(f"dtype: expected a floating-point torch.dtype, got {dtype!r}")
     missing = [k for k in INPUT_KEYS if k not in batch]
@@ -36,7 +39,7 @@ def batch_to_tensors(batch: Mapping[str, np.ndarray], dtype: torch.dtype = torch
         raise ValueError(f"batch: missing keys {missing}, unknown keys {unknown}; a batch holds "
                          f"{list(INPUT_KEYS)} and optionally {list(OPTIONAL_KEYS)}")
     if config is not None:
-        batch = validate_batch(batch, config)
+        batch = validate_batch(batch, config, dtype=_RANGE_OF.get(dtype, np.float64))
     out = {}
     for key in batch:
         a = np.asarray(batch[key])

@@ -1,6 +1,6 @@
 """The bridge between the canonical weight format and the torch model's `state_dict`.
 
-Canonical names and layouts are those of `mmtp.reference.weights` (input-major, as in
+Canonical names and layouts are those of the contract, `mmtp.spec.weights` (input-major, as in
 Keras). The torch parameters carry the same names, with two exceptions, and torch layouts:
 
     canonical                               torch                                  conversion
@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from mmtp.reference.config import Config
-from mmtp.reference.weights import check_weights, describe_mismatch, parameter_shapes
+from mmtp.spec import Config
+from mmtp.spec.weights import check_weights, describe_mismatch, parameter_shapes
 
 _RENAMES = {
     "agent_encoder.lstm.input_weight": "agent_encoder.lstm.weight_ih",
@@ -52,10 +52,10 @@ def canonical_to_state_dict(weights: Mapping[str, np.ndarray], config: Config) -
     """Canonical arrays -> a torch `state_dict` (CPU tensors of the arrays' own float dtype).
 
     Raises ValueError naming every missing, unexpected, wrongly shaped, non-float or
-    non-finite entry (canonical names; `mmtp.reference.check_weights` does the first checks).
+    non-finite entry (canonical names; `mmtp.spec.check_weights` does the first checks).
     """
     if not isinstance(weights, Mapping):
-        raise TypeError(f"weights: expected a mapping of canonical names to arrays, got {type(weights).__name__}")
+        raise ValueError(f"weights: expected a mapping of canonical names to arrays, got {type(weights).__name__}")
     check_weights(weights, config)
     not_float = [n for n in parameter_shapes(config) if not np.issubdtype(np.asarray(weights[n]).dtype, np.floating)]
     if not_float:
@@ -71,25 +71,27 @@ def canonical_to_state_dict(weights: Mapping[str, np.ndarray], config: Config) -
 def state_dict_to_canonical(state_dict: Mapping[str, Tensor], config: Config) -> dict[str, np.ndarray]:
     """A torch `state_dict` -> canonical NumPy arrays (the tensors' dtype), in canonical order.
 
-    Raises ValueError naming every missing, unexpected or wrongly shaped entry (torch names).
+    Entries may be tensors or NumPy arrays. Raises ValueError naming every missing,
+    unexpected or wrongly shaped entry (torch names).
     """
     if not isinstance(state_dict, Mapping):
-        raise TypeError(f"state_dict: expected a mapping of names to tensors, got {type(state_dict).__name__}")
+        raise ValueError(f"state_dict: expected a mapping of names to tensors, got {type(state_dict).__name__}")
     table = name_table(config)
     expected = {torch_name: torch_shape for torch_name, _, torch_shape in table.values()}
-    problems = describe_mismatch(expected, {n: tuple(t.shape) for n, t in state_dict.items()})
+    problems = describe_mismatch(expected, {n: tuple(np.shape(t)) for n, t in state_dict.items()})
     if problems:
         raise ValueError("state_dict entries do not match the configuration: " + "; ".join(problems))
     out = {}
     for name, (torch_name, _, _) in table.items():
-        value = state_dict[torch_name].detach().cpu().numpy()
+        entry = state_dict[torch_name]
+        value = entry.detach().cpu().numpy() if isinstance(entry, Tensor) else np.asarray(entry)
         out[name] = np.ascontiguousarray(value.transpose(_axes(value.ndim)))
     return out
 
 
 def parameter_counts(model: nn.Module) -> dict[str, int]:
     """Parameters per canonical layer (a name without its last component), counted from the
-    module's own parameters and keyed and ordered as `mmtp.reference.count_by_layer`.
+    module's own parameters and keyed and ordered as `mmtp.spec.count_by_layer`.
 
     Raises ValueError if the module has a parameter the canonical format does not name, or
     lacks one it does (so a count can never silently skip a tensor).

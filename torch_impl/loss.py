@@ -6,16 +6,19 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ._checks import as_float_tensor, check_finite, check_trajectories_future, decision_dtype
+from mmtp.spec import PAPER
+from mmtp.spec.arguments import loss_arguments, prediction_shapes
+
+from ._checks import as_float_tensor, check_finite_tensor, decision_dtype, hypot_norm
 
 
 def final_displacement_errors(trajectories: Tensor, future: Tensor) -> Tensor:
     """FDE_m = || Y_m[T] - Y_gt[T] ||_2 for every mode: (B, M, T, 2), (B, T, 2) -> (B, M)."""
-    return torch.linalg.vector_norm(trajectories[:, :, -1, :] - future[:, None, -1, :], dim=-1)
+    return hypot_norm(trajectories[:, :, -1, :] - future[:, None, -1, :])
 
 
-def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = 0.5, beta: float = 1.0,
-         *, validate: bool = True) -> dict[str, Tensor]:
+def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = PAPER.loss_alpha,
+         beta: float = PAPER.smooth_l1_beta, *, validate: bool = True) -> dict[str, Tensor]:
     """L = L_score + alpha * L_traj, with exactly the reference's reductions
     (`mmtp.reference.loss.loss`):
 
@@ -37,22 +40,21 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = 0.
         future: (B, T_f, 2) (moved to the trajectories' device);
         alpha: weight of L_traj (0.5); beta: smooth-L1 transition (1.0 m);
         validate: check that the inputs are finite (one device sync; turn off in a compiled loop).
+            Shapes and alpha, beta are checked always.
 
     Returns:
         "loss", "score_loss", "trajectory_loss": 0-d tensors in the autograd graph;
         "best_mode" (B,) int64, "soft_targets" (B, M) (the scores' dtype),
         "final_displacement_errors" (B, M) (the trajectories' dtype): tensors without gradient.
     """
+    alpha, beta = loss_arguments(alpha, beta)  # the contract's checks, as in the reference
     trajectories = as_float_tensor("trajectories", trajectories)
-    future = as_float_tensor("future", future, like=None).to(trajectories.device)
-    scores = as_float_tensor("scores", scores, like=None)
-    check_trajectories_future(trajectories, future)
-    b, m = trajectories.shape[:2]
-    if tuple(scores.shape) != (b, m):
-        raise ValueError(f"scores: expected shape ({b}, {m}) to match trajectories, got {tuple(scores.shape)}")
+    future = as_float_tensor("future", future).to(trajectories.device)
+    scores = as_float_tensor("scores", scores)
+    b, m, _ = prediction_shapes(trajectories.shape, future.shape, scores=scores.shape)
     if validate:
         for name, x in (("trajectories", trajectories), ("future", future), ("scores", scores)):
-            check_finite(name, x)
+            check_finite_tensor(name, x)
     with torch.no_grad():
         exact = decision_dtype(trajectories.device)
         fde = final_displacement_errors(trajectories.detach().to(exact), future.to(exact))  # [B, M]

@@ -10,54 +10,42 @@ scores all submitted modes (at most K) in submitted order, probabilities in [0, 
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
-from ._checks import as_float_tensor, check_finite, check_trajectories_future, decision_dtype
+from mmtp.spec import PAPER
+from mmtp.spec.arguments import (check_probabilities, check_renormalisable, metric_arguments,
+                                 prediction_shapes)
 
-CONVENTIONS = ("argoverse1", "argoverse2")
+from ._checks import as_float_tensor, as_numpy, check_finite_tensor, decision_dtype, hypot_norm
 
 
 def displacement_errors(trajectories: Tensor, future: Tensor) -> Tensor:
     """d_mt = || Y_m[t] - Y_gt[t] ||_2:  (B, M, T, 2), (B, T, 2) -> (B, M, T)."""
-    return torch.linalg.vector_norm(trajectories - future[:, None, :, :], dim=-1)
+    return hypot_norm(trajectories - future[:, None, :, :])
 
 
 def _validate(trajectories, future, probabilities, k, miss_threshold, convention):
+    """The contract's checks (`mmtp.spec.arguments`), on tensors converted to float64."""
     trajectories = as_float_tensor("trajectories", trajectories)
-    trajectories = trajectories.detach().to(decision_dtype(trajectories.device))  # as the reference: float64
-    future = as_float_tensor("future", future, like=trajectories)
-    check_trajectories_future(trajectories, future)
-    b, m = trajectories.shape[:2]
-    check_finite("trajectories", trajectories)
-    check_finite("future", future)
-    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
-        raise ValueError(f"k: expected an int >= 1, got {k!r}")
-    if (not isinstance(miss_threshold, (int, float)) or isinstance(miss_threshold, bool)
-            or not math.isfinite(miss_threshold) or miss_threshold < 0):
-        raise ValueError(f"miss_threshold: expected a finite number >= 0, got {miss_threshold!r}")
-    if convention not in CONVENTIONS:
-        raise ValueError(f"convention: expected one of {CONVENTIONS}, got {convention!r}")
+    exact = decision_dtype(trajectories.device)
+    trajectories = trajectories.detach().to(exact)  # as the reference: float64
+    future = as_float_tensor("future", future).to(dtype=exact, device=trajectories.device)
     if probabilities is not None:
-        probabilities = as_float_tensor("probabilities", probabilities, like=trajectories)
-        if tuple(probabilities.shape) != (b, m):
-            raise ValueError(f"probabilities: expected shape ({b}, {m}) to match trajectories, "
-                             f"got {tuple(probabilities.shape)}")
-        if not bool(torch.isfinite(probabilities).all()) or bool((probabilities < 0).any()):
-            raise ValueError("probabilities: expected finite values >= 0")
-    if convention == "argoverse2":
-        if m > k:
-            raise ValueError(f"trajectories: Argoverse 2 scores at most k = {k} modes, got {m}")
-        if probabilities is not None and bool((probabilities > 1).any()):
-            raise ValueError("probabilities: Argoverse 2 expects values in [0, 1]")
-    return trajectories, future, probabilities
+        probabilities = as_float_tensor("probabilities", probabilities).to(dtype=exact, device=trajectories.device)
+    b, m, _ = prediction_shapes(trajectories.shape, future.shape,
+                                probabilities=None if probabilities is None else probabilities.shape)
+    check_finite_tensor("trajectories", trajectories)
+    check_finite_tensor("future", future)
+    k, miss_threshold, convention = metric_arguments(k, miss_threshold, convention, m)
+    if probabilities is not None:
+        check_probabilities(as_numpy(probabilities), convention)
+    return trajectories, future, probabilities, k, miss_threshold, convention
 
 
 @torch.no_grad()
-def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None = None, k: int = 6,
-             miss_threshold: float = 2.0, convention: str = "argoverse1") -> dict:
+def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None = None, k: int = PAPER.num_modes,
+             miss_threshold: float = PAPER.miss_threshold, convention: str = "argoverse1") -> dict:
     """minADE, minFDE, brier-minFDE and miss rate, as `mmtp.reference.metrics.evaluate`.
 
     Args:
@@ -73,8 +61,8 @@ def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None 
         probabilities "best_probability", "brier_min_fde"; their means as Python floats:
         "minADE", "minFDE", "MR", and with probabilities "brier-minFDE".
     """
-    trajectories, future, probabilities = _validate(trajectories, future, probabilities, k, miss_threshold,
-                                                    convention)
+    trajectories, future, probabilities, k, miss_threshold, convention = _validate(
+        trajectories, future, probabilities, k, miss_threshold, convention)
     b, m = trajectories.shape[:2]
     device = trajectories.device
     if convention == "argoverse1":
@@ -99,11 +87,8 @@ def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None 
     }
     if probabilities is not None:
         p = probabilities[rows[:, None], order]  # [B, K']
-        total = p.sum(dim=1, keepdim=True)
-        if bool((total <= 0).any()):
-            bad = torch.nonzero(total[:, 0] <= 0).flatten().tolist()
-            raise ValueError(f"probabilities: the scored modes' probabilities sum to 0 in samples {bad}; "
-                             f"cannot renormalise")
+        total = p.sum(dim=1, keepdim=True)  # [B, 1]
+        check_renormalisable(as_numpy(total))
         p = p / total  # renormalised over the kept modes
         best_p = p[rows, position]
         out["best_probability"] = best_p
@@ -112,4 +97,4 @@ def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None 
     return out
 
 
-__all__ = ["CONVENTIONS", "displacement_errors", "evaluate"]
+__all__ = ["displacement_errors", "evaluate"]

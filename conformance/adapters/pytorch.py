@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 import mmtp
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 
 from ..adapter import Adapter
 

@@ -15,9 +15,9 @@ import numpy as np
 
 import mmtp
 from mmtp.reference import forward, loss, evaluate
-from mmtp.reference.config import Config
+from mmtp.spec import Config
 from mmtp.reference.layers import softmax
-from mmtp.reference.weights import check_weights
+from mmtp.spec.weights import check_weights
 
 from ..adapter import Adapter
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mmtp.reference.model.forward import INTERMEDIATE_KEYS
+from mmtp.spec import INTERMEDIATE_KEYS
 
 from ..compare import Comparison, compare, missing
 from .base import Context

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from mmtp.reference import forward as reference_forward
-from mmtp.reference import init_weights
-from mmtp.reference.config import Config
+from mmtp.spec import init_weights
+from mmtp.spec import Config
 
 from ..adapter import NotSupported
 from ..compare import Comparison

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import strategies as st
 
-from mmtp.reference.model.forward import INTERMEDIATE_KEYS
+from mmtp.spec import INTERMEDIATE_KEYS
 
 from ..compare import Comparison, condition
 from ..strategies import BatchSpec

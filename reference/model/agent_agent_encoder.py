@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..layers import multi_head_attention, transformer_encoder_block
-from ..weights import subtree
+from mmtp.spec.weights import subtree
 
 
 def agent_agent_encoder(agent_features: np.ndarray, agents_mask: np.ndarray, params: dict[str, np.ndarray],

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..layers import multi_modal_attention, transformer_encoder_block
-from ..weights import subtree
+from mmtp.spec.weights import subtree
 
 
 def agent_map_encoder(interaction: np.ndarray, waypoint_features: np.ndarray, lanes_mask: np.ndarray,

@@ -6,32 +6,14 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ..batch import validate_batch
-from ..config import Config
+from mmtp.spec import INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, check_weights, subtree, validate_batch
+
 from ..layers import softmax
-from ..weights import check_weights, subtree
 from .agent_agent_encoder import agent_agent_encoder
 from .agent_encoder import agent_encoder
 from .agent_map_encoder import agent_map_encoder
 from .decoders import score_decoder, trajectory_decoder
 from .map_encoder import map_encoder
-
-OUTPUT_KEYS = (
-    "trajectories",  # (B, M, T_f, 2)
-    "probabilities",  # (B, M)
-    "scores",  # (B, M) logits before the softmax
-    "agent_attention",  # (B, H, N)
-    "map_attention",  # (B, M, L, W)
-)
-INTERMEDIATE_KEYS = (
-    "agent_features",  # (B, N, E) agent encoder
-    "waypoint_features",  # (B, L, W, E) map encoder
-    "interaction",  # (B, E) agent-agent encoder
-    "map_heads",  # (B, M, E) multi-modal attention head outputs, one per mode
-    "mode_features",  # (B, M, E) agent-map encoder
-    "decoder_input",  # (B, M, 3E) [target feature, interaction, mode feature]
-)
-
 
 def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config | None = None,
             rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
@@ -50,11 +32,13 @@ def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config | 
     (dropout off); a generator turns training dropout on.
 
     Returns:
-        a dict with OUTPUT_KEYS and INTERMEDIATE_KEYS (see the tuples above for shapes).
+        a dict with `mmtp.spec.OUTPUT_KEYS` and `INTERMEDIATE_KEYS` (shapes in `mmtp.spec.schema`).
     """
     config = Config() if config is None else config
     if not isinstance(config, Config):
-        raise TypeError(f"config: expected a mmtp.reference.Config, got {type(config).__name__}")
+        raise ValueError(f"config: expected a mmtp.spec.Config, got {type(config).__name__}")
+    if not isinstance(weights, Mapping):
+        raise ValueError(f"weights: expected a mapping of canonical names to arrays, got {type(weights).__name__}")
     check_weights(weights, config)
     x = validate_batch(batch, config)
     w = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}

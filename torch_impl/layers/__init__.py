@@ -1,7 +1,7 @@
 """The model's layers as `nn.Module`s, one concept per module; nothing here knows the wiring.
 
 Parameters use torch layouts ((out, in) for dense kernels); `mmtp.torch_impl.bridge` maps
-them to the canonical, input-major names of `mmtp.reference.weights`.
+them to the canonical, input-major names of `mmtp.spec.weights`.
 """
 
 from .attention import FORMULATIONS, MultiHeadAttention, attend, folded_attention, literal_attention, masked_softmax

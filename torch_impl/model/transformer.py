@@ -8,9 +8,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from mmtp.reference.batch import INPUT_KEYS
-from mmtp.reference.config import Config
-from mmtp.reference.model.forward import INTERMEDIATE_KEYS, OUTPUT_KEYS
+from mmtp.spec import INPUT_KEYS, Config, check_layout, load_weights, save_weights
+
+from .._checks import torch_kind
 
 from ..layers import FORMULATIONS
 from .agent_agent_encoder import AgentAgentEncoder
@@ -20,48 +20,21 @@ from .decoders import ScoreDecoder, TrajectoryDecoder
 from .map_encoder import MapEncoder
 
 
-def _check_inputs(config: Config, device: torch.device, agents: Tensor, agents_mask: Tensor, lanes: Tensor,
-                  lane_attributes: Tensor, lanes_mask: Tensor) -> None:
-    """Shape and dtype checks only: static properties, so `forward` stays compile/export friendly.
+def _check_inputs(config: Config, device: torch.device, inputs: dict[str, Tensor]) -> None:
+    """The contract's layout check (`mmtp.spec.check_layout`) on tensor shapes and dtypes, plus
+    the device: static properties only, so `forward` stays compile/export friendly.
 
     Value checks (finite present slots, attribute ranges, a present target) need the data;
-    `mmtp.reference.validate_batch` does them on NumPy batches before conversion.
+    `batch_to_tensors(config=...)` runs the contract's `validate_batch` before conversion.
     """
-    def fail(name: str, want: str, got) -> None:
-        raise ValueError(f"{name}: expected {want}, got {got}")
-
-    for name, t, ndim, layout in (("agents", agents, 4, "(B, N, T_h, S)"), ("agents_mask", agents_mask, 2, "(B, N)"),
-                                  ("lanes", lanes, 4, "(B, L, W, D)"), ("lane_attributes", lane_attributes, 3, "(B, L, A)"),
-                                  ("lanes_mask", lanes_mask, 2, "(B, L)")):
+    for name, t in inputs.items():
         if not isinstance(t, Tensor):
-            fail(name, "a torch.Tensor (see mmtp.torch_impl.batch_to_tensors)", type(t).__name__)
-        if t.dim() != ndim:
-            fail(name, f"shape {layout}", tuple(t.shape))
+            raise ValueError(f"{name}: expected a torch.Tensor (see mmtp.torch_impl.batch_to_tensors), "
+                             f"got {type(t).__name__}")
         if t.device != device:
-            fail(name, f"a tensor on the model's device {device}", t.device)
-    b, n = agents.shape[0], agents.shape[1]
-    l, w = lanes.shape[1], lanes.shape[2]
-    want = {
-        "agents": (b, n, config.history_steps, config.agent_state_dim),
-        "agents_mask": (b, n),
-        "lanes": (b, l, w, config.waypoint_dim),
-        "lane_attributes": (b, l, len(config.lane_attribute_classes)),
-        "lanes_mask": (b, l),
-    }
-    for name, t in (("agents", agents), ("agents_mask", agents_mask), ("lanes", lanes),
-                    ("lane_attributes", lane_attributes), ("lanes_mask", lanes_mask)):
-        if tuple(t.shape) != want[name]:
-            fail(name, f"shape {want[name]} (B = {b}, N = {n}, L = {l}, W = {w} from agents and lanes)", tuple(t.shape))
-    if b < 1 or n < 1 or w < 1:
-        fail("agents/lanes", "B >= 1, N >= 1 and W >= 1", f"B = {b}, N = {n}, W = {w}")
-    for name, t in (("agents_mask", agents_mask), ("lanes_mask", lanes_mask)):
-        if t.dtype != torch.bool:
-            fail(name, "dtype torch.bool", t.dtype)
-    for name, t in (("agents", agents), ("lanes", lanes)):
-        if not t.dtype.is_floating_point:
-            fail(name, "a floating-point dtype", t.dtype)
-    if lane_attributes.dtype.is_floating_point or lane_attributes.dtype.is_complex or lane_attributes.dtype == torch.bool:
-        fail("lane_attributes", "an integer dtype", lane_attributes.dtype)
+            raise ValueError(f"{name}: expected a tensor on the model's device {device}, got {t.device}")
+    check_layout({k: tuple(t.shape) for k, t in inputs.items()}, {k: torch_kind(t.dtype) for k, t in inputs.items()},
+                 config)
 
 
 class MultiModalTransformer(nn.Module):
@@ -82,14 +55,14 @@ class MultiModalTransformer(nn.Module):
     so `torch.compile` and `torch.export` trace it whole.
 
     Args:
-        config: the sizes (`mmtp.reference.Config`; the paper's by default).
+        config: the sizes (`mmtp.spec.Config`; the paper's by default).
         attention: "fast" (default) or "literal" -- how both attentions are computed. "literal"
             projects every key and value; "fast" folds the key projection into the query and
             applies the value projection after the weighted sum (exact rewrites; see
             `mmtp.torch_impl.layers.attention`). Same parameters, same outputs up to rounding.
 
     Weights: `load_canonical` / `canonical_weights` speak the canonical format of
-    `mmtp.reference.weights`; `state_dict` is the torch one (see `mmtp.torch_impl.bridge`).
+    `mmtp.spec.weights`; `state_dict` is the torch one (see `mmtp.torch_impl.bridge`).
 
     Agreement with the reference on the same canonical weights, per output, measured as
     max |torch - reference| / max |reference| (tests/test_torch_forward.py):
@@ -103,7 +76,7 @@ class MultiModalTransformer(nn.Module):
         if config is None:
             config = Config()
         if not isinstance(config, Config):
-            raise TypeError(f"config: expected mmtp.reference.Config, got {type(config).__name__}")
+            raise ValueError(f"config: expected a mmtp.spec.Config, got {type(config).__name__}")
         if attention not in FORMULATIONS:
             raise ValueError(f"attention: expected one of {FORMULATIONS}, got {attention!r}")
         c = self.config = config
@@ -120,7 +93,7 @@ class MultiModalTransformer(nn.Module):
 
     def forward(self, agents: Tensor, agents_mask: Tensor, lanes: Tensor, lane_attributes: Tensor,
                 lanes_mask: Tensor) -> dict[str, Tensor]:
-        """Run the model. Inputs as in `mmtp.reference.batch` (any N, L >= 0, W):
+        """Run the model. Inputs as in `mmtp.spec.batch` (any N, L >= 0, W):
 
             agents (B, N, T_h, S) float, agents_mask (B, N) bool, lanes (B, L, W, D) float,
             lane_attributes (B, L, A) int (-1 unknown), lanes_mask (B, L) bool.
@@ -129,14 +102,15 @@ class MultiModalTransformer(nn.Module):
         -1) before any layer, so they change nothing. Floats are cast to the model's dtype.
 
         Returns:
-            every key of `mmtp.reference.OUTPUT_KEYS` and `INTERMEDIATE_KEYS`, same shapes and
+            every key of `mmtp.spec.OUTPUT_KEYS` and `INTERMEDIATE_KEYS`, same shapes and
             meanings as the reference: trajectories (B, M, T_f, 2), probabilities (B, M), scores
             (B, M), agent_attention (B, H, N), map_attention (B, M, L, W), agent_features (B, N, E),
             waypoint_features (B, L, W, E), interaction (B, E), map_heads (B, M, E),
             mode_features (B, M, E), decoder_input (B, M, 3E). All are in the autograd graph.
         """
         reference_parameter = self.trajectory_decoder.layers[0].weight
-        _check_inputs(self.config, reference_parameter.device, agents, agents_mask, lanes, lane_attributes, lanes_mask)
+        _check_inputs(self.config, reference_parameter.device, dict(zip(INPUT_KEYS, (
+            agents, agents_mask, lanes, lane_attributes, lanes_mask))))
         dtype = reference_parameter.dtype
         zero = torch.zeros((), dtype=dtype, device=agents.device)
         agents = torch.where(agents_mask[:, :, None, None], agents.to(dtype), zero)  # padded agents -> 0
@@ -181,12 +155,17 @@ class MultiModalTransformer(nn.Module):
 
     # ---- canonical weights (see mmtp.torch_impl.bridge) ------------------------------------
     def load_canonical(self, weights: Mapping[str, np.ndarray]) -> "MultiModalTransformer":
-        """Load canonical weights (names and layouts of `mmtp.reference.weights`), cast to the
+        """Load canonical weights (names and layouts of `mmtp.spec.weights`), cast to the
         model's dtype and device. Raises ValueError naming every missing, unexpected or
         wrongly shaped entry (and non-finite ones). Returns the model."""
         from ..bridge import canonical_to_state_dict
 
-        self.load_state_dict(canonical_to_state_dict(weights, self.config), strict=True)  # copies, casting
+        state = canonical_to_state_dict(weights, self.config)
+        dtype = self.trajectory_decoder.layers[0].weight.dtype
+        overflow = [n for n, t in state.items() if not bool(torch.isfinite(t.to(dtype)).all())]
+        if overflow:  # finite in the file, inf once cast (1e39 in float32)
+            raise ValueError(f"weights: values too large for the model's dtype {dtype} in {overflow}")
+        self.load_state_dict(state, strict=True)  # copies, casting
         return self
 
     def canonical_weights(self) -> dict[str, np.ndarray]:
@@ -198,31 +177,21 @@ class MultiModalTransformer(nn.Module):
     @classmethod
     def from_weights_file(cls, path, config: Config | None = None, attention: str = "fast",
                           dtype: torch.dtype = torch.float32, device="cpu") -> "MultiModalTransformer":
-        """A model built from an `.npz` canonical weight file (read by `mmtp.reference.load_weights`,
+        """A model built from an `.npz` canonical weight file (read by `mmtp.spec.load_weights`,
         no pickle), with the configuration the file carries (or `config`, which must equal it)."""
-        import os
-        import zipfile
-
-        from mmtp.reference.weights import load_weights
-
-        try:
-            weights, stored = load_weights(path, config)
-        except (zipfile.BadZipFile, EOFError) as exc:  # load_weights lets these through: an empty file, a corrupt entry
-            raise ValueError(f"weights file {os.fspath(path)!r} is not a readable .npz file ({exc})") from exc
+        weights, stored = load_weights(path, config)
         return cls(stored, attention).to(dtype=dtype, device=device).load_canonical(weights)
 
     def save_weights(self, path) -> None:
-        """Write the model's canonical weights and configuration (`mmtp.reference.save_weights`)."""
-        from mmtp.reference.weights import save_weights
-
+        """Write the model's canonical weights and configuration (`mmtp.spec.save_weights`)."""
         save_weights(path, self.canonical_weights(), self.config)
 
     def parameter_counts(self) -> dict[str, int]:
         """Parameters per canonical layer, counted from this module's own parameters, keyed and
-        ordered as `mmtp.reference.count_by_layer(parameter_shapes(config))`."""
+        ordered as `mmtp.spec.count_by_layer(parameter_shapes(config))`."""
         from ..bridge import parameter_counts
 
         return parameter_counts(self)
 
 
-__all__ = ["INTERMEDIATE_KEYS", "MultiModalTransformer", "OUTPUT_KEYS"]
+__all__ = ["MultiModalTransformer"]

@@ -25,9 +25,15 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from .arguments import dtype_kind
 from .config import Config
+from .npz import read_npz
 
 FORMAT = "mmtp-weights/1"
+# No canonical parameter of any sensible configuration comes near this (the paper's largest,
+# the decoders' first layers, is 768 x 768 float64 = 4.7 MB); a header declaring more is refused
+# before it is inflated.
+_MAX_WEIGHT_BYTES = 256 * 1024**2
 _META_KEYS = ("__format__", "__config__")
 
 
@@ -133,7 +139,7 @@ def describe_mismatch(expected: Mapping[str, tuple[int, ...]], actual: Mapping[s
 
 def _is_real(a: np.ndarray) -> bool:
     """An int or float array (not bool, complex, string or object)."""
-    return a.dtype != np.bool_ and np.issubdtype(a.dtype, np.number) and not np.issubdtype(a.dtype, np.complexfloating)
+    return dtype_kind(a.dtype) in ("float", "int")
 
 
 def check_weights(weights: Mapping[str, np.ndarray], config: Config) -> None:
@@ -164,38 +170,6 @@ def save_weights(path: str | os.PathLike, weights: Mapping[str, np.ndarray], con
         np.savez(f, **arrays)
 
 
-def _read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Every entry of an `.npz` file, read with `allow_pickle=False`.
-
-    The one place weight files are opened. Whatever a damaged file makes NumPy or zipfile
-    raise (a torn archive, a flipped byte in an entry's header, an empty file) becomes a
-    ValueError naming the file; an entry that would need pickle is refused, never unpickled.
-    """
-    where = repr(os.fspath(path))
-    try:
-        file = open(path, "rb")  # we own the handle, so a damaged file never leaks it
-    except FileNotFoundError:
-        raise
-    except OSError as exc:  # a directory, no permission, ...
-        raise ValueError(f"load_weights: {where} is not a readable .npz file ({type(exc).__name__}: {exc})") from exc
-    with file:
-        try:
-            archive = np.load(file, allow_pickle=False)
-        except Exception as exc:  # whatever NumPy raises on a file that is no archive
-            raise ValueError(f"load_weights: {where} is not a readable .npz file ({type(exc).__name__}: {exc})") from exc
-        if not isinstance(archive, np.lib.npyio.NpzFile):  # a bare .npy array, not an archive of named entries
-            raise ValueError(f"load_weights: {where} is not a readable .npz file (a single array, not named entries)")
-        try:
-            with archive:
-                return {name: archive[name] for name in archive.files}
-        except ValueError as exc:
-            if "allow_pickle" in str(exc):
-                raise ValueError(f"load_weights: {where} holds an entry that would need pickle ({exc})") from exc
-            raise ValueError(f"load_weights: {where} is truncated or corrupt ({exc})") from exc
-        except Exception as exc:  # any failure to parse an entry is the file's fault
-            raise ValueError(f"load_weights: {where} is truncated or corrupt ({type(exc).__name__}: {exc})") from exc
-
-
 def load_weights(path: str | os.PathLike, config: Config | None = None) -> tuple[dict[str, np.ndarray], Config]:
     """Read an `.npz` weight file with `allow_pickle=False`; check it against its configuration.
 
@@ -203,7 +177,8 @@ def load_weights(path: str | os.PathLike, config: Config | None = None) -> tuple
     ValueError naming the file (or, for the arrays, every offending entry).
     """
     where = repr(os.fspath(path))
-    entries = _read_npz(path)
+
+    entries = read_npz(path, "load_weights", only=_META_KEYS)  # two small strings, read first
     fmt = entries.get("__format__")
     if fmt is None or fmt.shape != () or fmt.dtype.kind != "U" or str(fmt) != FORMAT:
         raise ValueError(f"load_weights: {where} has no '__format__' entry equal to {FORMAT!r}")
@@ -214,10 +189,19 @@ def load_weights(path: str | os.PathLike, config: Config | None = None) -> tuple
         stored = Config.from_json(str(stored_json))
     except (ValueError, TypeError) as exc:
         raise ValueError(f"load_weights: {where} has an unusable '__config__' entry ({exc})") from exc
-    weights = {n: a for n, a in entries.items() if n not in _META_KEYS}
     if config is not None and config != stored:
         diff = {k: (v, stored.to_dict()[k]) for k, v in config.to_dict().items() if stored.to_dict()[k] != v}
         raise ValueError(f"load_weights: the file's configuration differs from the one given: {diff} (given, file)")
+    expected = parameter_shapes(stored)
+
+    def shapes_fit(headers):  # refuse by the zip headers, before any array is inflated
+        problems = describe_mismatch(expected, {n: s for n, (s, _) in headers.items() if n not in _META_KEYS})
+        if problems:
+            raise ValueError(f"load_weights: {where}: weights do not match the file's configuration: "
+                             + "; ".join(problems))
+
+    entries = read_npz(path, "load_weights", check_headers=shapes_fit, max_member_bytes=_MAX_WEIGHT_BYTES)
+    weights = {n: a for n, a in entries.items() if n not in _META_KEYS}
     bad_dtype = sorted(n for n, a in weights.items() if a.dtype.kind != "f")
     if bad_dtype:
         raise ValueError(f"load_weights: {where}: entries that are not floating point: {bad_dtype}")

@@ -29,7 +29,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 # Lane attributes: each an integer category, one-hot encoded inside the model.
@@ -64,7 +66,6 @@ class Config:
     decoder_hidden: tuple[int, ...] = (768, 512, 128)  # (ours), three hidden layers + output = four
     dropout: float = 0.1  # after every fully connected layer, training only
     layer_norm_eps: float = 1e-5  # (ours)
-    activation: str = "elu"  # ELU with alpha = 1
 
     # --- training objective and recipe (paper, Sec. III-C, IV-A) ---
     loss_alpha: float = 0.5  # L = L_score + alpha * L_traj
@@ -120,8 +121,6 @@ class Config:
                 raise ValueError(f"Config.{name}: expected a finite float >= 0, got {value!r}")
         if self.layer_norm_eps <= 0 or self.smooth_l1_beta <= 0:
             raise ValueError("Config.layer_norm_eps and Config.smooth_l1_beta must be > 0")
-        if self.activation != "elu":
-            raise ValueError(f"Config.activation: only 'elu' (the paper's) is defined, got {self.activation!r}")
 
     # ---- derived sizes -------------------------------------------------------------------
     @property
@@ -158,7 +157,7 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Config":
         if not isinstance(data, dict):
-            raise TypeError(f"Config.from_dict: expected a dict, got {type(data).__name__}")
+            raise ValueError(f"Config.from_dict: expected a JSON object (a dict), got {type(data).__name__}")
         known = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - set(known))
         if unknown:
@@ -172,7 +171,27 @@ class Config:
 
     @classmethod
     def from_json(cls, text: str) -> "Config":
-        return cls.from_dict(json.loads(text))
+        try:
+            data = json.loads(text)
+        except (json.JSONDecodeError, RecursionError) as exc:
+            raise ValueError(f"Config.from_json: not valid JSON ({exc})") from None
+        return cls.from_dict(data)
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike) -> "Config":
+        """A configuration read from a JSON file; any problem is a ValueError naming the file
+        (FileNotFoundError for a missing one)."""
+        where = repr(os.fspath(path))
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise
+        except (OSError, UnicodeDecodeError) as exc:  # a folder, no permission, a binary file
+            raise ValueError(f"config file {where}: cannot be read as JSON text ({type(exc).__name__}: {exc})") from None
+        try:
+            return cls.from_json(text)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"config file {where}: {exc}") from None
 
     def replace(self, **changes: Any) -> "Config":
         return dataclasses.replace(self, **changes)

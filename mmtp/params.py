@@ -1,20 +1,18 @@
-"""`mmtp params`: the parameter count, layer by layer, of the reference or the torch model."""
+"""`mmtp params`: the parameter count, layer by layer, of the canonical weights or the torch model.
+
+Glue above the implementations: the canonical count comes from `mmtp.spec`; the torch
+model is imported only when asked for."""
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from .config import PAPER_PARAMETER_COUNT, Config
-from .params import count_by_layer
-from .weights import parameter_shapes
+from mmtp.spec import PAPER_PARAMETER_COUNT, Config, count_by_layer, parameter_shapes
 
 
 def load_config(path: str | None) -> Config:
     """The default (paper) configuration, or one read from a JSON file."""
-    if path is None:
-        return Config()
-    return Config.from_json(Path(path).read_text())
+    return Config() if path is None else Config.from_file(path)
 
 
 def _params(args: argparse.Namespace) -> int:
@@ -40,6 +38,6 @@ def _params(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("params", help="print the parameter count, layer by layer")
     p.add_argument("--impl", choices=("reference", "torch"), default="reference",
-                   help="count the reference's canonical weights or the torch model's parameters")
+                   help="count the canonical weights (reference) or the torch model's parameters")
     p.add_argument("--config", metavar="FILE.json", help="a configuration (default: the paper's)")
     p.set_defaults(func=_params)
