@@ -5,7 +5,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"mmtp": "mmtp", "reference": "mmtp.reference", "torch_impl": "mmtp.torch_impl",
-           "conformance": "mmtp.conformance", "scenes": "mmtp.scenes"}
+           "conformance": "mmtp.conformance", "scenes": "mmtp.scenes", "ports": "mmtp.ports", "viz": "mmtp.viz",
+           "benchmarks": "mmtp.benchmarks"}
 
 
 def declared_packages() -> set[str]:

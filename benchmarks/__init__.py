@@ -1,0 +1,1 @@
+"""Benchmarks of the implementations, the suite and the data pipeline (`mmtp bench`)."""

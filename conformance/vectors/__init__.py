@@ -1,0 +1,1 @@
+"""Golden vectors: a language-neutral conformance set (issue 10: in progress)."""

@@ -1,0 +1,1 @@
+"""Training, evaluation and prediction for the production model (issue 8: in progress)."""
