@@ -31,3 +31,20 @@ def test_readme_port_adapter_passes_and_reports_missing_capabilities(tmp_path, m
     assert statuses["masking.agents"] == "passed" and statuses["masking.lanes"] == "passed"
     assert statuses["loss.brute_force"] == "not supported"
     assert statuses["wta.model_gradients"] == "not supported"
+
+
+def test_readme_quick_start_blocks_run_as_written():
+    """The README's NumPy and torch examples run as written, and print what the README says."""
+    import contextlib
+    import io
+
+    numpy_example = _readme_block("from mmtp.spec import Config, init_weights\nfrom mmtp.reference import")
+    torch_example = _readme_block("import torch\nfrom mmtp.spec import Config, init_weights")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(numpy_example, "README numpy example", "exec"), {})
+        namespace: dict = {}
+        exec(compile(torch_example, "README torch example", "exec"), namespace)
+    printed = out.getvalue().splitlines()
+    assert printed[0] == "(2, 6, 40, 10)"  # the comment in the README says so
+    assert set(namespace["terms"]) >= {"loss", "score_loss", "trajectory_loss"}
