@@ -13,6 +13,8 @@ default configuration has exactly the 6,328,125 parameters the paper reports:
                                             embed_dim, since each head's output is a mode feature
     decoder_hidden = (768, 512, 128)        both four-layer decoders: 768 -> 768 -> 512 -> 128 -> out
     LSTM with one bias vector (Keras' layout), not PyTorch's two
+    layer_norm_eps = 1e-3                   Keras' LayerNormalization default (PyTorch's is 1e-5),
+                                            so a Keras port built with Keras' defaults is this model
 
 `mmtp params` prints the count layer by layer. Several other plausible choices also reach
 6,328,125 (for example conv 192 x 3, head_dim 128, waypoint 64, lane attributes 128,
@@ -65,7 +67,7 @@ class Config:
     lane_attribute_hidden: int = 32  # (ours)
     decoder_hidden: tuple[int, ...] = (768, 512, 128)  # (ours), three hidden layers + output = four
     dropout: float = 0.1  # after every fully connected layer, training only
-    layer_norm_eps: float = 1e-5  # (ours)
+    layer_norm_eps: float = 1e-3  # (ours) Keras' LayerNormalization default (the paper's framework)
 
     # --- training objective and recipe (paper, Sec. III-C, IV-A) ---
     loss_alpha: float = 0.5  # L = L_score + alpha * L_traj
