@@ -86,6 +86,8 @@ def read_npz(path: str | os.PathLike, what: str = "npz",
                 raise _fail(what, path, "is truncated or corrupt", exc) from exc
             except Exception as exc:  # any failure to parse a header is the file's fault
                 raise _fail(what, path, "is truncated or corrupt", exc) from exc
+            if only is not None:
+                headers = {n: h for n, h in headers.items() if n in only}
             too_big = [n for n, (shape, dtype) in headers.items()
                        if int(np.prod(shape, dtype=np.float64)) * dtype.itemsize > max_member_bytes]
             if too_big:
