@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from mmtp.spec import Config
-from mmtp.scenes.cache import encode_dataset
+from mmtp.scenes.pipeline import encode_dataset
 from mmtp.scenes.encoding import EncodingOptions, SceneEncoder
 from mmtp.scenes.sensor_logs import load_sensor_log
 from mmtp.scenes.sources import synthetic_items

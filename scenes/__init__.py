@@ -21,7 +21,8 @@ Modules, one concept each:
     synthetic     the seeded synthetic generator
     writers       scenes written back in the loaders' formats (tests, demos)
     sources       what a path holds; loading any item
-    cache         per-scenario cache files, resumable and parallel
+    cache         the cache file format: one scenario's samples in one .npz, written atomically
+    pipeline      a folder of items -> a folder of cache files, resumable and parallel
     dataset       torch Dataset and collate (the only module that imports torch)
     cli           `mmtp scenes inspect` / `mmtp scenes encode`
 
@@ -31,11 +32,12 @@ Every encoding choice is documented in docs/scenes.md.
 
 from .argoverse1 import Argoverse1Map, load_argoverse1
 from .argoverse2 import load_av2_map, load_scenario
-from .cache import encode_dataset, load_samples, save_samples
+from .cache import load_samples, save_samples
 from .encoding import (WINDOWS, EncodingOptions, Sample, SceneEncoder, encode_sample, encode_scene, stack_samples,
                        windows_config)
 from .frame import Frame, wrap_angle
 from .map_protocol import Lane, LaneMap, LaneSet
+from .pipeline import encode_dataset
 from .scene import DYNAMIC_TYPES, OBJECT_TYPES, Scene, Tracks
 from .sensor_logs import load_sensor_log
 from .sources import SourceItem, discover, load_item

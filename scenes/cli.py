@@ -15,12 +15,10 @@ import argparse
 import collections
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
-from mmtp.spec import validate_batch
-from mmtp.spec import Config
+from mmtp.spec import Config, validate_batch
 
 from .encoding import EncodingOptions, SceneEncoder, stack_samples, windows_config
 from .sources import detect, discover, load_item, parse_shard, synthetic_items
@@ -30,13 +28,11 @@ def _config(args: argparse.Namespace) -> Config:
     base = Config()
     if args.config:
         try:
-            text = Path(args.config).read_text()
-        except OSError as exc:
-            raise ValueError(f"--config {args.config}: cannot read it ({exc.strerror or exc})") from None
-        try:
-            base = Config.from_json(text)
-        except (ValueError, TypeError) as exc:
-            raise ValueError(f"--config {args.config}: not a model configuration in JSON ({exc})") from None
+            base = Config.from_file(args.config)
+        except FileNotFoundError:
+            raise ValueError(f"--config {args.config}: no such file") from None
+        except ValueError as exc:
+            raise ValueError(f"--config: {exc}") from None
     return windows_config(args.windows, base) if args.windows else base
 
 
@@ -140,7 +136,7 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def _encode(args: argparse.Namespace) -> int:
-    from .cache import encode_dataset
+    from .pipeline import encode_dataset
 
     config, options = _config(args), _options(args)
     if args.path == "synthetic" or args.path.startswith("synthetic:"):

@@ -30,12 +30,25 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from mmtp.spec import Config
+from mmtp.spec import SAMPLE_KEYS, Config
 
-from .cache import load_cache_file
-from .encoding import INPUT_KEYS, Sample
+from .cache import count_samples, load_cache_file
+from .encoding import Sample
 
-ITEM_ARRAYS = INPUT_KEYS + ("origin", "heading", "current_step")
+ITEM_ARRAYS = SAMPLE_KEYS + ("origin", "heading", "current_step")
+
+
+def _read_json(path: Path) -> dict:
+    """A JSON object file of the cache folder ({} when absent); damage is a ValueError naming it."""
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ValueError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
 
 
 class EncodedDataset(Dataset):
@@ -46,22 +59,20 @@ class EncodedDataset(Dataset):
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"{self.root}: no such cache folder")
-        manifest = self.root / "manifest.json"
-        self.manifest = json.loads(manifest.read_text()) if manifest.exists() else {}
+        self.manifest = _read_json(self.root / "manifest.json")
         if config is not None and self.manifest:
-            have = self.manifest["config"]
+            have = self.manifest.get("config")
+            if not isinstance(have, dict):
+                raise ValueError(f"{self.root / 'manifest.json'}: has no 'config' object")
             keys = ("history_steps", "future_steps", "max_neighbours", "num_lanes", "waypoints_per_lane")
             diff = {k: (have.get(k), getattr(config, k)) for k in keys if have.get(k) != getattr(config, k)}
             if diff:
                 raise ValueError(f"{self.root}: encoded with sizes that differ from the config (cache, config): {diff}")
         index_path = self.root / "index.json"
         files = sorted(p.name for p in self.root.glob("*.npz"))
-        index = json.loads(index_path.read_text()) if index_path.exists() else {}
-        if set(index) != set(files):  # the index is stale or absent: count by opening the files
-            index = {}
-            for name in files:
-                with np.load(self.root / name, allow_pickle=False) as data:
-                    index[name] = int(data["current_step"].shape[0])
+        index = _read_json(index_path)
+        if set(index) != set(files) or not all(isinstance(v, int) and v >= 0 for v in index.values()):
+            index = {name: count_samples(self.root / name) for name in files}  # stale or absent: count
         self.files = [name for name in files if index[name] > 0]
         self.counts = np.array([index[name] for name in self.files], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(self.counts)])
@@ -114,7 +125,7 @@ class SampleDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         s = self.samples[index]
-        item = {k: getattr(s, k) for k in INPUT_KEYS}
+        item = {k: getattr(s, k) for k in SAMPLE_KEYS}
         item.update(origin=np.asarray(s.origin), heading=np.float64(s.heading), current_step=np.int64(s.current_step),
                     scene_id=s.scene_id, target_id=s.target_id)
         return item

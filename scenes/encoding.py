@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from mmtp.spec import Config
+from mmtp.spec import SAMPLE_KEYS, Config
 
 from .frame import Frame
 from .scene import DYNAMIC_TYPES, OBJECT_TYPES, Scene
@@ -44,7 +44,6 @@ WINDOWS = {"paper": (20, 30), "av2": (50, 60)}  # (history, future) steps at 10 
 TARGET_MODES = ("default", "focal", "all")
 STEP_MODES = ("default", "all")
 HISTORY_MODES = ("full", "current")
-INPUT_KEYS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask", "future")
 
 
 def windows_config(name: str = "paper", base: Config | None = None) -> Config:
@@ -144,7 +143,8 @@ class Sample:
     lane_ids: tuple[str, ...]
 
     def inputs(self) -> dict[str, np.ndarray]:
-        return {key: getattr(self, key) for key in INPUT_KEYS}
+        """The model's inputs and the ground-truth future (`mmtp.spec.SAMPLE_KEYS`)."""
+        return {key: getattr(self, key) for key in SAMPLE_KEYS}
 
     def frame(self) -> Frame:
         return Frame(tuple(self.origin), self.heading)
@@ -154,7 +154,7 @@ def stack_samples(samples: Sequence[Sample], *, meta: bool = False) -> dict[str,
     """A batch (leading B) of the model's inputs; with `meta`, the provenance arrays too."""
     if len(samples) == 0:
         raise ValueError("stack_samples: no samples")
-    batch = {key: np.stack([getattr(s, key) for s in samples]) for key in INPUT_KEYS}
+    batch = {key: np.stack([getattr(s, key) for s in samples]) for key in SAMPLE_KEYS}
     if meta:
         batch.update(sample_meta(samples))
     return batch
@@ -236,101 +236,133 @@ class SceneEncoder:
 
     def selection(self) -> list[tuple[int, int]]:
         """The (track index, current step) pairs these options ask for, by step, focal first."""
-        scene, opts = self.scene, self.options
-        targets = opts.targets
+        targets = self._target_mode()
+        steps = self._current_steps(targets)
+        pairs = [(a, c) for c in steps for a in self._targets_at(c, targets)]
+        return self._capped(pairs)
+
+    def _target_mode(self) -> str:
+        """"focal" or "all": what targets="default" means for this scene, checked against it."""
+        scene, targets = self.scene, self.options.targets
         if targets == "default":
             targets = "focal" if scene.focal_id is not None else "all"
         if targets == "focal" and scene.focal_id is None:
             raise ValueError(f"{scene.path or scene.scene_id}: targets='focal' but the {scene.source} scene has no "
                              f"focal track; use targets='all'")
-        use_default_step = opts.steps == "default" and scene.default_current_step is not None
-        eligible = self.eligible()
-        focal = scene.tracks.index(scene.focal_id) if scene.focal_id is not None else -1
-        if use_default_step:
-            steps = [scene.default_current_step]
+        return targets
+
+    def _current_steps(self, targets: str) -> list[int]:
+        """The candidate current steps: the source's own, or every step on the stride."""
+        scene, opts = self.scene, self.options
+        if opts.steps == "default" and scene.default_current_step is not None:
+            step = scene.default_current_step
             if targets == "focal":
-                reason = self.why_not(focal, steps[0])
+                reason = self.why_not(scene.tracks.index(scene.focal_id), step)
                 if reason is not None:
                     raise ValueError(f"{scene.path or scene.scene_id}: the focal track cannot be the target at the "
                                      f"default step: {reason}")
-        else:
-            offset = self.config.history_steps - 1
-            steps = [c for c in range(scene.tracks.num_steps) if (c - offset) % opts.step_stride == 0]
-        pairs = []
-        for c in steps:
-            if targets == "focal":
-                tracks = [focal] if eligible[focal, c] else []
-            else:
-                tracks = np.flatnonzero(eligible[:, c]).tolist()
-                if focal in tracks:
-                    tracks.remove(focal)
-                    tracks.insert(0, focal)
-            pairs.extend((a, c) for a in tracks)
-        m = opts.max_samples_per_scene
-        if m is not None and len(pairs) > m:
-            keep = np.unique(np.linspace(0, len(pairs) - 1, m).round().astype(int))
-            pairs = [pairs[k] for k in keep]
-        return pairs
+            return [step]
+        offset = self.config.history_steps - 1
+        return [c for c in range(scene.tracks.num_steps) if (c - offset) % opts.step_stride == 0]
+
+    def _targets_at(self, step: int, targets: str) -> list[int]:
+        """The eligible targets at `step`: the focal track alone, or all of them, focal first."""
+        scene, eligible = self.scene, self.eligible()
+        focal = scene.tracks.index(scene.focal_id) if scene.focal_id is not None else -1
+        if targets == "focal":
+            return [focal] if eligible[focal, step] else []
+        tracks = np.flatnonzero(eligible[:, step]).tolist()
+        if focal in tracks:
+            tracks.remove(focal)
+            tracks.insert(0, focal)
+        return tracks
+
+    def _capped(self, pairs: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        """At most `max_samples_per_scene` pairs, evenly spaced over the selection."""
+        m = self.options.max_samples_per_scene
+        if m is None or len(pairs) <= m:
+            return pairs
+        keep = np.unique(np.linspace(0, len(pairs) - 1, m).round().astype(int))
+        return [pairs[k] for k in keep]
 
     # ---- one sample ------------------------------------------------------------------
     def sample(self, track: int | str, step: int, *, lane_indices: np.ndarray | None = None) -> Sample:
         """The sample of `track` (index or id) at current `step`. `lane_indices`: the nearest
-        lanes when already computed (`samples` computes them for all pairs at once)."""
-        scene, config, tr = self.scene, self.config, self.scene.tracks
-        i = tr.index(track) if isinstance(track, str) else int(track)
-        if not 0 <= i < tr.num_tracks:  # a negative index would silently pick a track from the end
-            raise ValueError(f"{scene.path or scene.scene_id}: track index {track!r} is outside 0 .. "
-                             f"{tr.num_tracks - 1} (pass a track id as a string, such as {tr.ids[0]!r})")
+        lanes when already computed (`iter_samples` computes them for all pairs at once)."""
+        scene, tr = self.scene, self.scene.tracks
+        i = self._track_index(track)
         step = int(step)
         reason = self.why_not(i, step)
         if reason is not None:
             raise ValueError(f"{scene.path or scene.scene_id}: cannot encode {reason}")
-        t_h, t_f, n_max = config.history_steps, config.future_steps, config.num_agents
-        states, present = tr.states, tr.present
-        origin = states[i, step, :2].copy()
-        frame = Frame((origin[0], origin[1]), float(states[i, step, 4]))
+        origin = tr.states[i, step, :2].copy()
+        frame = Frame((origin[0], origin[1]), float(tr.states[i, step, 4]))
+        slots = self._agent_slots(i, step, origin)
+        agents, agents_mask, agent_ids = self._histories(slots, step, frame)
+        if lane_indices is None:
+            lane_indices = scene.lane_map.nearest(origin, self.config.num_lanes)[0]
+        lanes, attributes, lanes_mask, lane_ids = self._lanes(lane_indices, frame)
+        future = frame.points_to_local(tr.states[i, step + 1: step + 1 + self.config.future_steps, :2])  # (T_f, 2)
+        return Sample(agents=agents, agents_mask=agents_mask, lanes=lanes, lane_attributes=attributes,
+                      lanes_mask=lanes_mask, future=future, scene_id=scene.scene_id, source=scene.source,
+                      target_id=tr.ids[i], current_step=step, origin=origin, heading=frame.heading,
+                      agent_ids=agent_ids, lane_ids=lane_ids)
 
-        # neighbours: observed now, of a neighbour type, within the radius; nearest first
-        near = present[:, step] & self._neighbour_type
-        near[i] = False
-        dist = np.hypot(states[:, step, 0] - origin[0], states[:, step, 1] - origin[1])
+    def _track_index(self, track: int | str) -> int:
+        """A track id or index -> its index, refusing indices outside the scene."""
+        tr = self.scene.tracks
+        i = tr.index(track) if isinstance(track, str) else int(track)
+        if not 0 <= i < tr.num_tracks:  # a negative index would silently pick a track from the end
+            raise ValueError(f"{self.scene.path or self.scene.scene_id}: track index {track!r} is outside 0 .. "
+                             f"{tr.num_tracks - 1} (pass a track id as a string, such as {tr.ids[0]!r})")
+        return i
+
+    def _agent_slots(self, target: int, step: int, origin: np.ndarray) -> np.ndarray:
+        """Track indices of the agent slots: the target, then the neighbours observed at `step`,
+        of a neighbour type, within the radius, nearest first (ties by track order). (n,)"""
+        tr, config = self.scene.tracks, self.config
+        near = tr.present[:, step] & self._neighbour_type
+        near[target] = False
+        dist = np.hypot(tr.states[:, step, 0] - origin[0], tr.states[:, step, 1] - origin[1])  # (A,)
         near &= dist <= config.neighbour_radius
         cand = np.flatnonzero(near)
         cand = cand[np.lexsort((cand, dist[cand]))][: config.max_neighbours]
-        slots = np.concatenate([[i], cand]).astype(np.int64)  # (n,)
+        return np.concatenate([[target], cand]).astype(np.int64)
 
-        # histories: steps step - T_h + 1 .. step, zero where missing
-        window = np.arange(step - t_h + 1, step + 1)
+    def _histories(self, slots: np.ndarray, step: int,
+                   frame: Frame) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+        """The slots' states over steps step - T_h + 1 .. step in the target frame, zero where
+        missing; the agents mask and the slot ids ("" for padding)."""
+        tr, t_h, n_max = self.scene.tracks, self.config.history_steps, self.config.num_agents
+        window = np.arange(step - t_h + 1, step + 1)  # (T_h,)
         inside = window >= 0
         w = np.clip(window, 0, None)
-        seen = present[slots][:, w] & inside[None, :]  # (n, T_h)
-        local = frame.states_to_local(states[slots][:, w])  # (n, T_h, 5)
-        agents = np.zeros((n_max, t_h, 5))
+        seen = tr.present[slots][:, w] & inside[None, :]  # (n, T_h)
+        local = frame.states_to_local(tr.states[slots][:, w])  # (n, T_h, 5)
+        agents = np.zeros((n_max, t_h, 5))  # (N, T_h, 5)
         agents[: len(slots)] = np.where(seen[..., None], local, 0.0)
         agents_mask = np.zeros(n_max, dtype=bool)
         agents_mask[: len(slots)] = True
         agent_ids = tuple(tr.ids[k] for k in slots) + ("",) * (n_max - len(slots))
+        return agents, agents_mask, agent_ids
 
-        # lanes: the L nearest, resampled to W waypoints
-        lane_set = scene.lane_map
-        l_max, n_wp = config.num_lanes, config.waypoints_per_lane
-        idx = lane_set.nearest(origin, l_max)[0] if lane_indices is None else lane_indices
-        lanes = np.zeros((l_max, n_wp, 3))
+    def _lanes(self, idx: np.ndarray,
+               frame: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
+        """Lanes `idx` resampled to W waypoints in the target frame, their attributes, mask and
+        ids; padding slots zero, attributes -1, id ""."""
+        lane_set = self.scene.lane_map
+        l_max, n_wp = self.config.num_lanes, self.config.waypoints_per_lane
+        lanes = np.zeros((l_max, n_wp, 3))  # (L, W, 3)
         attributes = np.full((l_max, 3), -1, dtype=np.int64)
         lanes_mask = np.zeros(l_max, dtype=bool)
         if len(idx):
-            wp, dirs = lane_set.waypoints(n_wp, idx)
+            wp, dirs = lane_set.waypoints(n_wp, idx)  # (M, W, 2), (M, W)
             lanes[: len(idx), :, :2] = frame.points_to_local(wp[idx])
             lanes[: len(idx), :, 2] = frame.angles_to_local(dirs[idx])
             attributes[: len(idx)] = lane_set.attributes[idx]
             lanes_mask[: len(idx)] = True
         lane_ids = tuple(lane_set.ids[k] for k in idx) + ("",) * (l_max - len(idx))
-
-        future = frame.points_to_local(states[i, step + 1: step + 1 + t_f, :2])
-        return Sample(agents=agents, agents_mask=agents_mask, lanes=lanes, lane_attributes=attributes,
-                      lanes_mask=lanes_mask, future=future, scene_id=scene.scene_id, source=scene.source,
-                      target_id=tr.ids[i], current_step=step, origin=origin, heading=frame.heading,
-                      agent_ids=agent_ids, lane_ids=lane_ids)
+        return lanes, attributes, lanes_mask, lane_ids
 
     def iter_samples(self, pairs: Sequence[tuple[int, int]] | None = None) -> Iterator[Sample]:
         """The samples of `pairs` (default `selection()`), one at a time: a consumer that writes
@@ -368,6 +400,6 @@ def encode_sample(scene: Scene, config: Config, target: int | str | None = None,
 
 
 __all__ = [
-    "EncodingOptions", "INPUT_KEYS", "Sample", "SceneEncoder", "WINDOWS", "check_config", "encode_sample",
+    "EncodingOptions", "Sample", "SceneEncoder", "WINDOWS", "check_config", "encode_sample",
     "encode_scene", "sample_meta", "stack_samples", "windows_config",
 ]

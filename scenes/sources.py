@@ -64,8 +64,17 @@ def detect(path: str | Path) -> str | None:
     return None
 
 
+def _identity(folder: Path) -> tuple[int, int] | None:
+    try:
+        st = folder.stat()
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
 def discover(path: str | Path) -> Iterator[SourceItem]:
-    """Every item at or under `path`, depth first in sorted order, streamed."""
+    """Every item at or under `path`, depth first in sorted order, streamed. Each folder is
+    walked once, however many symbolic links lead to it (a link to a parent ends no loop)."""
     kind = detect(path)
     if kind == "synthetic":
         yield SourceItem(kind, "synthetic:0" if str(path) == "synthetic" else str(path))
@@ -79,17 +88,25 @@ def discover(path: str | Path) -> Iterator[SourceItem]:
     if not p.is_dir():
         raise ValueError(f"{p}: not a scenario, sensor log, Argoverse 1 CSV, or folder of them")
     stack = [p]
+    seen = {_identity(p)}  # folders already walked: a symlink back up the tree is walked once
     while stack:
         folder = stack.pop()
-        with os.scandir(folder) as it:
-            entries = sorted(it, key=lambda e: e.name)
+        try:
+            with os.scandir(folder) as it:
+                entries = sorted(it, key=lambda e: e.name)
+        except OSError as exc:  # no permission, removed meanwhile, ...
+            raise ValueError(f"{folder}: cannot list this folder ({exc.strerror or exc})") from None
         subfolders = []
         for entry in entries:
-            if entry.is_dir():
-                if detect(entry.path) is not None:
-                    yield SourceItem(detect(entry.path), entry.path)
+            if entry.is_dir():  # False for a broken link or a link loop (ELOOP)
+                kind = detect(entry.path)
+                if kind is not None:
+                    yield SourceItem(kind, entry.path)
                 elif entry.name != "map":
-                    subfolders.append(Path(entry.path))
+                    identity = _identity(Path(entry.path))
+                    if identity is not None and identity not in seen:
+                        seen.add(identity)
+                        subfolders.append(Path(entry.path))
             elif entry.name.lower().endswith(".csv"):
                 yield SourceItem("argoverse1", entry.path)
         stack.extend(reversed(subfolders))
@@ -137,6 +154,26 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
 _MAP_FACTORIES: dict[str, Any] = {}
 
 
+def _map_factory(spec: str):
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise ValueError(f"--av1-map: expected module:factory, got {spec!r}")
+    try:
+        factory = getattr(importlib.import_module(module), attr, None)
+    except Exception as exc:  # noqa: BLE001 -- whatever importing the user's module raises
+        raise ValueError(f"--av1-map {spec}: cannot import {module!r} ({type(exc).__name__}: {exc})") from None
+    if not callable(factory):
+        raise ValueError(f"--av1-map: {spec} is not a callable")
+    return factory
+
+
+def check_map_factory(spec: str | None) -> None:
+    """A run-level check, made once before any item: `module:factory` names an importable
+    callable (it is called in each worker, and what it raises there is that item's failure)."""
+    if spec is not None:
+        _map_factory(spec)
+
+
 def resolve_map_factory(spec: str | None):
     """`module:factory` -> factory(): a zero-argument callable that returns the Argoverse 1 map
     (a LaneMap, or a city -> LaneMap callable such as `Argoverse1Map(ArgoverseMap())`).
@@ -144,13 +181,7 @@ def resolve_map_factory(spec: str | None):
     if spec is None:
         return None
     if spec not in _MAP_FACTORIES:
-        module, _, attr = spec.partition(":")
-        if not module or not attr:
-            raise ValueError(f"--av1-map: expected module:factory, got {spec!r}")
-        factory = getattr(importlib.import_module(module), attr, None)
-        if not callable(factory):
-            raise ValueError(f"--av1-map: {spec} is not a callable")
-        _MAP_FACTORIES[spec] = factory()
+        _MAP_FACTORIES[spec] = _map_factory(spec)()
     return _MAP_FACTORIES[spec]
 
 
@@ -182,5 +213,5 @@ def load_item(item: SourceItem, config: Config | None = None, *, av1_map: Any = 
     raise ValueError(f"unknown source kind {item.kind!r}; expected one of {KINDS}")
 
 
-__all__ = ["KINDS", "SourceItem", "detect", "discover", "load_item", "parse_shard", "resolve_map_factory",
-           "select", "synthetic_items"]
+__all__ = ["KINDS", "SourceItem", "check_map_factory", "detect", "discover", "load_item", "parse_shard",
+           "resolve_map_factory", "select", "synthetic_items"]

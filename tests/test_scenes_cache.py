@@ -17,7 +17,8 @@ from torch.utils.data import DataLoader
 from mmtp.cli import main
 from mmtp.spec import Config, small_config, validate_batch
 from mmtp.scenes import cache as cache_module
-from mmtp.scenes.cache import encode_dataset, load_cache_file, load_samples, save_samples
+from mmtp.scenes.cache import load_cache_file, load_samples, save_samples
+from mmtp.scenes.pipeline import encode_dataset
 from mmtp.scenes.dataset import EncodedDataset, FileGroupedSampler, SampleDataset, collate
 from mmtp.scenes.encoding import EncodingOptions, encode_scene
 from mmtp.scenes.sources import SourceItem, detect, discover, parse_shard, select, synthetic_items
@@ -55,14 +56,38 @@ def test_save_and_load_round_trip_without_pickle(tmp_path):
 
 def test_bad_cache_files_are_refused(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="not a readable cache file"):
+    with pytest.raises(ValueError, match="junk.npz' is not a readable .npz file"):
         load_cache_file(tmp_path / "junk.npz")
     np.savez(tmp_path / "old.npz", meta=np.array(json.dumps({"format_version": 0})))
     with pytest.raises(ValueError, match="format version 0"):
         load_cache_file(tmp_path / "old.npz")
     np.savez(tmp_path / "obj.npz", agents=np.array([{"a": 1}], dtype=object))
-    with pytest.raises(ValueError, match="not a readable cache file"):
+    with pytest.raises(ValueError, match="obj.npz' holds an entry that would need pickle"):
         load_cache_file(tmp_path / "obj.npz")  # pickled objects are never loaded
+
+
+@pytest.mark.parametrize("damage", ["empty", "truncated", "bit-flipped", "rows"])
+def test_damaged_cache_files_are_a_value_error_naming_the_file(tmp_path, damage):
+    good = save_samples(tmp_path / "good.npz", encode_scene(generate_scene(3, 20, 8), CONFIG, ALL)[:3], CONFIG)
+    data = bytearray(good.read_bytes())
+    bad = tmp_path / "bad.npz"
+    if damage == "empty":
+        bad.write_bytes(b"")
+    elif damage == "truncated":
+        bad.write_bytes(bytes(data[: len(data) // 2]))
+    elif damage == "bit-flipped":  # inside the agents array's data: only the zip CRC notices
+        arrays, _ = load_cache_file(good)
+        k = bytes(data).index(arrays["agents"].tobytes()[:64]) + 17
+        data[k] ^= 0x10
+        bad.write_bytes(bytes(data))
+    else:  # a valid archive whose arrays disagree on the number of samples
+        arrays, meta = load_cache_file(good)
+        arrays["future"] = arrays["future"][:2]
+        np.savez(bad, meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(ValueError, match="bad.npz"):
+        load_cache_file(bad)
+    with pytest.raises(ValueError, match="bad.npz"):
+        load_samples(bad)
 
 
 def test_an_interrupted_write_leaves_no_file(tmp_path, monkeypatch):
@@ -297,14 +322,19 @@ def test_cli_inspect_and_encode_synthetic(tmp_path, capsys):
     (["inspect", "synthetic:-5"], "generate_scene: expected an integer seed >= 0, got -5"),
     (["encode", "synthetic", "{tmp}/o", "--synthetic", "-3"], "--synthetic: expected a number of scenes >= 1"),
     (["encode", "synthetic", "{tmp}/o", "--limit", "-1"], "--limit.*expected None or an int >= 0"),
-    (["inspect", "synthetic", "--config", "{tmp}/a-file"], "--config .*a-file: not a model configuration in JSON"),
-    (["inspect", "synthetic", "--config", "{tmp}/none.json"], "--config .*none.json: cannot read it"),
+    (["inspect", "synthetic", "--config", "{tmp}/a-file"], "--config: config file .*a-file.*not valid JSON"),
+    (["inspect", "synthetic", "--config", "{tmp}/none.json"], "--config .*none.json: no such file"),
+    (["inspect", "synthetic", "--config", "{tmp}/torn"], "--config: config file .*torn.*cannot be read.*Is a directory"),
+    (["inspect", "synthetic", "--config", "{tmp}/list.json"], "--config: config file .*list.json.*expected a JSON object"),
+    (["inspect", "synthetic", "--config", "{tmp}/binary.json"], "--config: config file .*binary.json.*cannot be read"),
     (["encode", "synthetic", "{tmp}/torn", "--synthetic", "1"], "torn/manifest.json: not a readable manifest"),
 ])
 def test_cli_bad_paths_and_values_are_exit_code_2_with_a_message(tmp_path, capsys, args, message):
     import re
 
     (tmp_path / "a-file").write_text("not json")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    (tmp_path / "binary.json").write_bytes(bytes(range(256)))
     (tmp_path / "torn").mkdir()
     (tmp_path / "torn" / "manifest.json").write_text('{"format_version": 1, "con')  # a write cut short
     assert main(["scenes"] + [a.format(tmp=tmp_path) for a in args] + (["--no-progress"] if args[0] == "encode"
