@@ -21,6 +21,7 @@ SUBSYSTEMS = (
     "mmtp.params",
     "mmtp.conformance.cli",
     "mmtp.scenes.cli",
+    "mmtp.viz.cli",
 )
 
 
