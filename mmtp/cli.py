@@ -22,6 +22,7 @@ SUBSYSTEMS = (
     "mmtp.conformance.cli",
     "mmtp.scenes.cli",
     "mmtp.viz.cli",
+    "mmtp.torch_impl.training.cli",
 )
 
 

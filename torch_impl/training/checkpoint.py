@@ -1,0 +1,199 @@
+"""Checkpoints: written atomically, read with `torch.load(weights_only=True)` only.
+
+A checkpoint is one `torch.save` file holding only tensors, numbers, strings, lists and dicts
+(so the restricted unpickler of `weights_only=True` reads it; nothing else is ever unpickled):
+
+    format, version            "mmtp-checkpoint", 1
+    config                     the model Config as JSON
+    settings                   the resolved TrainSettings as JSON
+    encoding                   the cache manifests of the training data, as JSON ("[]" for in-memory data)
+    model                      the model's state_dict (torch names; `mmtp export-weights` converts it)
+    optimizer, scheduler       their state_dicts (NAdam, StepLR)
+    rng                        python (list form), numpy legacy global (list form), torch CPU, CUDA (per device)
+    sampler                    {"seed", "epoch", "batch_in_epoch"}: the order is a function of (seed, epoch)
+    epoch, step                the epoch in progress (or the next one), optimiser steps so far
+    running                    the epoch's partial sums (loss terms, samples, seconds) for its log line
+    best_min_fde, best_epoch   the best validation minFDE so far
+    metrics                    the last epoch's log line (JSON)
+
+Writing: `torch.save` into `.<name>.tmp-<pid>` in the same folder, flush, fsync, `os.replace`
+onto the name, fsync the folder: a reader sees the old file or the new one, never a torn one,
+even after SIGKILL or a power cut.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mmtp.spec import Config
+
+FORMAT = "mmtp-checkpoint"
+VERSION = 1
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
+    """torch.save(obj) to `path` through a same-folder temporary, fsync and rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    try:
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)  # the rename itself survives a power cut
+        finally:
+            os.close(fd)
+    except OSError:  # some filesystems cannot fsync a folder
+        pass
+    return path
+
+
+def capture_rng() -> dict[str, Any]:
+    """Every global RNG state, in types `weights_only` loading accepts."""
+    version, state, gauss = random.getstate()
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    out = {
+        "python": [int(version), [int(v) for v in state], gauss],
+        "numpy": [str(kind), torch.from_numpy(np.asarray(keys, dtype=np.int64)), int(pos), int(has_gauss),
+                  float(cached)],
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        out["cuda"] = torch.cuda.get_rng_state_all()
+    return out
+
+
+def restore_rng(rng: dict[str, Any]) -> None:
+    """Inverse of `capture_rng`."""
+    version, state, gauss = rng["python"]
+    random.setstate((int(version), tuple(int(v) for v in state), gauss))
+    kind, keys, pos, has_gauss, cached = rng["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), int(pos), int(has_gauss), float(cached)))
+    torch.set_rng_state(rng["torch"])
+    if "cuda" in rng and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(rng["cuda"])
+
+
+@dataclass
+class Checkpoint:
+    """A checkpoint as read by `load_checkpoint`."""
+
+    path: Path
+    config: Config
+    settings: dict[str, Any]
+    model: dict[str, torch.Tensor]
+    optimizer: dict[str, Any] = field(default_factory=dict)
+    scheduler: dict[str, Any] = field(default_factory=dict)
+    rng: dict[str, Any] = field(default_factory=dict)
+    sampler: dict[str, int] = field(default_factory=dict)
+    epoch: int = 0
+    step: int = 0
+    running: dict[str, float] = field(default_factory=dict)
+    best_min_fde: float = float("inf")
+    best_epoch: int = -1
+    encoding: list[dict[str, Any]] = field(default_factory=list)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def config_difference(want: Config, have: Config) -> dict[str, tuple[Any, Any]]:
+    """{field: (want, have)} for every field where two configurations differ."""
+    a, b = want.to_dict(), have.to_dict()
+    return {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+
+
+def is_checkpoint_file(path: str | os.PathLike) -> bool:
+    """True for a torch.save zip (it holds `<name>/data.pkl`), False for an .npz or anything else."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return any(n.endswith("/data.pkl") or n == "data.pkl" for n in z.namelist())
+    except (zipfile.BadZipFile, OSError):
+        return False
+
+
+def load_checkpoint(path: str | os.PathLike, config: Config | None = None) -> Checkpoint:
+    """Read a checkpoint with `torch.load(weights_only=True)` (CPU tensors).
+
+    With `config`, a checkpoint of another configuration is refused: ValueError naming every
+    differing field, (given, checkpoint). Any unreadable or foreign file is a ValueError
+    naming it; a missing one FileNotFoundError.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such checkpoint")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torn file, not a torch file, a pickle with objects: all refused alike
+        raise ValueError(f"{path}: not a readable mmtp checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise ValueError(f"{path}: not an mmtp checkpoint (no format entry {FORMAT!r})")
+    if raw.get("version") != VERSION:
+        raise ValueError(f"{path}: checkpoint version {raw.get('version')!r}, this code reads {VERSION}")
+    try:
+        stored = Config.from_json(raw["config"])
+        settings = json.loads(raw["settings"])
+        encoding = json.loads(raw.get("encoding", "[]"))
+        metrics = json.loads(raw.get("metrics", "{}"))
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: checkpoint with an unusable config/settings entry ({exc})") from None
+    if config is not None and config != stored:
+        raise ValueError(f"{path}: the checkpoint's configuration differs from the one given: "
+                         f"{config_difference(config, stored)} (given, checkpoint)")
+    return Checkpoint(path=path, config=stored, settings=settings, model=raw["model"],
+                      optimizer=raw.get("optimizer", {}), scheduler=raw.get("scheduler", {}), rng=raw.get("rng", {}),
+                      sampler=raw.get("sampler", {}), epoch=int(raw.get("epoch", 0)), step=int(raw.get("step", 0)),
+                      running=raw.get("running", {}), best_min_fde=float(raw.get("best_min_fde", float("inf"))),
+                      best_epoch=int(raw.get("best_epoch", -1)), encoding=encoding, metrics=metrics)
+
+
+def load_model(path: str | os.PathLike, config: Config | None = None, *, device="cpu",
+               dtype: torch.dtype = torch.float32, attention: str = "fast"):
+    """A ready `MultiModalTransformer` (in eval mode) from a checkpoint or a canonical `.npz`
+    weight file (read by `mmtp.spec.load_weights`, no pickle). `config`, if given, must equal
+    the file's (ValueError naming the differing fields)."""
+    from mmtp.torch_impl import MultiModalTransformer
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such checkpoint or weight file")
+    if is_checkpoint_file(path):
+        ckpt = load_checkpoint(path, config)
+        model = MultiModalTransformer(ckpt.config, attention)
+        try:
+            model.load_state_dict(ckpt.model, strict=True)
+        except RuntimeError as exc:
+            raise ValueError(f"{path}: model weights do not fit its configuration ({str(exc)[:300]})") from None
+        return model.to(device=device, dtype=dtype).eval()
+    return MultiModalTransformer.from_weights_file(path, config, attention, dtype, device).eval()
+
+
+def export_weights(checkpoint: str | os.PathLike, out: str | os.PathLike) -> Path:
+    """Write a checkpoint's model as canonical weights (`mmtp.spec.save_weights`, float64 is not
+    forced: the parameters' own float32 values, exactly)."""
+    from mmtp.spec import save_weights
+    from mmtp.torch_impl import state_dict_to_canonical
+
+    ckpt = load_checkpoint(checkpoint)
+    weights = state_dict_to_canonical(ckpt.model, ckpt.config)
+    save_weights(out, weights, ckpt.config)
+    return Path(out)
+
+
+__all__ = ["Checkpoint", "FORMAT", "VERSION", "atomic_torch_save", "capture_rng", "config_difference",
+           "export_weights", "is_checkpoint_file", "load_checkpoint", "load_model", "restore_rng"]

@@ -1,0 +1,197 @@
+"""`mmtp train`, `mmtp evaluate`, `mmtp predict`, `mmtp export-weights`, `mmtp curves`.
+
+    mmtp train --train DIR [DIR ...] [--val DIR ...] --out RUN [--settings FILE.json] [--epochs N] ... [--resume] [--plot]
+    mmtp train --synthetic 512 --val-synthetic 128 --out RUN --config small.json
+    torchrun --nproc-per-node 4 -m mmtp train --train ... --out RUN --device cuda      (DDP, one process per GPU)
+    mmtp evaluate RUN/best.pt|WEIGHTS.npz DATA [DATA ...] [--train DIR ...] [--convention argoverse2] [--json]
+    mmtp predict RUN/best.pt DATA [DATA ...] OUT.parquet|OUT.jsonl
+    mmtp export-weights RUN/best.pt OUT.npz
+    mmtp curves RUN/metrics.jsonl OUT.png
+
+Settings: defaults are the paper's recipe from the configuration; a JSON file (`--settings`)
+overrides them, and flags override the file. The effective settings go to RUN/settings.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help)
+    "--epochs": ("epochs", int, "epochs (Config.epochs: 100)"),
+    "--batch-size": ("batch_size", int, "global batch (Config.batch_size: 64)"),
+    "--lr": ("learning_rate", float, "NAdam learning rate (Config.learning_rate: 1e-4)"),
+    "--lr-halving-epochs": ("lr_halving_epochs", int, "halve the learning rate every N epochs (20)"),
+    "--clip": ("gradient_clip_norm", float, "gradient-norm clip, 0 = none (5)"),
+    "--alpha": ("loss_alpha", float, "L = L_score + alpha L_traj (0.5)"),
+    "--seed": ("seed", int, "weights, order and dropout seed (0)"),
+    "--device": ("device", str, "cpu | cuda | cuda:N (cpu)"),
+    "--dtype": ("dtype", str, "float32 | float64"),
+    "--amp": ("amp", str, "none | bf16 (autocast around the forward pass)"),
+    "--workers": ("workers", int, "DataLoader workers (0)"),
+    "--shuffle": ("shuffle", str, "files | uniform | none (files)"),
+    "--checkpoint-every": ("checkpoint_every", int, "also checkpoint every N steps (0: per epoch)"),
+    "--max-steps": ("max_steps", int, "stop after N optimiser steps (0: none)"),
+    "--threads": ("threads", int, "torch threads (0: torch's default)"),
+    "--eval-batch-size": ("eval_batch_size", int, "validation batch (256)"),
+}
+
+
+def _config(args):
+    from mmtp.spec import Config
+
+    config = Config.from_file(args.config) if getattr(args, "config", None) else Config()
+    if getattr(args, "windows", None) == "av2":
+        config = config.replace(history_steps=50, future_steps=60)
+    if getattr(args, "dropout", None) is not None:
+        config = config.replace(dropout=args.dropout)
+    return config
+
+
+def _settings(args):
+    from .settings import TrainSettings
+
+    settings = TrainSettings.from_file(args.settings) if args.settings else TrainSettings()
+    changes = {field: getattr(args, flag[2:].replace("-", "_")) for flag, (field, _, _) in SETTING_FLAGS.items()
+               if getattr(args, flag[2:].replace("-", "_")) is not None}
+    return settings.replace(**changes)
+
+
+def _data(paths, synthetic, seed, config):
+    from mmtp.scenes import synthetic_samples
+
+    if paths:
+        return [str(p) for p in paths]
+    if synthetic:
+        return synthetic_samples(config, synthetic, seed)
+    return None
+
+
+def cmd_train(args) -> int:
+    from .trainer import train
+
+    config = _config(args)
+    settings = _settings(args)
+    train_data = _data(args.train, args.synthetic, 0, config)
+    if train_data is None:
+        raise ValueError("give --train DIR... (caches from `mmtp scenes encode`) or --synthetic N")
+    val_data = _data(args.val, args.val_synthetic, 1, config)
+    result = train(config, settings, train_data, val_data, out_dir=args.out, progress=not args.no_progress,
+                   resume=args.resume, plot=args.plot)
+    last = result.history[-1] if result.history else {}
+    summary = {k: v for k, v in last.items() if k in ("epoch", "step", "loss", "val_minFDE_K=6", "val_minADE_K=6",
+                                                       "samples_per_s")}
+    print(f"trained {result.epoch} epochs, {result.step} steps; best epoch {result.best_epoch + 1} "
+          f"(minFDE {result.best_min_fde:.4f}); last: {json.dumps(summary)}; -> {args.out}")
+    return 0
+
+
+def _load(path, args):
+    import torch
+
+    from .checkpoint import load_model
+
+    return load_model(path, device=args.device, dtype=torch.float32)
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluate import evaluate_model, format_table
+
+    model = _load(args.model, args)
+    conventions = ("argoverse1", "argoverse2") if args.convention == "both" else (args.convention,)
+    results = evaluate_model(model, [str(p) for p in args.data], model.config,
+                             train_data=[str(p) for p in args.train] if args.train else None,
+                             conventions=conventions, batch_size=args.batch_size, device=args.device,
+                             progress=not args.no_progress)
+    if args.train is None:
+        results["note"] = "physics probabilities uniform: pass --train DIR to fit them on the training split"
+    print(json.dumps(results, indent=2) if args.json else format_table(results))
+    if not args.json and args.train is None:
+        print(results["note"])
+    return 0
+
+
+def cmd_predict(args) -> int:
+    from .evaluate import ModelPredictor
+    from .predict import predictions, write_jsonl, write_submission
+
+    model = _load(args.model, args)
+    records = predictions(ModelPredictor(model, args.device), [str(p) for p in args.data], model.config,
+                          args.batch_size)
+    out = Path(args.out)
+    if out.suffix == ".parquet":
+        n = write_submission(records, out, require_av2_horizon=not args.any_horizon)
+        print(f"{n} tracks -> {out} (Argoverse 2 submission parquet)")
+    else:
+        n = write_jsonl(records, out)
+        print(f"{n} predictions -> {out} (JSON lines, city frame)")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .checkpoint import export_weights
+
+    print(f"-> {export_weights(args.checkpoint, args.out)} (canonical weights; mmtp.spec.load_weights reads them)")
+    return 0
+
+
+def cmd_curves(args) -> int:
+    from .curves import plot_learning_curves
+
+    print(f"-> {plot_learning_curves(args.metrics, args.out)}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("train", help="train the model (the paper's recipe by default)",
+                              description="Train MultiModalTransformer (the paper's recipe by default).")
+    p.add_argument("--train", nargs="+", metavar="DIR", help="cache folders from `mmtp scenes encode`")
+    p.add_argument("--val", nargs="+", metavar="DIR", help="validation cache folders")
+    p.add_argument("--synthetic", type=int, metavar="N", help="train on N synthetic samples (seed 0)")
+    p.add_argument("--val-synthetic", type=int, metavar="N", help="validate on N synthetic samples (seed 1)")
+    p.add_argument("--out", required=True, help="run folder: settings.json, metrics.jsonl, last.pt, best.pt")
+    p.add_argument("--config", metavar="FILE.json", help="model configuration (default: the paper's)")
+    p.add_argument("--windows", choices=("paper", "av2"), help="av2: 50/60-step windows")
+    p.add_argument("--dropout", type=float, help="Config.dropout (0.1)")
+    p.add_argument("--settings", metavar="FILE.json", help="TrainSettings JSON (flags override it)")
+    for flag, (_, kind, text) in SETTING_FLAGS.items():
+        p.add_argument(flag, type=kind, default=None, help=text)
+    p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt (a fresh start if none)")
+    p.add_argument("--plot", action="store_true", help="draw RUN/learning_curves.png at the end")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    p = subparsers.add_parser("evaluate", help="metrics of a checkpoint or .npz weights and the two baselines")
+    p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
+    p.add_argument("data", nargs="+", help="cache folders")
+    p.add_argument("--train", nargs="+", metavar="DIR", help="fit the physics baseline's probabilities here")
+    p.add_argument("--convention", choices=("argoverse1", "argoverse2", "both"), default="argoverse1")
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = subparsers.add_parser("predict", help="predictions in the city frame: .parquet (AV2 submission) or .jsonl")
+    p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
+    p.add_argument("data", nargs="+", help="cache folders")
+    p.add_argument("out", help="OUT.parquet (Argoverse 2 submission) or OUT.jsonl")
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--any-horizon", action="store_true", help="write a parquet even if T_f != 60 (not submittable)")
+    p.set_defaults(func=cmd_predict)
+
+    p = subparsers.add_parser("export-weights", help="a checkpoint's model as canonical .npz weights")
+    p.add_argument("checkpoint")
+    p.add_argument("out")
+    p.set_defaults(func=cmd_export)
+
+    p = subparsers.add_parser("curves", help="learning curves of a run as a PNG")
+    p.add_argument("metrics", help="RUN/metrics.jsonl")
+    p.add_argument("out", help="OUT.png")
+    p.set_defaults(func=cmd_curves)
+
+
+__all__ = ["register"]

@@ -1,0 +1,178 @@
+"""The model and the baselines, scored alike: minADE, minFDE, brier-minFDE, MR at K = 6 and K = 1.
+
+    evaluate_model(model, data, config, train_data=...)  -> {"model": {...}, "constant_velocity": ..., "physics": ...}
+    format_table(results)                                 -> the text table `mmtp evaluate` prints
+
+A predictor is any `batch -> (trajectories (B, K, T_f, 2), probabilities (B, K))` on NumPy
+batches: `ModelPredictor(model)` wraps the torch model; `baselines.constant_velocity` and
+`baselines.PhysicsBaseline` are predictors too. The metrics are `mmtp.torch_impl.evaluate`
+(the reference's semantics), per convention:
+
+- "argoverse1" (the paper's): modes ranked by probability (stable), the top K kept and their
+  probabilities renormalised, best mode = the first smallest FDE among them.
+- "argoverse2": what the official pipeline scores after `ChallengeSubmission.from_parquet`,
+  which re-sorts each track's rows by descending probability before it builds the arrays; so
+  the modes are first put in that order (`argoverse2_order`, a stable sort: on exactly equal
+  probabilities pandas' default quicksort may order them either way, and then only a tie in FDE
+  as well could change the score), then the first K are scored as submitted, best mode = the
+  first smallest FDE, probabilities as given (no renormalisation). The re-sort matters because
+  av2's best mode is the first minimum: two modes with the same FDE but different probabilities
+  give a different brier-minFDE in submitted order than in the reader's order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from mmtp.spec import Config
+from mmtp.spec.arguments import CONVENTIONS
+
+from .baselines import PhysicsBaseline, constant_velocity, fit_physics_probabilities
+from .data import TrainingData, as_dataset, batch_loader, epoch_order, numpy_batch, step_batches
+
+Predictor = Callable[[Mapping[str, np.ndarray]], tuple[np.ndarray, np.ndarray]]
+KS = (6, 1)
+METRIC_KEYS = ("minADE", "minFDE", "brier-minFDE", "MR")
+
+
+class ModelPredictor:
+    """A torch model as a predictor: eval mode, no gradient, outputs as float64 NumPy."""
+
+    def __init__(self, model, device="cpu", dtype: torch.dtype = torch.float32, amp: str = "none") -> None:
+        self.model, self.device, self.dtype, self.amp = model.eval(), torch.device(device), dtype, amp
+
+    @torch.no_grad()
+    def __call__(self, batch: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        from mmtp.spec import INPUT_KEYS
+
+        inputs = []
+        for key in INPUT_KEYS:
+            t = torch.as_tensor(batch[key])
+            inputs.append((t.to(self.dtype) if t.is_floating_point() else t).to(self.device))
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp == "bf16"):
+            out = self.model(*inputs)
+        return (out["trajectories"].double().cpu().numpy(), out["probabilities"].double().cpu().numpy())
+
+
+def argoverse2_order(probabilities: np.ndarray) -> np.ndarray:
+    """Per sample, the modes by descending probability, stable: (B, M) -> (B, M) indices."""
+    return np.argsort(-np.asarray(probabilities), axis=1, kind="stable")
+
+
+def score(trajectories: np.ndarray, probabilities: np.ndarray, future: np.ndarray, k: int, convention: str,
+          miss_threshold: float) -> dict[str, Any]:
+    """Per-sample metrics of one predictor on one batch, under `convention` (module docstring)."""
+    from mmtp.torch_impl import evaluate
+
+    if convention == "argoverse2":
+        order = argoverse2_order(probabilities)[:, :k]  # [B, K'] the reader's order, first K
+        trajectories = np.take_along_axis(trajectories, order[:, :, None, None], axis=1)
+        probabilities = np.take_along_axis(probabilities, order, axis=1)
+        probabilities = np.clip(probabilities, 0.0, 1.0)
+    out = evaluate(torch.from_numpy(np.ascontiguousarray(trajectories)), torch.from_numpy(future),
+                   torch.from_numpy(np.ascontiguousarray(probabilities)), k=k, miss_threshold=miss_threshold,
+                   convention=convention)
+    return {"min_ade": out["min_ade"].numpy(), "min_fde": out["min_fde"].numpy(), "miss": out["miss"].numpy(),
+            "brier_min_fde": out["brier_min_fde"].numpy()}
+
+
+def iterate_batches(data: TrainingData, batch_size: int, workers: int = 0):
+    """The samples of `data` in order, as NumPy batches with provenance."""
+    order = epoch_order(data.group_sizes, 0, 0, "none")
+    for batch in batch_loader(data, step_batches(order, batch_size), workers):
+        yield numpy_batch(batch)
+
+
+def fit_physics(train_data, config: Config, batch_size: int = 512, limit: int | None = 20000) -> PhysicsBaseline:
+    """The physics baseline with probabilities fitted on (at most `limit` samples of) `train_data`."""
+    data = as_dataset(train_data, config)
+
+    def batches():
+        seen = 0
+        for b in iterate_batches(data, batch_size):
+            yield b
+            seen += len(b["future"])
+            if limit is not None and seen >= limit:
+                return
+
+    return PhysicsBaseline(fit_physics_probabilities(batches()), config.future_steps)
+
+
+def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Config, *,
+                        conventions: tuple[str, ...] = ("argoverse1",), ks: tuple[int, ...] = KS,
+                        batch_size: int = 256, miss_threshold: float | None = None, workers: int = 0,
+                        progress: bool = False) -> dict[str, Any]:
+    """{convention: {predictor name: {"K=k": {minADE, minFDE, brier-minFDE, MR}}}}, with
+    "samples", over every sample of `data`."""
+    for c in conventions:
+        if c not in CONVENTIONS:
+            raise ValueError(f"convention: expected one of {CONVENTIONS}, got {c!r}")
+    data = as_dataset(data, config)
+    threshold = config.miss_threshold if miss_threshold is None else float(miss_threshold)
+    sums: dict = {}
+    n = 0
+    batches = iterate_batches(data, batch_size, workers)
+    if progress:
+        from tqdm import tqdm
+        batches = tqdm(batches, total=-(-len(data) // batch_size), unit="batch", desc="evaluate", dynamic_ncols=True)
+    for batch in batches:
+        future = np.asarray(batch["future"], dtype=np.float64)
+        n += len(future)
+        for name, predictor in predictors.items():
+            traj, prob = predictor(batch)
+            for convention in conventions:
+                for k in ks:
+                    per = score(traj, prob, future, min(k, traj.shape[1]), convention, threshold)
+                    acc = sums.setdefault(convention, {}).setdefault(name, {}).setdefault(f"K={k}", np.zeros(4))
+                    acc += [per["min_ade"].sum(), per["min_fde"].sum(), per["brier_min_fde"].sum(), per["miss"].sum()]
+    out: dict[str, Any] = {"samples": n, "miss_threshold": threshold}
+    for convention, by_name in sums.items():
+        out[convention] = {name: {k: dict(zip(METRIC_KEYS, (v / n).tolist())) for k, v in by_k.items()}
+                           for name, by_k in by_name.items()}
+    return out
+
+
+def evaluate_model(model, data, config: Config | None = None, *, train_data=None, physics: PhysicsBaseline | None = None,
+                   conventions: tuple[str, ...] = ("argoverse1",), batch_size: int = 256, device="cpu",
+                   dtype: torch.dtype = torch.float32, baselines: bool = True, progress: bool = False,
+                   workers: int = 0) -> dict[str, Any]:
+    """The model (None: baselines only) and both baselines at K = 6 and K = 1 on `data`.
+
+    The physics baseline's probabilities are fitted on `train_data` when given (else `physics`
+    as given, else uniform). Returns `evaluate_predictors`' dict plus "physics_probabilities".
+    """
+    config = config or (model.config if model is not None else Config())
+    predictors: dict[str, Predictor] = {}
+    if model is not None:
+        predictors["model"] = ModelPredictor(model, device, dtype)
+    if baselines:
+        if physics is None:
+            physics = fit_physics(train_data, config) if train_data is not None else PhysicsBaseline(
+                future_steps=config.future_steps)
+        predictors["constant_velocity"] = lambda b: constant_velocity(b, config.future_steps)
+        predictors["physics"] = physics
+    out = evaluate_predictors(predictors, data, config, conventions=conventions, batch_size=batch_size,
+                              progress=progress, workers=workers)
+    if baselines:
+        out["physics_probabilities"] = physics.to_dict()
+    return out
+
+
+def format_table(results: Mapping[str, Any]) -> str:
+    """The results as aligned text, one row per (convention, predictor, K)."""
+    lines = [f"{'convention':<11} {'predictor':<18} {'K':>2} " + " ".join(f"{k:>12}" for k in METRIC_KEYS)]
+    for convention in CONVENTIONS:
+        for name, by_k in results.get(convention, {}).items():
+            for k, metrics in by_k.items():
+                lines.append(f"{convention:<11} {name:<18} {k[2:]:>2} " +
+                             " ".join(f"{metrics[m]:>12.4f}" for m in METRIC_KEYS))
+    lines.append(f"{results.get('samples', 0)} samples; a miss is minFDE > {results.get('miss_threshold')} m")
+    return "\n".join(lines)
+
+
+__all__ = ["KS", "METRIC_KEYS", "ModelPredictor", "Predictor", "argoverse2_order", "evaluate_model",
+           "evaluate_predictors", "fit_physics", "format_table", "iterate_batches", "score"]

@@ -1,0 +1,148 @@
+"""`TrainSettings`: every setting of a training run, with the paper's recipe as defaults.
+
+The recipe (paper, Sec. IV-A) lives in `mmtp.spec.Config` (learning_rate, lr_halving_epochs,
+gradient_clip_norm, batch_size, epochs, loss_alpha, smooth_l1_beta; dropout is a model size,
+`Config.dropout`). A recipe field left at None here means "the configuration's value";
+`resolve(config)` fills them in, and the resolved settings are what a run writes beside itself
+(`settings.json`) and into every checkpoint.
+
+    NAdam(lr = learning_rate * 0.5 ** floor(epoch / lr_halving_epochs))
+    clip_grad_norm_(parameters, gradient_clip_norm)                  every step
+    L = L_score + loss_alpha * L_traj                                mmtp.torch_impl.loss
+
+A settings object is data: `to_dict` / `from_dict` / `to_json` / `from_json` / `from_file`
+round-trip it; unknown or ill-typed fields are a ValueError naming them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mmtp.spec import Config
+
+RECIPE_FIELDS = ("learning_rate", "lr_halving_epochs", "gradient_clip_norm", "batch_size", "epochs", "loss_alpha",
+                 "smooth_l1_beta")
+SHUFFLES = ("files", "uniform", "none")
+AMP = ("none", "bf16")
+DTYPES = ("float32", "float64")
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    # --- the recipe: None = the Config's value (the paper's by default) ---
+    learning_rate: float | None = None  # NAdam's learning rate at epoch 0
+    lr_halving_epochs: int | None = None  # the learning rate is halved every this many epochs
+    gradient_clip_norm: float | None = None  # global gradient-norm clip; 0 = no clipping
+    batch_size: int | None = None  # the GLOBAL batch: split evenly over the processes of a DDP run
+    epochs: int | None = None
+    loss_alpha: float | None = None  # L = L_score + alpha * L_traj
+    smooth_l1_beta: float | None = None
+    # --- the run ---
+    seed: int = 0  # weights (mmtp.spec.init_weights), sample order, dropout
+    device: str = "cpu"  # "cpu", "cuda", "cuda:1"; under torchrun each process takes cuda:LOCAL_RANK
+    dtype: str = "float32"  # parameters' dtype
+    amp: str = "none"  # "bf16": torch.autocast(bfloat16) around the forward pass (GPU; CPU works, slowly)
+    attention: str = "fast"  # MultiModalTransformer's formulation
+    workers: int = 0  # DataLoader worker processes
+    shuffle: str = "files"  # "files": cache files in random order, samples shuffled within each (locality);
+    #                         "uniform": one permutation of all samples; "none": in order
+    checkpoint_every: int = 0  # also checkpoint every this many steps (0: at the end of every epoch only)
+    max_steps: int = 0  # stop after this many optimiser steps in all (0: no limit); for smoke runs
+    eval_batch_size: int = 256
+    miss_threshold: float | None = None  # metres; None = Config.miss_threshold
+    threads: int = 0  # torch.set_num_threads (0: leave torch's default)
+
+    def __post_init__(self) -> None:
+        def positive_int(name, allow_zero=False, optional=False):
+            v = getattr(self, name)
+            if optional and v is None:
+                return
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if allow_zero else 1):
+                raise ValueError(f"TrainSettings.{name}: expected an int >= {0 if allow_zero else 1}, got {v!r}")
+
+        def real(name, positive=False):
+            v = getattr(self, name)
+            if v is None:
+                return
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0) or (
+                    positive and v == 0):
+                raise ValueError(f"TrainSettings.{name}: expected a finite number {'>' if positive else '>='} 0, "
+                                 f"got {v!r}")
+
+        for name in ("lr_halving_epochs", "batch_size", "epochs"):
+            positive_int(name, optional=True)
+        for name in ("workers", "checkpoint_every", "max_steps", "threads", "seed"):
+            positive_int(name, allow_zero=True)
+        positive_int("eval_batch_size")
+        real("learning_rate", positive=True)
+        real("smooth_l1_beta", positive=True)
+        real("gradient_clip_norm")
+        real("loss_alpha")
+        real("miss_threshold")
+        for name, allowed in (("shuffle", SHUFFLES), ("amp", AMP), ("dtype", DTYPES), ("attention", ("fast", "literal"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"TrainSettings.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
+        if not isinstance(self.device, str) or not self.device:
+            raise ValueError(f"TrainSettings.device: expected a device name such as 'cpu' or 'cuda', got {self.device!r}")
+
+    def resolve(self, config: Config) -> "TrainSettings":
+        """These settings with every recipe field that is None taken from `config`."""
+        changes = {name: getattr(config, name) for name in RECIPE_FIELDS if getattr(self, name) is None}
+        if self.miss_threshold is None:
+            changes["miss_threshold"] = config.miss_threshold
+        return dataclasses.replace(self, **changes)
+
+    def learning_rate_at(self, epoch: int) -> float:
+        """lr(epoch) = learning_rate * 0.5 ** floor(epoch / lr_halving_epochs) (resolved settings)."""
+        return float(self.learning_rate) * 0.5 ** (epoch // int(self.lr_halving_epochs))
+
+    # ---- serialisation -------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainSettings":
+        if not isinstance(data, dict):
+            raise ValueError(f"TrainSettings.from_dict: expected a JSON object, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"TrainSettings.from_dict: unknown fields {unknown}; known fields are {sorted(known)}")
+        return cls(**data)
+
+    @classmethod
+    def from_json(cls, text: str) -> "TrainSettings":
+        try:
+            data = json.loads(text)
+        except (json.JSONDecodeError, RecursionError) as exc:
+            raise ValueError(f"TrainSettings.from_json: not valid JSON ({exc})") from None
+        return cls.from_dict(data)
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike) -> "TrainSettings":
+        """Settings from a JSON file (a subset of the fields is fine); problems name the file."""
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"settings file {os.fspath(path)!r}: cannot be read ({exc})") from None
+        try:
+            return cls.from_json(text)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"settings file {os.fspath(path)!r}: {exc}") from None
+
+    def replace(self, **changes: Any) -> "TrainSettings":
+        return dataclasses.replace(self, **changes)
+
+
+__all__ = ["AMP", "RECIPE_FIELDS", "SHUFFLES", "TrainSettings"]
