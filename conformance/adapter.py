@@ -72,6 +72,8 @@ BUILTINS = {
     "torch64": "mmtp.conformance.adapters.pytorch:make_float64",
     "torch-literal": "mmtp.conformance.adapters.pytorch:make_literal_float32",
     "torch64-literal": "mmtp.conformance.adapters.pytorch:make_literal_float64",
+    "onnx": "mmtp.conformance.adapters.onnx:make_adapter",
+    "keras": "mmtp.conformance.adapters.keras:make_adapter",
 }
 
 

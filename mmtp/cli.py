@@ -21,6 +21,8 @@ SUBSYSTEMS = (
     "mmtp.params",
     "mmtp.conformance.cli",
     "mmtp.scenes.cli",
+    "mmtp.ports.cli",
+    "mmtp.conformance.vectors.cli",
     "mmtp.viz.cli",
     "mmtp.torch_impl.training.cli",
 )

@@ -1,0 +1,122 @@
+"""The torch model as an ONNX graph: `mmtp export onnx OUT.onnx`.
+
+    export_onnx(weights, config, path)      write OUT.onnx (float32, opset 18)
+
+The graph is `mmtp.torch_impl.MultiModalTransformer` in eval mode (dropout off), traced by
+torch's dynamo exporter (`torch.onnx.export(..., dynamo=True)`, i.e. `torch.export` then
+ONNX). Its signature:
+
+    inputs   agents (B, N, T_h, S) float32     agents_mask (B, N) bool
+             lanes (B, L, W, D) float32        lane_attributes (B, L, A) int64
+             lanes_mask (B, L) bool
+    outputs  trajectories (B, M, T_f, 2), probabilities (B, M), scores (B, M),
+             agent_attention (B, H, N), map_attention (B, M, L, W), and the named
+             intermediates agent_features, waypoint_features, interaction, map_heads,
+             mode_features, decoder_input (`mmtp.spec.INTERMEDIATE_KEYS`), all float32
+
+B, N, L and W are dynamic axes (named so in the graph); L may be 0. The masks are inputs:
+padded slots may hold anything (the graph zeroes them, as the torch model does). T_h, S, D,
+A and the sizes of the configuration are fixed. The configuration's JSON is stored in the
+model's metadata (`mmtp.config`), with the canonical weight format's name (`mmtp.format`).
+
+The weights are the graph's initializers, one per torch parameter, named `model.<torch
+name>` (`ports.onnx_weights` maps canonical weights onto them without torch), so one
+exported graph serves any weights of the same configuration.
+
+This module imports torch (and onnxscript, which the dynamo exporter needs).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import warnings
+from collections.abc import Mapping
+
+import numpy as np
+
+from mmtp.spec import INPUT_KEYS, INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, check_weights
+
+ONNX_OUTPUTS = OUTPUT_KEYS + INTERMEDIATE_KEYS  # the graph's outputs, in order
+OPSET = 18
+CONFIG_KEY = "mmtp.config"  # metadata: the configuration's JSON
+FORMAT_KEY = "mmtp.format"
+FORMAT = "mmtp-onnx/1"
+# Free axes of the inputs: (input, axis) -> name in the graph.
+DYNAMIC_AXES = {
+    "agents": {0: "B", 1: "N"},
+    "agents_mask": {0: "B", 1: "N"},
+    "lanes": {0: "B", 1: "L", 2: "W"},
+    "lane_attributes": {0: "B", 1: "L"},
+    "lanes_mask": {0: "B", 1: "L"},
+}
+_MAX_DIM = 1 << 20
+
+
+def _module(weights: Mapping[str, np.ndarray], config: Config):
+    """The torch model with positional inputs and a tuple of outputs (what ONNX needs)."""
+    import torch
+
+    from mmtp.torch_impl import MultiModalTransformer
+
+    class Exported(torch.nn.Module):
+        def __init__(self, model: MultiModalTransformer):
+            super().__init__()
+            self.model = model  # initializers are named "model.<torch name>"
+
+        def forward(self, agents, agents_mask, lanes, lane_attributes, lanes_mask):
+            out = self.model(agents, agents_mask, lanes, lane_attributes, lanes_mask)
+            return tuple(out[k] for k in ONNX_OUTPUTS)
+
+    model = MultiModalTransformer(config, attention="fast").to(torch.float32)
+    return Exported(model.load_canonical(weights).eval()).eval()
+
+
+def _example_inputs(config: Config):
+    """A small valid batch of distinct free sizes (B 2, N 3, L 2, W 2), so that no dynamic axis
+    is specialised on a coincidence with another."""
+    import torch
+
+    b, n, l, w = 2, 3, 2, 2
+    agents = torch.zeros((b, n, config.history_steps, config.agent_state_dim))
+    lanes = torch.zeros((b, l, w, config.waypoint_dim))
+    return (agents, torch.ones((b, n), dtype=torch.bool), lanes,
+            torch.zeros((b, l, len(config.lane_attribute_classes)), dtype=torch.int64),
+            torch.ones((b, l), dtype=torch.bool))
+
+
+def export_onnx_bytes(weights: Mapping[str, np.ndarray], config: Config) -> bytes:
+    """The serialised ONNX model (see the module docstring) for these canonical weights."""
+    import onnx
+    import torch
+
+    if not isinstance(config, Config):
+        raise ValueError(f"config: expected a mmtp.spec.Config, got {type(config).__name__}")
+    check_weights(weights, config)
+    module = _module(weights, config)
+    dims = {name: torch.export.Dim(name, min=0 if name == "L" else 1, max=_MAX_DIM) for name in ("B", "N", "L", "W")}
+    dynamic = {key: {axis: dims[name] for axis, name in axes.items()} for key, axes in DYNAMIC_AXES.items()}
+    with warnings.catch_warnings():  # not under no_grad: parameters would become folded constants
+        warnings.simplefilter("ignore")  # the exporter's deprecation and rename chatter
+        program = torch.onnx.export(module, _example_inputs(config), dynamo=True, opset_version=OPSET,
+                                    input_names=list(INPUT_KEYS), output_names=list(ONNX_OUTPUTS),
+                                    dynamic_shapes=dynamic, verbose=False, optimize=False)
+    proto = program.model_proto
+    for key, value in ((CONFIG_KEY, config.to_json()), (FORMAT_KEY, FORMAT)):
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = key, value
+    proto.producer_name = "mmtp"
+    buffer = io.BytesIO()
+    onnx.save_model(proto, buffer)
+    return buffer.getvalue()
+
+
+def export_onnx(weights: Mapping[str, np.ndarray], config: Config, path: str | os.PathLike) -> None:
+    """Write the ONNX model for these canonical weights to `path` (one file, weights inside)."""
+    data = export_onnx_bytes(weights, config)
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+__all__ = ["CONFIG_KEY", "DYNAMIC_AXES", "FORMAT", "FORMAT_KEY", "ONNX_OUTPUTS", "OPSET", "export_onnx",
+           "export_onnx_bytes"]
