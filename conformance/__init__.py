@@ -9,7 +9,8 @@ Modules: `adapter` (the protocol an implementation plugs in through, built-in na
 `adapters` (the reference and torch adapters), `strategies` (hypothesis strategies for
 valid batches and predictions), `batches` (seeded NumPy batches), `compare` (comparisons
 and their reports), `tolerances` (the one tolerance table), `brute_force` (the loss and
-metrics as loops), `checks` (one module per section), `runner` (profiles, the report),
+metrics as loops), `checks` (one module per section), `runner` (profiles, running checks), `report` (the
+report: table, JSON, failure lines), `compare_reports` (two JSON reports, check for check),
 `cli` (`mmtp conform`), `test_conformance` (the suite as pytest: MMTP_IMPL=... pytest
 --pyargs mmtp.conformance.test_conformance). See docs/conformance.md.
 
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 from .adapter import BUILTINS, CAPABILITIES, Adapter, AdapterError, NotSupported, load_adapter
 
-_LAZY = {"run_suite": "runner", "Report": "runner", "PROFILES": "runner", "all_checks": "checks"}
+_LAZY = {"run_suite": "runner", "Report": "report", "PROFILES": "runner", "all_checks": "checks"}
 
 
 def __getattr__(name: str):

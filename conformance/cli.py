@@ -41,7 +41,7 @@ def _conform(args: argparse.Namespace) -> int:
 
     if args.list:
         for check in all_checks():
-            print(f"{check.name:<30} needs {', '.join(check.requires):<28} {check.doc}")
+            print(f"{check.name:<42} needs {', '.join(check.requires):<28} {check.doc}")
         return 0
     if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
         sys.path.insert(0, os.getcwd())

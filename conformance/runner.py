@@ -26,14 +26,10 @@ The verdict fails on any failed, error or xpass.
 from __future__ import annotations
 
 import fnmatch
-import json
-import math
-import platform
-import sys
 import time
 import traceback
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import hypothesis
@@ -45,10 +41,9 @@ from mmtp.spec import Config, small_config
 
 from .adapter import AdapterProtocol, NotSupported, load_adapter
 from .checks import Check, Context, all_checks
-from .compare import CheckFailure, Comparison, Worst, _fmt
-from .tolerances import dtype_name, table as tolerance_table
-
-REPORT_FORMAT = "mmtp-conformance-report/1"
+from .compare import CheckFailure, Worst
+from .report import FAILING, REPORT_FORMAT, STATUSES, CheckResult, Report
+from .tolerances import dtype_name
 
 CONFIGS = {"small": small_config, "paper": Config}
 
@@ -78,163 +73,10 @@ for _profile in PROFILES.values():
         suppress_health_check=list(HealthCheck),
     )
 
-STATUSES = ("passed", "failed", "error", "not supported", "skipped", "xfail", "xpass")
-FAILING = ("failed", "error", "xpass")
-
-
-@dataclass
-class CheckResult:
-    name: str
-    doc: str
-    status: str
-    config: str
-    examples: int = 0
-    seconds: float = 0.0
-    comparisons: list[Comparison] = field(default_factory=list)  # worst per quantity, or the failing example's
-    message: str = ""
-    falsifying_example: str | None = None
-    reproduce: str | None = None
-
-    @property
-    def worst(self) -> Comparison | None:
-        w = Worst()
-        w.add(self.comparisons)
-        return w.worst()
-
-    def to_dict(self) -> dict:
-        worst = self.worst
-        return {
-            "name": self.name, "doc": self.doc, "status": self.status, "config": self.config,
-            "examples": self.examples, "seconds": round(self.seconds, 3), "message": self.message,
-            "worst_fraction_of_tolerance": None if worst is None else _json(worst.ratio),
-            "worst_quantity": None if worst is None else worst.quantity,
-            "falsifying_example": self.falsifying_example, "reproduce": self.reproduce,
-            "comparisons": [c.to_dict() for c in self.comparisons],
-        }
-
-
-def _json(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return "inf" if v > 0 else "nan"
-    return v
-
-
-@dataclass
-class Report:
-    implementation: str
-    adapter_name: str
-    version: str
-    dtype: str
-    capabilities: list[str]
-    profile: str
-    seed: int
-    configs: dict[str, dict]
-    results: list[CheckResult]
-    seconds: float
-    warnings: list[str] = field(default_factory=list)
-
-    @property
-    def passed(self) -> bool:
-        return not any(r.status in FAILING for r in self.results)
-
-    @property
-    def exit_code(self) -> int:
-        return 0 if self.passed else 1
-
-    def counts(self) -> dict[str, int]:
-        return {s: sum(r.status == s for r in self.results) for s in STATUSES if any(r.status == s for r in self.results)}
-
-    def failures(self) -> list[CheckResult]:
-        return [r for r in self.results if r.status in FAILING]
-
-    def failing_checks(self) -> set[str]:
-        return {r.name for r in self.failures()}
-
-    def result(self, name: str, config: str | None = None) -> CheckResult:
-        for r in self.results:
-            if r.name == name and (config is None or r.config == config):
-                return r
-        raise KeyError(name)
-
-    def worst(self) -> tuple[float, str | None]:
-        """The worst error as a fraction of its tolerance over every passed comparison, and where."""
-        best, where = 0.0, None
-        for r in self.results:
-            if r.status != "passed":
-                continue
-            for c in r.comparisons:
-                if math.isfinite(c.ratio) and c.ratio > best:
-                    best, where = c.ratio, f"{r.name}: {c.quantity}"
-        return best, where
-
-    def to_dict(self) -> dict:
-        worst, where = self.worst()
-        return {
-            "format": REPORT_FORMAT,
-            "implementation": self.implementation, "adapter": self.adapter_name, "version": self.version,
-            "dtype": self.dtype, "capabilities": self.capabilities,
-            "profile": self.profile, "seed": self.seed, "configs": self.configs,
-            "verdict": "passed" if self.passed else "failed", "exit_code": self.exit_code,
-            "counts": self.counts(), "seconds": round(self.seconds, 3),
-            "worst_fraction_of_tolerance": worst, "worst_at": where,
-            "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
-                            "hypothesis": hypothesis.__version__, "platform": platform.platform()},
-            "warnings": self.warnings,
-            "tolerances": tolerance_table(),
-            "checks": [r.to_dict() for r in self.results],
-        }
-
-    def write_json(self, path) -> None:
-        with open(path, "w", encoding="utf-8") as f:
-            json.dump(self.to_dict(), f, indent=2, allow_nan=False)
-            f.write("\n")
-
-    def table(self) -> str:
-        multi = len(self.configs) > 1
-        lines = [f"mmtp conformance: {self.adapter_name}  [{self.version}]",
-                 f"impl {self.implementation}, profile {self.profile}, seed {self.seed}, "
-                 f"config {', '.join(self.configs)}, dtype {self.dtype}", ""]
-        head = (f"{'check':<34} {'status':<13} {'examples':>8}  {'worst quantity':<46} {'max abs':>9} {'max rel':>9} "
-                f"{'atol':>8} {'rtol':>8} {'err/tol':>8} {'time':>6}")
-        lines += [head, "-" * len(head)]
-        for r in self.results:
-            name = f"{r.name} [{r.config}]" if multi else r.name
-            w = r.worst
-            if w is None:
-                cells = f"{'':<46} {'':>9} {'':>9} {'':>8} {'':>8} {'':>8}"
-            else:
-                q = w.quantity if len(w.quantity) <= 46 else w.quantity[:43] + "..."
-                cells = (f"{q:<46} {_fmt(w.max_abs):>9} {_fmt(w.max_rel):>9} {_fmt(w.atol):>8} {_fmt(w.rtol):>8} "
-                         f"{_fmt(w.ratio):>8}")
-            status = r.status.upper() if r.status in FAILING else r.status
-            lines.append(f"{name:<34} {status:<13} {r.examples:>8}  {cells} {r.seconds:>5.1f}s")
-        counts = ", ".join(f"{n} {s}" for s, n in self.counts().items())
-        worst, where = self.worst()
-        lines += ["", f"{len(self.results)} checks: {counts}; worst passing error {worst:.2g} of its tolerance"
-                  + (f" ({where})" if where else "") + f"; {self.seconds:.1f} s",
-                  f"verdict: {'PASSED' if self.passed else 'FAILED'}"]
-        for r in self.results:
-            if r.status == "not supported":
-                lines.append(f"  not supported: {r.name}: {r.message}")
-        for warning in self.warnings:
-            lines.append(f"  warning: {warning}")
-        for r in self.failures():
-            lines += ["", f"{r.status.upper()}: {r.name} [config {r.config}]: {r.doc}"]
-            if r.message:
-                lines.append(f"  {r.message}")
-            for c in r.comparisons:
-                if not c.passed:
-                    lines.append(f"  {c.line()}")
-            if r.falsifying_example:
-                lines.append(f"  falsifying example: {r.falsifying_example}")
-            if r.reproduce:
-                lines.append(f"  reproduce: {r.reproduce}")
-        return "\n".join(lines)
-
-
 # ---- selection ---------------------------------------------------------------------------------
 
-def _matches(pattern: str, name: str) -> bool:
+def matches(pattern: str, name: str) -> bool:
+    """Whether `pattern` (a check's name, a section, i.e. a module of `checks`, or a glob) selects `name`."""
     return name == pattern or name.split(".")[0] == pattern or fnmatch.fnmatchcase(name, pattern)
 
 
@@ -244,11 +86,16 @@ def select(patterns: Iterable[str] | None, checks: Sequence[Check] | None = None
     if not patterns:
         return checks
     patterns = list(patterns)
-    chosen = [c for c in checks if any(_matches(p, c.name) for p in patterns)]
-    unknown = [p for p in patterns if not any(_matches(p, c.name) for c in checks)]
+    chosen = [c for c in checks if any(matches(p, c.name) for p in patterns)]
+    unknown = [p for p in patterns if not any(matches(p, c.name) for c in checks)]
     if unknown:
         raise ValueError(f"no check matches {unknown}; checks are {[c.name for c in checks]}")
     return chosen
+
+
+def unmatched(patterns: Iterable[str]) -> list[str]:
+    """The entries of a skip / xfail list that match no check (stale entries: warned about)."""
+    return [p for p in patterns if not any(matches(p, c.name) for c in all_checks())]
 
 
 def read_id_list(path) -> list[str]:
@@ -364,6 +211,41 @@ def _config(name_or_config) -> tuple[str, Config]:
     raise ValueError(f"config: expected one of {sorted(CONFIGS)} or a Config, got {name_or_config!r}")
 
 
+def profile_named(name: str) -> Profile:
+    """The profile called `name`, or a ValueError naming the known ones."""
+    if name not in PROFILES:
+        raise ValueError(f"profile: expected one of {sorted(PROFILES)}, got {name!r}")
+    return PROFILES[name]
+
+
+def configurations(profile: str, configs: Sequence[Any] | None = None) -> list[tuple[str, Config]]:
+    """(name, Config) pairs to run on: `configs` (names or Config objects), else the profile's."""
+    config_list = [_config(c) for c in (configs if configs is not None else profile_named(profile).configs)]
+    if not config_list:
+        raise ValueError("configs: expected at least one configuration, got none")
+    return config_list
+
+
+def plan(checks: Iterable[str] | None, config_list: Sequence[tuple[str, Config]]) -> list[tuple[Check, str, Config]]:
+    """Every (check, config name, config) to run, in order: checks of the model on every
+    configuration, the loss and metrics (which depend on none) on the first only."""
+    chosen = select(checks)
+    return [(check, name, config) for index, (name, config) in enumerate(config_list) for check in chosen
+            if check.uses_model or index == 0]
+
+
+def apply_xfail(result: CheckResult, xfail: Iterable[str]) -> CheckResult:
+    """A result of a check listed as an expected failure: failed / error become xfail, passed becomes xpass."""
+    if not any(matches(p, result.name) for p in xfail):
+        return result
+    if result.status in ("failed", "error"):
+        result.message = (result.message + "; " if result.message else "") + f"expected to fail ({result.status})"
+        result.status = "xfail"
+    elif result.status == "passed":
+        result.status, result.message = "xpass", "listed as an expected failure but passed: remove it from the list"
+    return result
+
+
 def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable[str] | None = None,
               configs: Sequence[Any] | None = None, skip: Iterable[str] = (), xfail: Iterable[str] = (),
               shrink: bool = True, progress=None) -> Report:
@@ -374,47 +256,37 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
     Config objects); `skip` / `xfail` are lists of names or patterns; `progress(result)` is
     called after each check.
     """
-    if profile not in PROFILES:
-        raise ValueError(f"profile: expected one of {sorted(PROFILES)}, got {profile!r}")
-    prof = PROFILES[profile]
-    chosen = select(checks)
+    prof = profile_named(profile)
     skip, xfail = list(skip), list(xfail)
-    warnings = [f"skip/xfail entry {p!r} matches no check" for p in skip + xfail
-                if not any(_matches(p, c.name) for c in all_checks())]
+    warnings = [f"skip/xfail entry {p!r} matches no check" for p in unmatched(skip + xfail)]
     is_instance = isinstance(impl, AdapterProtocol) and not isinstance(impl, type)
     if is_instance and configs is None and isinstance(getattr(impl, "config", None), Config):
         configs = [impl.config]  # an adapter built for one configuration runs on that one
-    config_list = [_config(c) for c in (configs if configs is not None else prof.configs)]
-    if not config_list:
-        raise ValueError("configs: expected at least one configuration, got none")
+    config_list = configurations(profile, configs)
     if is_instance and len(config_list) > 1:
         raise ValueError("an adapter instance serves one configuration; pass its factory to run on several")
+    cases = plan(checks, config_list)
+    name_config = configs is not None or len(config_list) > 1
     impl_label = implementation_label(impl)
     start = time.perf_counter()
     results: list[CheckResult] = []
+    contexts: dict[str, Context] = {}
     adapter = None
-    for index, (config_name, config) in enumerate(config_list):
-        adapter = load_adapter(impl, config)
-        ctx = Context(adapter, config)
-        for check in chosen:
-            if not check.uses_model and index > 0:
-                continue  # loss and metrics do not depend on the configuration: run once
-            if any(_matches(p, check.name) for p in skip):
-                results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
-                continue
-            repro = reproduce_command(impl, profile, seed, check.name, config_name,
-                                      name_config=configs is not None or len(config_list) > 1)
-            r = run_check(check, ctx, profile=prof, seed=seed, shrink=shrink, config_name=config_name,
-                          reproduce=repro)
-            if any(_matches(p, check.name) for p in xfail):
-                if r.status in ("failed", "error"):
-                    r.message = (r.message + "; " if r.message else "") + f"expected to fail ({r.status})"
-                    r.status = "xfail"
-                elif r.status == "passed":
-                    r.status, r.message = "xpass", "listed as an expected failure but passed: remove it from the list"
-            results.append(r)
-            if progress is not None:
-                progress(r)
+    for check, config_name, config in cases:
+        if config_name not in contexts:
+            adapter = load_adapter(impl, config)
+            contexts[config_name] = Context(adapter, config)
+        if any(matches(p, check.name) for p in skip):
+            results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
+            continue
+        repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=name_config)
+        r = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink, config_name=config_name,
+                      reproduce=repro)
+        results.append(apply_xfail(r, xfail))
+        if progress is not None:
+            progress(r)
+    if adapter is None:  # every check skipped: still name the implementation
+        adapter = load_adapter(impl, config_list[0][1])
     return Report(
         implementation=str(impl_label), adapter_name=str(getattr(adapter, "name", impl_label)),
         version=str(getattr(adapter, "version", "unknown")), dtype=dtype_name(adapter.dtype),
@@ -424,5 +296,6 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
     )
 
 
-__all__ = ["CONFIGS", "CheckResult", "PROFILES", "Profile", "REPORT_FORMAT", "Report", "implementation_label",
-           "read_id_list", "reproduce_command", "run_check", "run_suite", "select"]
+__all__ = ["CONFIGS", "CheckResult", "FAILING", "PROFILES", "Profile", "REPORT_FORMAT", "Report", "STATUSES",
+           "apply_xfail", "configurations", "implementation_label", "matches", "plan", "profile_named", "read_id_list",
+           "reproduce_command", "run_check", "run_suite", "select", "unmatched"]

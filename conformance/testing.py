@@ -21,23 +21,23 @@ import pytest
 
 
 def pytest_tests(impl: Any, profile: str = "ci", *, seed: int = 0, configs=None, checks=None, xfail=(), shrink=True):
-    """A pytest test function parametrized over the suite's checks for `impl`."""
-    from .adapter import load_adapter
-    from .checks import Context, all_checks
-    from .runner import PROFILES, _config, _matches, reproduce_command, run_check, select
+    """A pytest test function parametrized over the suite's checks for `impl`.
 
-    if profile not in PROFILES:
-        raise ValueError(f"profile: expected one of {sorted(PROFILES)}, got {profile!r}")
-    prof = PROFILES[profile]
-    for pattern in xfail:
-        if not any(_matches(pattern, c.name) for c in all_checks()):
-            warnings.warn(f"mmtp.conformance: xfail entry {pattern!r} matches no check", stacklevel=2)
-    config_list = [_config(c) for c in (configs if configs is not None else prof.configs)]
-    cases = []
-    for index, (config_name, config) in enumerate(config_list):
-        for check in select(checks):
-            if check.uses_model or index == 0:
-                cases.append(pytest.param(check, config_name, config, id=f"{check.name}-{config_name}"))
+    The runner's public API does the work (`plan`, `run_check`, `apply_xfail`); this maps its
+    statuses to pytest's outcomes: failed / error fail, xfail is pytest's xfail, xpass fails,
+    not supported is a skip with its reason.
+    """
+    from .checks import Context
+    from .adapter import load_adapter
+    from .report import failure_lines
+    from .runner import apply_xfail, configurations, plan, profile_named, reproduce_command, run_check, unmatched
+
+    prof = profile_named(profile)
+    xfail = list(xfail)
+    for pattern in unmatched(xfail):
+        warnings.warn(f"mmtp.conformance: xfail entry {pattern!r} matches no check", stacklevel=2)
+    cases = [pytest.param(check, name, config, id=f"{check.name}-{name}")
+             for check, name, config in plan(checks, configurations(profile, configs))]
     contexts: dict[str, Context] = {}
 
     @pytest.mark.parametrize(("check", "config_name", "config"), cases)
@@ -45,23 +45,16 @@ def pytest_tests(impl: Any, profile: str = "ci", *, seed: int = 0, configs=None,
         if config_name not in contexts:
             contexts[config_name] = Context(load_adapter(impl, config), config)
         repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=True)
-        result = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink,
-                           config_name=config_name, reproduce=repro)
-        expected_failure = any(_matches(p, check.name) for p in xfail)
+        result = apply_xfail(run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink,
+                                       config_name=config_name, reproduce=repro), xfail)
         if result.status == "not supported":
             pytest.skip(f"not supported: {result.message}")
-        if result.status in ("failed", "error"):
-            lines = [f"{result.status}: {check.name} [config {config_name}]: {check.doc}"]
-            if result.message:
-                lines.append(result.message)
-            lines += [c.line() for c in result.comparisons if not c.passed]
-            lines.append(f"falsifying example: {result.falsifying_example}")
-            lines.append(f"reproduce: {result.reproduce}")
-            if expected_failure:
-                pytest.xfail("\n".join(lines))
-            pytest.fail("\n".join(lines), pytrace=False)
-        if expected_failure:
+        if result.status == "xfail":
+            pytest.xfail("\n".join(failure_lines(result)))
+        if result.status == "xpass":
             pytest.fail(f"{check.name} is listed as an expected failure but passed", pytrace=False)
+        if result.status in ("failed", "error"):
+            pytest.fail("\n".join(failure_lines(result)), pytrace=False)
 
     return test_conformance
 

@@ -21,9 +21,9 @@ EXPECTED = {
     "mean_pool": {"equivalence.outputs", "equivalence.attention", "equivalence.intermediates"},
     "miss_threshold_ge": {"metrics.miss_threshold", "metrics.brute_force", "metrics.mode_count", "metrics.ties"},
     "best_mode_by_ade": {"loss.brute_force", "metrics.brute_force", "metrics.min_fde_bound", "metrics.miss_threshold",
-                         "metrics.mode_count", "metrics.ties", "wta.loss_gradients", "wta.soft_targets_no_gradient"},
-    "soft_targets_with_gradient": {"wta.soft_targets_no_gradient", "wta.model_gradients"},
-    "sample_leak": {"batch.independence", "batch.size", "equivalence.outputs", "equivalence.intermediates"},
+                         "metrics.mode_count", "metrics.ties", "winner_take_all.loss_gradients", "winner_take_all.soft_targets_no_gradient"},
+    "soft_targets_with_gradient": {"winner_take_all.soft_targets_no_gradient", "winner_take_all.model_gradients"},
+    "sample_leak": {"batch_independence.independence", "batch_independence.size", "equivalence.outputs", "equivalence.intermediates"},
     "padding_not_cleared": {"masking.agents", "masking.lanes"},
 }
 
@@ -35,8 +35,8 @@ PRIMARY = {
     "mean_pool": "equivalence.intermediates",
     "miss_threshold_ge": "metrics.miss_threshold",
     "best_mode_by_ade": "loss.brute_force",
-    "soft_targets_with_gradient": "wta.soft_targets_no_gradient",
-    "sample_leak": "batch.independence",
+    "soft_targets_with_gradient": "winner_take_all.soft_targets_no_gradient",
+    "sample_leak": "batch_independence.independence",
     "padding_not_cleared": "masking.agents",
 }
 

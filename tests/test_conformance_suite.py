@@ -45,8 +45,8 @@ def reference_report():
 def test_reference_passes_the_ci_profile(reference_report):
     assert reference_report.passed, reference_report.table()
     statuses = {r.name: r.status for r in reference_report.results}
-    assert statuses["wta.model_gradients"] == "not supported"  # the reference has no autograd
-    assert all(s == "passed" for n, s in statuses.items() if n != "wta.model_gradients")
+    assert statuses["winner_take_all.model_gradients"] == "not supported"  # the reference has no autograd
+    assert all(s == "passed" for n, s in statuses.items() if n != "winner_take_all.model_gradients")
     assert reference_report.seconds < 60
 
 
@@ -56,8 +56,8 @@ def test_cli_torch_passes_and_prints_the_table(capsys, tmp_path):
     code, out, _ = _cli(capsys, "--impl", "torch", "--json", str(path), "--quiet")
     assert code == 0, out
     assert "verdict: PASSED" in out
-    for name in ("equivalence.outputs", "masking.lanes", "permutation.waypoints", "batch.independence",
-                 "normalisation.map_attention", "metrics.miss_threshold", "wta.model_gradients", "determinism.forward"):
+    for name in ("equivalence.outputs", "masking.lanes", "permutation.waypoints", "batch_independence.independence",
+                 "normalisation.map_attention", "metrics.miss_threshold", "winner_take_all.model_gradients", "determinism.forward"):
         assert name in out
     report = json.loads(path.read_text())
     assert report["dtype"] == "float32" and report["verdict"] == "passed"
@@ -78,7 +78,7 @@ def test_torch_float64_passes():
 
 def test_torch_literal_formulation_passes():
     pytest.importorskip("torch")
-    report = run_suite("torch-literal", profile="ci", seed=0, checks=["equivalence", "masking", "permutation", "batch",
+    report = run_suite("torch-literal", profile="ci", seed=0, checks=["equivalence", "masking", "permutation", "batch_independence",
                                                                       "normalisation"])
     assert report.passed, report.table()
 
@@ -87,7 +87,7 @@ def test_cli_reference_passes_and_writes_a_json_report(capsys, tmp_path):
     path = tmp_path / "reference.json"
     code, out, _ = _cli(capsys, "--impl", "reference", "--json", str(path), "--quiet")
     assert code == 0, out
-    assert "verdict: PASSED" in out and "not supported: wta.model_gradients" in out
+    assert "verdict: PASSED" in out and "not supported: winner_take_all.model_gradients" in out
     report = json.loads(path.read_text())
     assert report["format"] == REPORT_FORMAT
     for key in ("implementation", "adapter", "version", "dtype", "capabilities", "profile", "seed", "configs",
@@ -124,7 +124,7 @@ def test_cli_failure_exits_non_zero_and_says_what_failed(capsys, tmp_path):
 
 
 def test_failures_are_shrunk_to_a_small_example(capsys):
-    code, out, _ = _cli(capsys, "--impl", "broken_adapters:sample_leak", "--check", "batch.size", "--quiet")
+    code, out, _ = _cli(capsys, "--impl", "broken_adapters:sample_leak", "--check", "batch_independence.size", "--quiet")
     assert code == 1
     line = next(x for x in out.splitlines() if "falsifying example:" in x)
     assert "BatchSpec(batch_size=2," in line  # the smallest batch that can leak
@@ -153,7 +153,7 @@ def test_cli_refuses_a_json_path_it_cannot_write_before_running(capsys, tmp_path
 
 def test_cli_list(capsys):
     code, out, _ = _cli(capsys, "--list")
-    assert code == 0 and "equivalence.outputs" in out and "wta.model_gradients" in out
+    assert code == 0 and "equivalence.outputs" in out and "winner_take_all.model_gradients" in out
 
 
 def test_cli_xfail_and_skip_lists(capsys, tmp_path):
@@ -201,16 +201,16 @@ class RaisesNotSupported(ReferenceAdapter):
 
 
 def test_missing_capabilities_are_reported_not_supported():
-    report = run_suite(ForwardOnly, profile="ci", checks=["equivalence", "normalisation", "loss", "metrics.ties", "wta"])
+    report = run_suite(ForwardOnly, profile="ci", checks=["equivalence", "normalisation", "loss", "metrics.ties", "winner_take_all"])
     status = {r.name: r.status for r in report.results}
     assert status["equivalence.outputs"] == "passed"
     assert status["normalisation.probabilities"] == "passed"
     for name in ("equivalence.attention", "equivalence.intermediates", "normalisation.agent_attention",
                  "normalisation.map_attention", "loss.brute_force", "loss.properties", "metrics.ties",
-                 "wta.loss_gradients", "wta.soft_targets_no_gradient", "wta.model_gradients"):
+                 "winner_take_all.loss_gradients", "winner_take_all.soft_targets_no_gradient", "winner_take_all.model_gradients"):
         assert status[name] == "not supported", name
     assert report.passed  # not supported is not a failure ...
-    assert "passed" not in {status[n] for n in status if n.startswith("wta.")}  # ... and never a pass
+    assert "passed" not in {status[n] for n in status if n.startswith("winner_take_all.")}  # ... and never a pass
     assert "not supported: loss.brute_force: the adapter lacks ['loss']" in report.table()
 
 
@@ -241,8 +241,8 @@ def test_model_gradients_that_leave_out_a_tensor_fail_rather_than_pass():
             got = super().model_gradients(batch, alpha, beta)
             return {term: {k: v for k, v in g.items() if k != "trajectories"} for term, g in got.items()}
 
-    report = run_suite(lambda config: NoTrajectoryGradients(config), checks=["wta.model_gradients"])
-    result = report.result("wta.model_gradients")
+    report = run_suite(lambda config: NoTrajectoryGradients(config), checks=["winner_take_all.model_gradients"])
+    result = report.result("winner_take_all.model_gradients")
     assert result.status == "failed" and not report.passed
     failed = {c.quantity for c in result.comparisons if not c.passed}
     assert failed == {"d trajectory_loss / d trajectories", "d score_loss / d trajectories"}
@@ -540,3 +540,60 @@ def test_an_adapter_instance_runs_on_its_own_configuration():
     assert failed.status == "failed"
     assert failed.reproduce == ("run_suite(BrokenForward, profile='ci', seed=0, checks=['equivalence.outputs'], "
                                 "configs=['small'])")
+
+
+# ---- names: a check's id starts with its module's name -------------------------------------------------
+
+def test_check_ids_are_their_modules_names_and_a_section_selects_its_module():
+    from mmtp.conformance.checks import all_checks
+    from mmtp.conformance.runner import select
+
+    for check in all_checks():
+        assert check.name.split(".")[0] == check.body.__module__.rpartition(".")[2], check.name
+    sections = {c.name.split(".")[0] for c in all_checks()}
+    assert {"batch_independence", "winner_take_all", "loss", "metrics"} <= sections
+    for section in sections:  # `--check <module>` selects exactly the checks defined in that module
+        chosen = select([section])
+        assert chosen and {c.body.__module__.rpartition(".")[2] for c in chosen} == {section}
+    with pytest.raises(ValueError, match="no check matches"):
+        select(["wta"])
+
+
+def test_registering_a_check_outside_its_section_is_refused():
+    from mmtp.conformance.checks import base
+
+    def body(ctx, example):
+        return []
+
+    body.__module__ = "mmtp.conformance.checks.masking"
+    with pytest.raises(ValueError, match="its id must start with 'masking.'"):
+        base.register("metrics.misfiled", "misfiled", strategy=None)(body)
+
+
+def test_the_pytest_entry_uses_the_runners_public_api_only():
+    import ast
+
+    tree = ast.parse((REPO / "conformance" / "testing.py").read_text())
+    imported = [a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) for a in node.names]
+    assert imported and not [name for name in imported if name.startswith("_")]
+
+
+def test_compare_reports_finds_every_difference_but_wall_times(tmp_path):
+    from mmtp.conformance.compare_reports import differences, main
+
+    old = run_suite("reference", checks=["batch_independence.size", "metrics.ties"], seed=1).to_dict()
+    new = run_suite("reference", checks=["batch_independence.size", "metrics.ties"], seed=1).to_dict()
+    assert differences(old, new) == []  # the same run twice: only wall times differ, and they are left out
+    legacy = json.loads(json.dumps(old))
+    legacy["checks"][0]["name"] = "batch.size"
+    assert differences(legacy, new) == []  # issue 14's renames
+    changed = json.loads(json.dumps(new))
+    changed["checks"][1]["comparisons"][0]["max_abs"] += 1e-16
+    changed["checks"][0]["status"] = "failed"
+    found = differences(old, changed)
+    assert any("metrics.ties [small] comparisons" in d for d in found)
+    assert any("batch_independence.size [small] status: 'passed' -> 'failed'" in d for d in found)
+    (tmp_path / "a.json").write_text(json.dumps(old))
+    (tmp_path / "b.json").write_text(json.dumps(changed))
+    assert main([str(tmp_path / "a.json"), str(tmp_path / "a.json")]) == 0
+    assert main([str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 1

@@ -24,13 +24,13 @@ def test_readme_port_adapter_passes_and_reports_missing_capabilities(tmp_path, m
     monkeypatch.setitem(sys.modules, "readme_port_adapter", module)
     spec.loader.exec_module(module)
 
-    report = run_suite(module.make_adapter, profile="ci", checks=["equivalence.outputs", "masking", "loss", "wta"])
+    report = run_suite(module.make_adapter, profile="ci", checks=["equivalence.outputs", "masking", "loss", "winner_take_all"])
     statuses = {r.name: r.status for r in report.results}
     assert report.passed, report.table()
     assert statuses["equivalence.outputs"] == "passed"
     assert statuses["masking.agents"] == "passed" and statuses["masking.lanes"] == "passed"
     assert statuses["loss.brute_force"] == "not supported"
-    assert statuses["wta.model_gradients"] == "not supported"
+    assert statuses["winner_take_all.model_gradients"] == "not supported"
 
 
 def test_readme_quick_start_blocks_run_as_written():

@@ -26,7 +26,7 @@ from ..tolerances import Tolerance, tolerance
 
 @dataclass(frozen=True)
 class Check:
-    name: str  # "section.property"
+    name: str  # "section.property", the section being the name of the check's module
     doc: str  # one line: what must hold
     body: Callable[["Context", Any], list[Comparison]]
     strategy: Callable[["Context"], Any]  # context -> hypothesis strategy
@@ -44,6 +44,9 @@ def register(name: str, doc: str, *, strategy, requires=("forward",), examples=N
     """Decorator: register `body(ctx, example) -> list[Comparison]` as the check `name`."""
 
     def wrap(body):
+        section = body.__module__.rpartition(".")[2]
+        if body.__module__.startswith(__package__ + ".") and name.split(".")[0] != section:
+            raise ValueError(f"check {name!r} lives in {section}.py: its id must start with {section + '.'!r}")
         if name in REGISTRY:
             raise ValueError(f"check {name!r} registered twice")
         REGISTRY[name] = Check(name, doc, body, strategy, tuple(requires), examples, budget, uses_model)

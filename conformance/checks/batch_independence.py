@@ -1,4 +1,4 @@
-"""batch: a sample's outputs depend on that sample only.
+"""batch_independence: a sample's outputs depend on that sample only.
 
     independence   the samples of a batch, run again among different other samples
                    (another draw, possibly another coordinate scale, at shuffled positions,
@@ -24,7 +24,7 @@ def _without_future(batch: dict) -> dict:
     return {k: v for k, v in batch.items() if k != "future"}
 
 
-@register("batch.independence", "a sample's outputs do not depend on the other samples in its batch",
+@register("batch_independence.independence", "a sample's outputs do not depend on the other samples in its batch",
           strategy=lambda ctx: st.tuples(specs_for(ctx),
                                          st.integers(1, 4), st.sampled_from(("realistic", "far", "zero", "tiny")),  # the others may be far
                                          st.integers(0, 2**32 - 1)))
@@ -45,7 +45,7 @@ def independence(ctx: Context, example) -> list[Comparison]:
                            suffix=" (among other samples)")
 
 
-@register("batch.size", "a sample's outputs do not depend on the batch size (alone, in its batch, in a batch twice as large)",
+@register("batch_independence.size", "a sample's outputs do not depend on the batch size (alone, in its batch, in a batch twice as large)",
           strategy=lambda ctx: specs_for(ctx, min_batch_size=2))
 def size(ctx: Context, spec) -> list[Comparison]:
     batch = _without_future(spec.build(ctx.config))

@@ -1,15 +1,15 @@
-"""wta: winner takes all, and the soft targets are labels (where gradients are supported).
+"""winner_take_all: winner takes all, and the soft targets are labels (where gradients are supported).
 
-    wta.loss_gradients            d L_traj / d Y equals its closed form on the best mode j*
-                                  (SmoothL1'(Y_j* - Y_gt) / (2 T B)) and is exactly 0 on every
-                                  other mode; d L_traj / d scores is exactly 0
-    wta.soft_targets_no_gradient  p_gt = softmax(-FDE) carries no gradient: d L_score / d Y is
-                                  exactly 0; d L_score / d s = (softmax(s) - p_gt) / B; and the
-                                  total d L / d Y = alpha d L_traj / d Y
-    wta.model_gradients           through the model (inference mode): d L_traj w.r.t. each
-                                  non-best mode's map head output (map_heads) and decoder
-                                  input is exactly 0, and nonzero for the best mode;
-                                  d L_score / d trajectories is exactly 0
+    winner_take_all.loss_gradients
+        d L_traj / d Y equals its closed form on the best mode j* (SmoothL1'(Y_j* - Y_gt) / (2 T B))
+        and is exactly 0 on every other mode; d L_traj / d scores is exactly 0
+    winner_take_all.soft_targets_no_gradient
+        p_gt = softmax(-FDE) carries no gradient: d L_score / d Y is exactly 0;
+        d L_score / d s = (softmax(s) - p_gt) / B; and the total d L / d Y = alpha d L_traj / d Y
+    winner_take_all.model_gradients
+        through the model (inference mode): d L_traj w.r.t. each non-best mode's map head output
+        (map_heads) and decoder input is exactly 0, and nonzero for the best mode;
+        d L_score / d trajectories is exactly 0
 
 Near ties between the two smallest FDEs (not equal, closer than the tolerance) make the
 best mode a matter of rounding; such examples are discarded (hypothesis `assume`). Through
@@ -62,7 +62,7 @@ def _grad(got: dict, term: str, wrt: str) -> np.ndarray:
     return np.asarray(got[term][wrt], dtype=np.float64)
 
 
-@register("wta.loss_gradients",
+@register("winner_take_all.loss_gradients",
           "only the best mode receives gradient from the trajectory loss, and the right one",
           strategy=lambda ctx: prediction_specs(ties=("none", "fde", "duplicate")), requires=("loss_gradients",),
           uses_model=False)
@@ -80,7 +80,7 @@ def loss_gradients(ctx: Context, spec) -> list[Comparison]:
     ]
 
 
-@register("wta.soft_targets_no_gradient",
+@register("winner_take_all.soft_targets_no_gradient",
           "the soft targets softmax(-FDE) are labels: the score loss sends no gradient to the trajectories",
           strategy=lambda ctx: prediction_specs(ties=("none", "fde", "duplicate", "probability")),
           requires=("loss_gradients",), uses_model=False)
@@ -99,7 +99,7 @@ def soft_targets(ctx: Context, spec) -> list[Comparison]:
     ]
 
 
-@register("wta.model_gradients",
+@register("winner_take_all.model_gradients",
           "through the model, the trajectory loss reaches only the best mode's head output and decoder input",
           strategy=lambda ctx: batch_specs(ctx.config, scales=("realistic", "realistic", "tiny")),
           requires=("forward", "model_gradients"), budget=0.5)

@@ -1,0 +1,83 @@
+"""loss: against its brute-force definition (`mmtp.conformance.brute_force.loss`), and its properties.
+
+Inputs are predictions and ground truths (`strategies.PredictionSpec`), rounded to the
+adapter's precision first, so that the brute force (float64 loops) sees the same numbers.
+Ties are planted exactly (same final point, identical modes, equal probabilities): on an
+exact tie the first mode in order wins. A best-mode index that differs from the brute
+force's only where two modes' FDEs differ by less than the tolerance but are not equal (a
+near tie that rounding may break either way) is not counted against the implementation.
+
+    loss.brute_force        every term, the best mode, the soft targets and the FDEs
+    loss.properties         L_traj >= 0; L_score >= H(p_gt) (Gibbs); all terms invariant to a
+                            common translation; best mode, FDEs, soft targets and L_score
+                            invariant to a common rotation (L_traj is not: smooth-L1 acts per
+                            coordinate)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import assume
+from hypothesis import strategies as st
+
+from .. import brute_force
+from ..compare import Comparison, compare
+from ..strategies import prediction_specs
+from ._predictions import best_mode_comparison, hand_worked_losses, inputs, rotate, unique_best
+from .base import Context, register
+
+
+LOSS_TERMS = ("loss", "score_loss", "trajectory_loss")
+
+def _loss_comparisons(ctx: Context, x: dict) -> list[Comparison]:
+    got = ctx.call("loss", x["trajectories"], x["scores"], x["future"], alpha=0.5, beta=1.0)
+    want = brute_force.loss(x["trajectories"], x["scores"], x["future"], alpha=0.5, beta=1.0)
+    out = [compare(k, np.asarray(got[k], float), want[k], ctx.tol("brute_force", k))
+           for k in LOSS_TERMS + ("soft_targets", "final_displacement_errors")]
+    out.append(best_mode_comparison(ctx, "best_mode", got["best_mode"], want["best_mode"],
+                                    want["final_displacement_errors"]))
+    return out
+
+
+@register("loss.brute_force", "loss terms, best mode, soft targets and FDEs equal their brute-force definitions",
+          strategy=lambda ctx: prediction_specs(), requires=("loss",), examples=lambda ctx: hand_worked_losses(),
+          uses_model=False)
+def loss_brute_force(ctx: Context, spec) -> list[Comparison]:
+    return _loss_comparisons(ctx, inputs(ctx, spec))
+
+
+@register("loss.properties",
+          "L_traj >= 0, L_score >= H(p_gt), translation invariance, rotation invariance of the best mode and L_score",
+          strategy=lambda ctx: st.tuples(prediction_specs(scales=("realistic", "tiny"), near_threshold=False),
+                                         st.floats(-math.pi, math.pi), st.integers(0, 2**32 - 1)),
+          requires=("loss",), uses_model=False)
+def loss_properties(ctx: Context, example) -> list[Comparison]:
+    spec, angle, seed = example
+    x = inputs(ctx, spec)
+    assume(unique_best(x["trajectories"], x["future"]))
+    shift = np.random.default_rng(seed).uniform(-100.0, 100.0, 2)
+    got = ctx.call("loss", x["trajectories"], x["scores"], x["future"])
+    p_gt = brute_force.loss(x["trajectories"], x["scores"], x["future"])["soft_targets"]
+    entropy = -np.sum(np.where(p_gt > 0, p_gt * np.log(np.where(p_gt > 0, p_gt, 1.0)), 0.0), axis=1).mean()
+    score_tol = ctx.tol("brute_force", "score_loss")
+    out = [
+        compare("trajectory_loss >= 0", min(float(got["trajectory_loss"]), 0.0), 0.0, ctx.tol("exact", "loss")),
+        compare("H(p_gt) - score_loss <= 0", max(entropy - float(got["score_loss"]), 0.0), 0.0, score_tol),
+    ]
+    fdes = brute_force.all_fdes(x["trajectories"], x["future"])
+    for label, transform in (("translated", lambda a: a + shift), ("rotated", lambda a: rotate(a, angle, shift))):
+        y2, g2 = ctx.cast(transform(x["trajectories"])), ctx.cast(transform(x["future"]))
+        moved = ctx.call("loss", y2, x["scores"], g2)
+        keys = LOSS_TERMS + ("soft_targets", "final_displacement_errors") if label == "translated" else (
+            "score_loss", "soft_targets", "final_displacement_errors")
+        for k in keys:
+            out.append(compare(f"{k} ({label})", np.asarray(moved[k], float), np.asarray(got[k], float),
+                               ctx.tol("invariance", k)))
+        out.append(best_mode_comparison(ctx, f"best_mode ({label})", moved["best_mode"], got["best_mode"], fdes,
+                                        kind="invariance"))
+    return out
+
+
+__all__ = ["LOSS_TERMS"]

@@ -1,0 +1,194 @@
+"""metrics (Argoverse 1): against the brute-force evaluator (`mmtp.conformance.brute_force.metrics`), and their properties.
+
+Inputs are predictions and ground truths (`strategies.PredictionSpec`), rounded to the
+adapter's precision first, so that the brute force (float64 loops) sees the same numbers.
+Ties are planted exactly (same final point, identical modes, equal probabilities): on an
+exact tie the first mode in order wins. A best-mode index that differs from the brute
+force's only where two modes' FDEs differ by less than the tolerance but are not equal (a
+near tie that rounding may break either way) is not counted against the implementation.
+
+    metrics.brute_force     per sample and mean minADE, minFDE, miss, brier-minFDE, best mode
+    metrics.min_fde_bound   minFDE <= the FDE of every scored mode; minFDE, minADE >= 0
+    metrics.rigid_invariance  translating and rotating predictions and ground truth together
+                            changes no metric
+    metrics.miss_threshold  a miss is minFDE > 2.0 m exactly: FDE = 2 is a hit, 2 + 2^-18 a miss
+    metrics.ties            exact ties in FDE and in probability resolve to the first mode
+                            (probability ranking: a stable sort)
+    metrics.mode_count      fewer, as many and more modes than K (K from 1 to 8)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import assume
+from hypothesis import strategies as st
+
+from .. import brute_force
+from ..compare import Comparison, compare, compare_exact, condition
+from ..strategies import prediction_specs
+from ._predictions import best_mode_comparison, hand_worked_losses, inputs, rotate, unique_best
+from .base import Context, Example, register
+
+
+THRESHOLD = 2.0
+
+
+def _miss_margin(ctx: Context) -> float:
+    """How far from the threshold rounding of an FDE may reach: 4 ulps of the adapter's precision."""
+    return 4 * float(np.finfo(ctx.dtype).eps) * THRESHOLD
+
+
+def miss_comparison(ctx: Context, name: str, actual, expected, min_fde: np.ndarray, margin: float | None = None) -> Comparison:
+    """Exact agreement of misses, except where minFDE is within rounding of the threshold but not on it."""
+    actual, expected = np.asarray(actual).astype(bool), np.asarray(expected).astype(bool)
+    if actual.shape != expected.shape:
+        return compare_exact(name, actual, expected)
+    margin = _miss_margin(ctx) if margin is None else margin
+    near = (np.abs(min_fde - THRESHOLD) <= margin) & (min_fde != THRESHOLD)
+    return compare_exact(name, np.where(near, expected, actual), expected, "miss = minFDE > 2.0 m, strictly")
+
+
+METRIC_SAMPLES = ("min_ade", "min_fde", "brier_min_fde", "best_probability")
+METRIC_MEANS = ("minADE", "minFDE", "MR", "brier-minFDE")
+
+
+def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int, suffix: str = "") -> list[Comparison]:
+    p = x["probabilities"] if with_probabilities else None
+    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
+    want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
+    out = []
+    for key in METRIC_SAMPLES + METRIC_MEANS:
+        if key not in want:
+            continue
+        if key not in got:
+            out.append(condition(key + suffix, np.array([False]), "not returned"))
+            continue
+        if key in ("MR",):
+            continue  # the mean of the misses, compared below through the misses
+        out.append(compare(key + suffix, np.asarray(got[key], float), want[key], ctx.tol("brute_force", key)))
+    fdes = brute_force.all_fdes(x["trajectories"], x["future"])
+    out.append(best_mode_comparison(ctx, "best_mode" + suffix, got.get("best_mode", np.array([])), want["best_mode"], fdes))
+    out.append(miss_comparison(ctx, "miss" + suffix, got.get("miss", np.array([])), want["miss"], want["min_fde"]))
+    if "MR" in got:
+        near = (np.abs(want["min_fde"] - THRESHOLD) <= _miss_margin(ctx)) & (want["min_fde"] != THRESHOLD)
+        if not near.any():
+            out.append(compare("MR" + suffix, float(got["MR"]), want["MR"], ctx.tol("brute_force", "MR")))
+    return out
+
+
+def _metrics_strategy(**kwargs):
+    return st.tuples(prediction_specs(**kwargs), st.booleans(), st.sampled_from((6, 1, 2, 3, 4, 5, 7, 8)))
+
+
+@register("metrics.brute_force", "minADE, minFDE, miss, brier-minFDE and best mode equal the brute-force evaluator",
+          strategy=lambda ctx: _metrics_strategy(), requires=("metrics",), uses_model=False,
+          examples=lambda ctx: [(e, True, 6) for e in hand_worked_losses()] + [(e, False, 6) for e in hand_worked_losses()])
+def metrics_brute_force(ctx: Context, example) -> list[Comparison]:
+    spec, with_p, k = example
+    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k)
+
+
+@register("metrics.min_fde_bound", "minFDE <= the FDE of every scored mode; minFDE and minADE >= 0",
+          strategy=lambda ctx: _metrics_strategy(), requires=("metrics",), uses_model=False)
+def min_fde_bound(ctx: Context, example) -> list[Comparison]:
+    spec, with_p, k = example
+    x = inputs(ctx, spec)
+    p = x["probabilities"] if with_p else None
+    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
+    fdes = brute_force.all_fdes(x["trajectories"], x["future"])  # [B, M]
+    b, m = fdes.shape
+    scored = np.zeros((b, m), dtype=bool)
+    for i in range(b):  # the scored modes: the first k by probability (stable), or the first k
+        order = sorted(range(m), key=lambda j: -float(p[i, j])) if p is not None else list(range(m))
+        scored[i, order[:k]] = True
+    min_fde = np.asarray(got["min_fde"], float)
+    capped = np.maximum(min_fde[:, None], fdes)  # equals the mode's FDE wherever minFDE <= it
+    tol = ctx.tol("brute_force", "min_fde")
+    return [
+        compare("max(minFDE, FDE_m) vs FDE_m, scored modes", capped, fdes, tol, where=scored),
+        compare("minFDE >= 0", np.minimum(min_fde, 0.0), np.zeros(b), ctx.tol("exact", "min_fde")),
+        compare("minADE >= 0", np.minimum(np.asarray(got["min_ade"], float), 0.0), np.zeros(b), ctx.tol("exact", "min_ade")),
+    ]
+
+
+@register("metrics.rigid_invariance",
+          "translating and rotating predictions and ground truth together changes no metric",
+          strategy=lambda ctx: st.tuples(prediction_specs(scales=("realistic", "tiny"), ties=("none", "fde", "duplicate"),
+                                                          near_threshold=False),
+                                         st.booleans(), st.floats(-math.pi, math.pi), st.integers(0, 2**32 - 1)),
+          requires=("metrics",), uses_model=False)
+def rigid_invariance(ctx: Context, example) -> list[Comparison]:
+    spec, with_p, angle, seed = example
+    x = inputs(ctx, spec)
+    assume(unique_best(x["trajectories"], x["future"]))
+    shift = np.random.default_rng(seed).uniform(-100.0, 100.0, 2)
+    p = x["probabilities"] if with_p else None
+    before = ctx.call("metrics", x["trajectories"], x["future"], p, k=6, miss_threshold=THRESHOLD)
+    y2, g2 = ctx.cast(rotate(x["trajectories"], angle, shift)), ctx.cast(rotate(x["future"], angle, shift))
+    after = ctx.call("metrics", y2, g2, p, k=6, miss_threshold=THRESHOLD)
+    out = [compare(f"{k} (moved)", np.asarray(after[k], float), np.asarray(before[k], float), ctx.tol("invariance", k))
+           for k in ("min_ade", "min_fde", "brier_min_fde") if k in before]
+    fdes = brute_force.all_fdes(x["trajectories"], x["future"])
+    out.append(best_mode_comparison(ctx, "best_mode (moved)", after["best_mode"], before["best_mode"], fdes, kind="invariance"))
+    tol = ctx.tol("invariance", "min_fde")
+    margin = tol.atol + tol.rtol * THRESHOLD
+    min_fde = np.asarray(before["min_fde"], float)
+    near = np.abs(min_fde - THRESHOLD) <= margin  # on or near the threshold, rotation may move it across
+    out.append(compare_exact("miss (moved)", np.where(near, before["miss"], after["miss"]), before["miss"],
+                             "the same misses (FDEs within rounding of 2.0 m excused)"))
+    return out
+
+
+def hand_worked_threshold() -> list[Example]:
+    """Three samples, one mode each at exactly 2.0 m (a hit), 2 + 2^-18 m (a miss), 2 - 2^-18 m (a hit)."""
+    d = 2.0**-18
+    future = np.zeros((3, 3, 2))
+    future[:, :, 0] = [0.25, 0.5, 0.75]
+    y = np.repeat(future[:, None], 2, axis=1).copy()  # [3, 2, 3, 2]
+    y[:, 1, -1, 1] += 5.0  # a second, worse mode
+    y[0, 0, -1, 1] += 2.0
+    y[1, 0, -1, 0] += 2.0 + d
+    y[2, 0, -1, 0] -= 2.0 - d
+    scores = np.array([[1.0, 0.0]] * 3)
+    return [Example("FDE = 2, 2 + 2^-18, 2 - 2^-18 exactly",
+                    {"trajectories": y, "scores": scores, "future": future,
+                     "probabilities": np.exp(scores) / np.exp(scores).sum(axis=1, keepdims=True)})]
+
+
+@register("metrics.miss_threshold", "a miss is minFDE > 2.0 m strictly: exactly 2.0 m is a hit, 2 + 2^-18 m a miss",
+          strategy=lambda ctx: st.tuples(prediction_specs(near_threshold=True), st.booleans(), st.just(6)),
+          requires=("metrics",), uses_model=False,
+          examples=lambda ctx: [(e, True, 6) for e in hand_worked_threshold()])
+def miss_threshold(ctx: Context, example) -> list[Comparison]:
+    spec, with_p, k = example
+    x = inputs(ctx, spec)
+    p = x["probabilities"] if with_p else None
+    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
+    want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
+    return [miss_comparison(ctx, "miss", got["miss"], want["miss"], want["min_fde"]),
+            compare("min_fde", np.asarray(got["min_fde"], float), want["min_fde"], ctx.tol("brute_force", "min_fde")),
+            compare("MR", float(got["MR"]), want["MR"], ctx.tol("brute_force", "MR"))]
+
+
+@register("metrics.ties", "exact ties in FDE and in probability go to the first mode (stable ranking)",
+          strategy=lambda ctx: _metrics_strategy(min_modes=2, ties=("fde", "duplicate", "probability", "all")),
+          requires=("metrics",), uses_model=False)
+def ties(ctx: Context, example) -> list[Comparison]:
+    spec, with_p, k = example
+    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k)
+
+
+@register("metrics.mode_count", "fewer, as many or more modes than K: the first K (by probability) are scored",
+          strategy=lambda ctx: st.tuples(prediction_specs(min_modes=1, max_modes=12), st.booleans(), st.integers(1, 8)),
+          requires=("metrics",), uses_model=False)
+def mode_count(ctx: Context, example) -> list[Comparison]:
+    spec, with_p, k = example
+    x = inputs(ctx, spec)
+    m = spec.num_modes
+    relation = "M < K" if m < k else ("M = K" if m == k else "M > K")
+    return _metric_comparisons(ctx, x, with_p, k, suffix=f" ({relation})")
+
+
+__all__ = ["THRESHOLD", "miss_comparison"]

@@ -1,0 +1,186 @@
+"""The conformance report: one check's result, the whole run's report, and how both are written
+(the table `mmtp conform` prints, the JSON file, the failure lines with the reproduction command).
+
+    report.table()              the human-readable table, then each failure in full
+    report.to_dict()            the JSON report (format REPORT_FORMAT, strict JSON: no NaN/inf floats)
+    failure_lines(result)       what a failed check says: message, failing comparisons, example, command
+
+The runner (`mmtp.conformance.runner`) fills these in; nothing here runs a check.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import sys
+from dataclasses import dataclass, field
+
+import hypothesis
+import numpy as np
+
+from .compare import Comparison, Worst, _fmt
+from .tolerances import table as tolerance_table
+
+REPORT_FORMAT = "mmtp-conformance-report/1"
+
+STATUSES = ("passed", "failed", "error", "not supported", "skipped", "xfail", "xpass")
+FAILING = ("failed", "error", "xpass")
+
+
+@dataclass
+class CheckResult:
+    name: str
+    doc: str
+    status: str
+    config: str
+    examples: int = 0
+    seconds: float = 0.0
+    comparisons: list[Comparison] = field(default_factory=list)  # worst per quantity, or the failing example's
+    message: str = ""
+    falsifying_example: str | None = None
+    reproduce: str | None = None
+
+    @property
+    def worst(self) -> Comparison | None:
+        w = Worst()
+        w.add(self.comparisons)
+        return w.worst()
+
+    def to_dict(self) -> dict:
+        worst = self.worst
+        return {
+            "name": self.name, "doc": self.doc, "status": self.status, "config": self.config,
+            "examples": self.examples, "seconds": round(self.seconds, 3), "message": self.message,
+            "worst_fraction_of_tolerance": None if worst is None else _json(worst.ratio),
+            "worst_quantity": None if worst is None else worst.quantity,
+            "falsifying_example": self.falsifying_example, "reproduce": self.reproduce,
+            "comparisons": [c.to_dict() for c in self.comparisons],
+        }
+
+
+def _json(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return "inf" if v > 0 else "nan"
+    return v
+
+
+@dataclass
+class Report:
+    implementation: str
+    adapter_name: str
+    version: str
+    dtype: str
+    capabilities: list[str]
+    profile: str
+    seed: int
+    configs: dict[str, dict]
+    results: list[CheckResult]
+    seconds: float
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return not any(r.status in FAILING for r in self.results)
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.passed else 1
+
+    def counts(self) -> dict[str, int]:
+        return {s: sum(r.status == s for r in self.results) for s in STATUSES if any(r.status == s for r in self.results)}
+
+    def failures(self) -> list[CheckResult]:
+        return [r for r in self.results if r.status in FAILING]
+
+    def failing_checks(self) -> set[str]:
+        return {r.name for r in self.failures()}
+
+    def result(self, name: str, config: str | None = None) -> CheckResult:
+        for r in self.results:
+            if r.name == name and (config is None or r.config == config):
+                return r
+        raise KeyError(name)
+
+    def worst(self) -> tuple[float, str | None]:
+        """The worst error as a fraction of its tolerance over every passed comparison, and where."""
+        best, where = 0.0, None
+        for r in self.results:
+            if r.status != "passed":
+                continue
+            for c in r.comparisons:
+                if math.isfinite(c.ratio) and c.ratio > best:
+                    best, where = c.ratio, f"{r.name}: {c.quantity}"
+        return best, where
+
+    def to_dict(self) -> dict:
+        worst, where = self.worst()
+        return {
+            "format": REPORT_FORMAT,
+            "implementation": self.implementation, "adapter": self.adapter_name, "version": self.version,
+            "dtype": self.dtype, "capabilities": self.capabilities,
+            "profile": self.profile, "seed": self.seed, "configs": self.configs,
+            "verdict": "passed" if self.passed else "failed", "exit_code": self.exit_code,
+            "counts": self.counts(), "seconds": round(self.seconds, 3),
+            "worst_fraction_of_tolerance": worst, "worst_at": where,
+            "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
+                            "hypothesis": hypothesis.__version__, "platform": platform.platform()},
+            "warnings": self.warnings,
+            "tolerances": tolerance_table(),
+            "checks": [r.to_dict() for r in self.results],
+        }
+
+    def write_json(self, path) -> None:
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump(self.to_dict(), f, indent=2, allow_nan=False)
+            f.write("\n")
+
+    def table(self) -> str:
+        multi = len(self.configs) > 1
+        lines = [f"mmtp conformance: {self.adapter_name}  [{self.version}]",
+                 f"impl {self.implementation}, profile {self.profile}, seed {self.seed}, "
+                 f"config {', '.join(self.configs)}, dtype {self.dtype}", ""]
+        head = (f"{'check':<42} {'status':<13} {'examples':>8}  {'worst quantity':<46} {'max abs':>9} {'max rel':>9} "
+                f"{'atol':>8} {'rtol':>8} {'err/tol':>8} {'time':>6}")
+        lines += [head, "-" * len(head)]
+        for r in self.results:
+            name = f"{r.name} [{r.config}]" if multi else r.name
+            w = r.worst
+            if w is None:
+                cells = f"{'':<46} {'':>9} {'':>9} {'':>8} {'':>8} {'':>8}"
+            else:
+                q = w.quantity if len(w.quantity) <= 46 else w.quantity[:43] + "..."
+                cells = (f"{q:<46} {_fmt(w.max_abs):>9} {_fmt(w.max_rel):>9} {_fmt(w.atol):>8} {_fmt(w.rtol):>8} "
+                         f"{_fmt(w.ratio):>8}")
+            status = r.status.upper() if r.status in FAILING else r.status
+            lines.append(f"{name:<42} {status:<13} {r.examples:>8}  {cells} {r.seconds:>5.1f}s")
+        counts = ", ".join(f"{n} {s}" for s, n in self.counts().items())
+        worst, where = self.worst()
+        lines += ["", f"{len(self.results)} checks: {counts}; worst passing error {worst:.2g} of its tolerance"
+                  + (f" ({where})" if where else "") + f"; {self.seconds:.1f} s",
+                  f"verdict: {'PASSED' if self.passed else 'FAILED'}"]
+        for r in self.results:
+            if r.status == "not supported":
+                lines.append(f"  not supported: {r.name}: {r.message}")
+        for warning in self.warnings:
+            lines.append(f"  warning: {warning}")
+        for r in self.failures():
+            lines += [""] + [("  " if i else "") + line for i, line in enumerate(failure_lines(r))]
+        return "\n".join(lines)
+
+
+def failure_lines(r: CheckResult) -> list[str]:
+    """A failed (or errored, or xpass) check in full: what, the message, each failing comparison
+    with its measured error and tolerance, the falsifying example, the reproduction command."""
+    lines = [f"{r.status.upper()}: {r.name} [config {r.config}]: {r.doc}"]
+    if r.message:
+        lines.append(r.message)
+    lines += [c.line() for c in r.comparisons if not c.passed]
+    if r.falsifying_example:
+        lines.append(f"falsifying example: {r.falsifying_example}")
+    if r.reproduce:
+        lines.append(f"reproduce: {r.reproduce}")
+    return lines
+
+
+__all__ = ["CheckResult", "FAILING", "REPORT_FORMAT", "Report", "STATUSES", "failure_lines"]
