@@ -44,6 +44,14 @@ def random_batch(config: Config, batch_size: int = 4, seed: int = 0, *, num_agen
 # ---- scenes with a documented structure, for the hypothesis strategies -------------------------
 
 SCALES = ("realistic", "tiny", "zero", "far")
+FRAMES = ("centred", "moved")
+"""Frames of `build_batch`: `centred` (the target at the origin, heading 0, as the data's
+encoder writes it) or `moved` (the whole scene, future included, turned by a random angle
+and shifted by up to 50 m: the model takes any frame, and every implementation must agree
+there too; the batch contract does not require a centred frame)."""
+SLOTS = ("anywhere", "high")
+"""Where present slots sit: `anywhere` (each slot padded at random) or `high` (every
+neighbour and lane slot padded except the last ones: present slots only at high indices)."""
 """Coordinate regimes of `build_batch`:
 
     realistic   metres in the target frame: neighbours within 30 m at the current step,
@@ -58,7 +66,8 @@ _SCALE_FACTOR = {"realistic": 1.0, "tiny": 1e-4, "zero": 0.0, "far": 100.0}
 
 def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: int, waypoints: int | None = None,
                 agent_padding: float = 0.3, lane_padding: float = 0.3, scale: str = "realistic",
-                partial_histories: bool = True, seed: int = 0, future: bool = True) -> dict[str, np.ndarray]:
+                partial_histories: bool = True, seed: int = 0, future: bool = True, frame: str = "centred",
+                slots: str = "anywhere") -> dict[str, np.ndarray]:
     """A valid batch of `batch_size` scenes with `num_agents` agent slots (slot 0 the target,
     always present) and `num_lanes` lane slots of `waypoints` waypoints (default: the config's).
 
@@ -72,6 +81,10 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
     """
     if scale not in _SCALE_FACTOR:
         raise ValueError(f"scale: expected one of {SCALES}, got {scale!r}")
+    if frame not in FRAMES:
+        raise ValueError(f"frame: expected one of {FRAMES}, got {frame!r}")
+    if slots not in SLOTS:
+        raise ValueError(f"slots: expected one of {SLOTS}, got {slots!r}")
     if num_agents < 1 or batch_size < 1 or num_lanes < 0:
         raise ValueError(f"expected batch_size >= 1, num_agents >= 1, num_lanes >= 0, got "
                          f"{batch_size}, {num_agents}, {num_lanes}")
@@ -107,6 +120,8 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
         first = rng.integers(0, t_h, (b, n))  # first present step
         agents[np.arange(t_h)[None, None, :] < first[..., None]] = 0.0
     agents_mask = rng.random((b, n)) >= agent_padding
+    if slots == "high":  # only the last neighbour slots present
+        agents_mask = np.arange(n)[None, :] >= n - 1 - rng.integers(0, 2, (b, 1))
     agents_mask[:, 0] = True
     agents[~agents_mask] = 0.0
 
@@ -123,10 +138,13 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
     if d > 3:
         lanes[..., 3:] = rng.normal(0.0, 1.0, (b, l, w, d - 3)) * factor
     lanes_mask = rng.random((b, l)) >= lane_padding
-    lanes[~lanes_mask] = 0.0
+    if slots == "high":  # only the last one or two lane slots present
+        lanes_mask = np.arange(l)[None, :] >= l - 1 - rng.integers(0, 2, (b, 1))
     attributes = np.stack([rng.integers(-1, c, (b, l)) for c in config.lane_attribute_classes], axis=-1)
     attributes = attributes.reshape(b, l, len(config.lane_attribute_classes)).astype(np.int64)
     attributes[~lanes_mask] = -1
+
+    lanes[~lanes_mask] = 0.0  # after the padding (and `slots`) is decided
 
     out = {"agents": agents, "agents_mask": agents_mask, "lanes": lanes, "lane_attributes": attributes,
            "lanes_mask": lanes_mask}
@@ -136,4 +154,39 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
         path = np.stack([np.cos(turn * ahead), np.sin(turn * ahead)], axis=-1)  # [B, T_f, 2]
         out["future"] = (speed[:, :1, None] * ahead[None, :, None] * path
                          + rng.normal(0.0, 0.1, (b, config.future_steps, 2))) * factor
+    if frame == "moved":
+        move_frame(out, rng.uniform(-np.pi, np.pi, b), rng.uniform(-50.0, 50.0, (b, 2)) * factor)
     return out
+
+
+def move_frame(batch: dict[str, np.ndarray], angle: np.ndarray, shift: np.ndarray) -> None:
+    """Turn every sample's scene by `angle` (B,) and shift it by `shift` (B, 2), in place:
+    positions p -> R p + t, velocities v -> R v, headings and lane directions + angle
+    (wrapped to [-pi, pi]); padded slots stay zero and missing history steps stay zero."""
+    c, s = np.cos(angle), np.sin(angle)
+    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # [B, 2, 2]
+
+    def turn(xy, where, with_shift):  # xy [B, ..., 2], where [B, ...] bool
+        r = rot.reshape(rot.shape[:1] + (1,) * (xy.ndim - 2) + (2, 2))
+        moved = np.einsum("...ij,...j->...i", r, xy)  # [B, ..., 2]
+        if with_shift:
+            moved = moved + shift.reshape(shift.shape[:1] + (1,) * (xy.ndim - 2) + (2,))
+        return np.where(where[..., None], moved, xy)
+
+    def wrap(a):
+        return np.arctan2(np.sin(a), np.cos(a))
+
+    agents = batch["agents"]
+    present = batch["agents_mask"][:, :, None] & np.any(agents != 0.0, axis=-1)  # [B, N, T_h] recorded steps
+    agents[..., 0:2] = turn(agents[..., 0:2], present, True)
+    if agents.shape[-1] >= 4:
+        agents[..., 2:4] = turn(agents[..., 2:4], present, False)
+    if agents.shape[-1] >= 5:
+        agents[..., 4] = np.where(present, wrap(agents[..., 4] + angle[:, None, None]), agents[..., 4])
+    lanes = batch["lanes"]
+    lane_present = np.broadcast_to(batch["lanes_mask"][:, :, None], lanes.shape[:3])  # [B, L, W]
+    lanes[..., 0:2] = turn(lanes[..., 0:2], lane_present, True)
+    if lanes.shape[-1] >= 3:
+        lanes[..., 2] = np.where(lane_present, wrap(lanes[..., 2] + angle[:, None, None]), lanes[..., 2])
+    if "future" in batch:
+        batch["future"][...] = turn(batch["future"], np.ones(batch["future"].shape[:2], bool), True)

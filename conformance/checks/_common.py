@@ -28,11 +28,25 @@ def order_sensitive_scales(ctx: Context):
 
 
 def specs_for(ctx: Context, **kwargs):
-    """`batch_specs` for the configuration, without "far" for float32 (see FLOAT32_SCALES)."""
+    """`batch_specs` for the configuration, shapes varied (W, slot counts, coinciding sizes,
+    frames: `batch_specs(vary_shapes=True)`), without "far" for float32 (see FLOAT32_SCALES)."""
     from ..strategies import batch_specs
 
+    kwargs.setdefault("vary_shapes", True)
     scales = order_sensitive_scales(ctx)
     return batch_specs(ctx.config, **kwargs) if scales is None else batch_specs(ctx.config, scales=scales, **kwargs)
+
+
+def constructed_examples(ctx: Context, with_weights: bool = True) -> list:
+    """The constructed rare shapes (`strategies.constructed_batch_specs`) as explicit examples,
+    each with a weight seed (the scaled weights included) when `with_weights`."""
+    from ..strategies import constructed_batch_specs
+
+    specs = constructed_batch_specs(ctx.config)
+    if not with_weights:
+        return specs
+    seeds = ctx.weight_seeds
+    return [(spec, seeds[i % len(seeds)]) for i, spec in enumerate(specs)]
 
 
 def compared_keys(ctx: Context, out: dict) -> list[str]:

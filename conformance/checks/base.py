@@ -38,6 +38,28 @@ class Check:
 
 REGISTRY: dict[str, Check] = {}
 
+SCALED_WEIGHTS = 3
+"""The weight seed whose weights are pushed large: `init_weights(config, 3)` with every
+attention's query and key projections times 3 (attention logits times 9) and the score
+decoder's last layer times 300 (scores of ~100-300, past float32's exp overflow at 88.7).
+Valid weights, on which a missing max-shift, a log of a softmax or a saturating attention
+shows up (issue 15, gap 10)."""
+
+
+def scaled_weights(config: Config, seed: int = SCALED_WEIGHTS) -> dict[str, np.ndarray]:
+    """Canonical weights with large attention logits and scores (see SCALED_WEIGHTS)."""
+    weights = init_weights(config, seed)
+    for name in weights:
+        if name.endswith(("attention.query.weight", "attention.key.weight")):
+            weights[name] = weights[name] * 3.0
+        elif name.startswith("score_decoder.") and name.split(".")[2] == str(_last_layer(weights, "score_decoder")):
+            weights[name] = weights[name] * 300.0
+    return weights
+
+
+def _last_layer(weights: dict, prefix: str) -> int:
+    return max(int(k.split(".")[2]) for k in weights if k.startswith(prefix + ".layers."))
+
 
 def register(name: str, doc: str, *, strategy, requires=("forward",), examples=None, budget=1.0,
              uses_model=True):
@@ -58,7 +80,7 @@ def register(name: str, doc: str, *, strategy, requires=("forward",), examples=N
 class Context:
     """Everything a check body needs: the adapter, the configuration, weights, the oracle, tolerances."""
 
-    def __init__(self, adapter, config: Config, weight_seeds=(0, 1, 2)):
+    def __init__(self, adapter, config: Config, weight_seeds=(0, 1, 2, SCALED_WEIGHTS)):
         self.adapter = adapter
         self.config = config
         self.dtype = np.dtype(adapter.dtype)
@@ -76,7 +98,8 @@ class Context:
     # ---- weights -------------------------------------------------------------------------------
     def weights(self, seed: int = 0) -> dict[str, np.ndarray]:
         if seed not in self._weights:
-            self._weights[seed] = init_weights(self.config, seed)
+            self._weights[seed] = (scaled_weights(self.config) if seed == SCALED_WEIGHTS
+                                   else init_weights(self.config, seed))
         return self._weights[seed]
 
     def use_weights(self, seed: int = 0) -> dict[str, np.ndarray]:
@@ -128,4 +151,4 @@ class Example:
         return f"Example({self.label!r})"
 
 
-__all__ = ["Check", "Context", "Example", "REGISTRY", "register"]
+__all__ = ["Check", "Context", "Example", "REGISTRY", "SCALED_WEIGHTS", "register", "scaled_weights"]

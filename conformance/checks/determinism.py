@@ -2,8 +2,11 @@
 
     forward           the same batch twice gives bit-identical outputs (dropout is off in
                       inference mode; nothing is left over from the previous call)
-    inputs_unchanged  forward does not modify the arrays it is given (an implementation that
-                      zeroes padded slots in place would corrupt its caller's batch)
+    inputs_unchanged  forward, loss, metrics, loss_gradients and model_gradients leave every
+                      array they are given bit-identical (an implementation that zeroes padded
+                      slots or clips attributes in place would corrupt its caller's batch); the
+                      padded slots hold NaN / inf and the padded lanes' attributes out-of-range
+                      garbage (99, -7, +-2^40)
 """
 
 from __future__ import annotations
@@ -26,18 +29,48 @@ def forward_twice(ctx: Context, spec) -> list[Comparison]:
     return compare_outputs(ctx, "exact", second, first, batch, suffix=" (second run)")
 
 
-@register("determinism.inputs_unchanged", "forward leaves the arrays it is given unchanged",
-          strategy=lambda ctx: batch_specs(ctx.config, min_neighbours=1, min_lanes=1), budget=0.5)
-def inputs_unchanged(ctx: Context, spec) -> list[Comparison]:
-    batch = spec.build(ctx.config)
-    batch["agents"][~batch["agents_mask"]] = np.nan  # padded slots with something to "clean"
-    batch["lanes"][~batch["lanes_mask"]] = np.inf
-    before = {k: v.copy() for k, v in batch.items()}
-    ctx.use_weights(0)
-    ctx.adapter.forward(batch)  # the caller's own arrays, not a copy
+def _unchanged(before: dict, after: dict, call: str) -> list[Comparison]:
     out = []
     for key, value in before.items():
-        same = np.array_equal(batch[key], value, equal_nan=value.dtype.kind == "f")
-        out.append(condition(f"batch[{key!r}] unchanged", np.array([same]), "modified by forward",
-                             reason="inputs are read-only"))
+        now = after[key]
+        same = (now.dtype == value.dtype and now.shape == value.shape
+                and np.array_equal(now.view(np.uint8) if now.flags.c_contiguous else now, value.view(np.uint8)
+                                   if value.flags.c_contiguous else value))
+        out.append(condition(f"{key} unchanged by {call}", np.array([same]), f"modified by {call}",
+                             reason="inputs are read-only, bit for bit"))
     return out
+
+
+@register("determinism.inputs_unchanged",
+          "forward, loss, metrics and the gradients leave every array they are given bit-identical",
+          strategy=lambda ctx: batch_specs(ctx.config, min_neighbours=1, min_lanes=1, vary_shapes=True), budget=0.5)
+def inputs_unchanged(ctx: Context, spec) -> list[Comparison]:
+    batch = spec.build(ctx.config)
+    rng = np.random.default_rng(spec.seed)
+    batch["agents"][~batch["agents_mask"]] = np.nan  # padded slots with something to "clean"
+    batch["lanes"][~batch["lanes_mask"]] = np.inf
+    garbage = rng.choice(np.array([99, -7, 2**40, -(2**40)]), size=batch["lane_attributes"].shape)
+    batch["lane_attributes"] = np.where(batch["lanes_mask"][..., None], batch["lane_attributes"], garbage)
+    before = {k: v.copy() for k, v in batch.items()}
+    ctx.use_weights(0)
+    out = ctx.adapter.forward(batch)  # the caller's own arrays, not a copy
+    comparisons = _unchanged(before, batch, "forward")
+    preds = {"trajectories": np.array(out["trajectories"], dtype=ctx.dtype, copy=True),
+             "scores": np.array(out["scores"], dtype=ctx.dtype, copy=True),
+             "probabilities": np.array(out["probabilities"], dtype=ctx.dtype, copy=True),
+             "future": np.asarray(batch["future"], dtype=ctx.dtype).copy()}
+    kept = {k: v.copy() for k, v in preds.items()}
+    if ctx.has("loss"):
+        ctx.adapter.loss(preds["trajectories"], preds["scores"], preds["future"], alpha=0.5, beta=1.0)
+        comparisons += _unchanged(kept, preds, "loss")
+    if ctx.has("metrics"):
+        ctx.adapter.metrics(preds["trajectories"], preds["future"], preds["probabilities"], k=ctx.config.num_modes,
+                            miss_threshold=2.0)
+        comparisons += _unchanged(kept, preds, "metrics")
+    if ctx.has("loss_gradients"):
+        ctx.adapter.loss_gradients(preds["trajectories"], preds["scores"], preds["future"], alpha=0.5, beta=1.0)
+        comparisons += _unchanged(kept, preds, "loss_gradients")
+    if ctx.has("model_gradients"):
+        ctx.adapter.model_gradients(batch, alpha=0.5, beta=1.0)
+        comparisons += _unchanged(before, batch, "model_gradients")
+    return comparisons

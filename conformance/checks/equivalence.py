@@ -1,7 +1,9 @@
 """equivalence: weight for weight, the implementation computes what the reference computes.
 
-Both run on the same canonical weights (`mmtp.reference.init_weights`, seeds 0-2) and the
-same batch; the reference runs in float64. Outputs, attention weights and the named
+Both run on the same canonical weights (`mmtp.spec.init_weights`, seeds 0-2, and seed 3
+pushed large: `base.SCALED_WEIGHTS`) and the same batch, its shapes varied (W independent of
+the configuration, slot counts past the paper's, B equal to K, N, L or W, frames not centred
+on the target; the rare ones are always run as explicit examples: `constructed_batch_specs`); the reference runs in float64. Outputs, attention weights and the named
 intermediates it returns are compared by name (intermediates of padded slots are not part
 of the contract and are left out). float64 proves the equivalence; float32 is checked
 against the same float64 oracle with its own tolerances.
@@ -20,7 +22,7 @@ from mmtp.spec import INTERMEDIATE_KEYS
 
 from ..compare import Comparison, condition
 from ..strategies import BatchSpec
-from ._common import ATTENTION, PREDICTIONS, compare_outputs, specs_for
+from ._common import ATTENTION, PREDICTIONS, compare_outputs, constructed_examples, specs_for
 from .base import Context, register
 
 
@@ -37,20 +39,21 @@ def _run(ctx: Context, example, keys_of) -> list[Comparison]:
 
 
 @register("equivalence.outputs", "trajectories, probabilities and scores equal the reference's on the same weights",
-          strategy=strategy)
+          strategy=strategy, examples=constructed_examples, budget=0.85)
 def outputs(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
     return _run(ctx, example, lambda out: list(PREDICTIONS))
 
 
 @register("equivalence.attention", "agent and map attention weights equal the reference's",
-          strategy=strategy, requires=("forward", "attention"))
+          strategy=strategy, requires=("forward", "attention"), examples=constructed_examples, budget=0.85)
 def attention(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
     return _run(ctx, example, lambda out: list(ATTENTION))
 
 
 @register("equivalence.intermediates",
           "the named intermediates (encoder outputs, head outputs, mode features, decoder input) equal the reference's",
-          strategy=strategy, requires=("forward", "intermediates"))
+          strategy=strategy, requires=("forward", "intermediates"), examples=constructed_examples,
+          budget=0.85)
 def intermediates(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
     found = []
     result = _run(ctx, example, lambda out: found.extend(k for k in INTERMEDIATE_KEYS if k in out) or found)

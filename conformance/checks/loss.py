@@ -7,7 +7,8 @@ exact tie the first mode in order wins. A best-mode index that differs from the 
 force's only where two modes' FDEs differ by less than the tolerance but are not equal (a
 near tie that rounding may break either way) is not counted against the implementation.
 
-    loss.brute_force        every term, the best mode, the soft targets and the FDEs
+    loss.brute_force        every term, the best mode, the soft targets and the FDEs, at drawn
+                            alpha (0 to 2.5), beta (0.01 to 30) and logit spreads up to 1000
     loss.properties         L_traj >= 0; L_score >= H(p_gt) (Gibbs); all terms invariant to a
                             common translation; best mode, FDEs, soft targets and L_score
                             invariant to a common rotation (L_traj is not: smooth-L1 acts per
@@ -24,16 +25,16 @@ from hypothesis import strategies as st
 
 from .. import brute_force
 from ..compare import Comparison, compare
-from ..strategies import prediction_specs
+from ..strategies import ALPHAS, BETAS, LOGIT_SCALES, PredictionSpec, prediction_specs
 from ._predictions import best_mode_comparison, hand_worked_losses, inputs, rotate, unique_best
 from .base import Context, register
 
 
 LOSS_TERMS = ("loss", "score_loss", "trajectory_loss")
 
-def _loss_comparisons(ctx: Context, x: dict) -> list[Comparison]:
-    got = ctx.call("loss", x["trajectories"], x["scores"], x["future"], alpha=0.5, beta=1.0)
-    want = brute_force.loss(x["trajectories"], x["scores"], x["future"], alpha=0.5, beta=1.0)
+def _loss_comparisons(ctx: Context, x: dict, alpha: float = 0.5, beta: float = 1.0) -> list[Comparison]:
+    got = ctx.call("loss", x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
+    want = brute_force.loss(x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     out = [compare(k, np.asarray(got[k], float), want[k], ctx.tol("brute_force", k))
            for k in LOSS_TERMS + ("soft_targets", "final_displacement_errors")]
     out.append(best_mode_comparison(ctx, "best_mode", got["best_mode"], want["best_mode"],
@@ -41,10 +42,22 @@ def _loss_comparisons(ctx: Context, x: dict) -> list[Comparison]:
     return out
 
 
-@register("loss.brute_force", "loss terms, best mode, soft targets and FDEs equal their brute-force definitions",
-          strategy=lambda ctx: prediction_specs(), requires=("loss",), examples=lambda ctx: hand_worked_losses(),
-          uses_model=False)
+def _extreme_cases() -> list[PredictionSpec]:
+    """Constructed, run every time: logit spreads of 100 and 1000 (finite, and equal to the
+    brute force); beta far from 1 both ways; alpha 0 and 2.5."""
+    base = PredictionSpec(batch_size=3, num_modes=6, steps=5, scale="realistic", ties="none", near_threshold=False,
+                          seed=21)
+    return [base.replace(logit_scale=1000.0), base.replace(logit_scale=100.0, beta=0.01, seed=22),
+            base.replace(beta=30.0, alpha=0.0, seed=23), base.replace(alpha=2.5, beta=0.1, seed=24)]
+
+
+@register("loss.brute_force", "loss terms, best mode, soft targets and FDEs equal their brute-force definitions "
+          "(alpha, beta and the logits' spread drawn)",
+          strategy=lambda ctx: prediction_specs(logit_scales=LOGIT_SCALES, alphas=ALPHAS, betas=BETAS),
+          requires=("loss",), examples=lambda ctx: hand_worked_losses() + _extreme_cases(), uses_model=False)
 def loss_brute_force(ctx: Context, spec) -> list[Comparison]:
+    if isinstance(spec, PredictionSpec):
+        return _loss_comparisons(ctx, inputs(ctx, spec), spec.alpha, spec.beta)
     return _loss_comparisons(ctx, inputs(ctx, spec))
 
 

@@ -11,9 +11,14 @@ near tie that rounding may break either way) is not counted against the implemen
     metrics.min_fde_bound   minFDE <= the FDE of every scored mode; minFDE, minADE >= 0
     metrics.rigid_invariance  translating and rotating predictions and ground truth together
                             changes no metric
-    metrics.miss_threshold  a miss is minFDE > 2.0 m exactly: FDE = 2 is a hit, 2 + 2^-18 a miss
+    metrics.miss_threshold  a miss is minFDE > t exactly, t drawn (0.5 to 4 m): FDE = t is a hit,
+                            t + 2^-18 a miss
     metrics.ties            exact ties in FDE and in probability resolve to the first mode
-                            (probability ranking: a stable sort)
+                            (probability ranking: a stable sort), ties at the top-K cut included
+
+The miss threshold and the confidences (softmax, unnormalised, with exact zeros) are drawn;
+the rare cases (ties at the cut, zeros, exact boundaries at other thresholds) also run as
+constructed explicit examples every time.
     metrics.mode_count      fewer, as many and more modes than K (K from 1 to 8)
 """
 
@@ -27,7 +32,7 @@ from hypothesis import strategies as st
 
 from .. import brute_force
 from ..compare import Comparison, compare, compare_exact, condition
-from ..strategies import prediction_specs
+from ..strategies import CONFIDENCES, MISS_THRESHOLDS, PredictionSpec, prediction_specs
 from ._predictions import best_mode_comparison, hand_worked_losses, inputs, rotate, unique_best
 from .base import Context, Example, register
 
@@ -35,29 +40,36 @@ from .base import Context, Example, register
 THRESHOLD = 2.0
 
 
-def _miss_margin(ctx: Context) -> float:
+def _miss_margin(ctx: Context, threshold: float = THRESHOLD) -> float:
     """How far from the threshold rounding of an FDE may reach: 4 ulps of the adapter's precision."""
-    return 4 * float(np.finfo(ctx.dtype).eps) * THRESHOLD
+    return 4 * float(np.finfo(ctx.dtype).eps) * threshold
 
 
-def miss_comparison(ctx: Context, name: str, actual, expected, min_fde: np.ndarray, margin: float | None = None) -> Comparison:
+def miss_comparison(ctx: Context, name: str, actual, expected, min_fde: np.ndarray, margin: float | None = None,
+                    threshold: float = THRESHOLD) -> Comparison:
     """Exact agreement of misses, except where minFDE is within rounding of the threshold but not on it."""
     actual, expected = np.asarray(actual).astype(bool), np.asarray(expected).astype(bool)
     if actual.shape != expected.shape:
         return compare_exact(name, actual, expected)
-    margin = _miss_margin(ctx) if margin is None else margin
-    near = (np.abs(min_fde - THRESHOLD) <= margin) & (min_fde != THRESHOLD)
-    return compare_exact(name, np.where(near, expected, actual), expected, "miss = minFDE > 2.0 m, strictly")
+    margin = _miss_margin(ctx, threshold) if margin is None else margin
+    near = (np.abs(min_fde - threshold) <= margin) & (min_fde != threshold)
+    return compare_exact(name, np.where(near, expected, actual), expected, f"miss = minFDE > {threshold} m, strictly")
+
+
+def threshold_of(spec) -> float:
+    """The miss threshold an example is scored at: its spec's (drawn), 2.0 for hand-worked examples."""
+    return float(getattr(spec, "miss_threshold", THRESHOLD))
 
 
 METRIC_SAMPLES = ("min_ade", "min_fde", "brier_min_fde", "best_probability")
 METRIC_MEANS = ("minADE", "minFDE", "MR", "brier-minFDE")
 
 
-def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int, suffix: str = "") -> list[Comparison]:
+def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int, suffix: str = "",
+                        threshold: float = THRESHOLD) -> list[Comparison]:
     p = x["probabilities"] if with_probabilities else None
-    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
-    want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
+    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
+    want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
     out = []
     for key in METRIC_SAMPLES + METRIC_MEANS:
         if key not in want:
@@ -70,24 +82,46 @@ def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int,
         out.append(compare(key + suffix, np.asarray(got[key], float), want[key], ctx.tol("brute_force", key)))
     fdes = brute_force.all_fdes(x["trajectories"], x["future"])
     out.append(best_mode_comparison(ctx, "best_mode" + suffix, got.get("best_mode", np.array([])), want["best_mode"], fdes))
-    out.append(miss_comparison(ctx, "miss" + suffix, got.get("miss", np.array([])), want["miss"], want["min_fde"]))
+    out.append(miss_comparison(ctx, "miss" + suffix, got.get("miss", np.array([])), want["miss"], want["min_fde"],
+                               threshold=threshold))
     if "MR" in got:
-        near = (np.abs(want["min_fde"] - THRESHOLD) <= _miss_margin(ctx)) & (want["min_fde"] != THRESHOLD)
+        near = (np.abs(want["min_fde"] - threshold) <= _miss_margin(ctx, threshold)) & (want["min_fde"] != threshold)
         if not near.any():
             out.append(compare("MR" + suffix, float(got["MR"]), want["MR"], ctx.tol("brute_force", "MR")))
     return out
 
 
-def _metrics_strategy(**kwargs):
-    return st.tuples(prediction_specs(**kwargs), st.booleans(), st.sampled_from((6, 1, 2, 3, 4, 5, 7, 8)))
+KS = (6, 1, 2, 3, 4, 5, 7, 8)
+
+
+def _metrics_strategy(ks=KS, **kwargs):
+    """(spec, with probabilities, k): k drawn first, so that "cut" ties are planted at it; the
+    miss threshold and the kind of confidences drawn too (issue 15, gaps 5 to 7)."""
+    kwargs.setdefault("thresholds", MISS_THRESHOLDS)
+    kwargs.setdefault("confidences", CONFIDENCES)
+    return st.sampled_from(tuple(ks)).flatmap(
+        lambda k: st.tuples(prediction_specs(k=k, **kwargs), st.booleans(), st.just(k)))
+
+
+def constructed_cases() -> list[tuple]:
+    """Run every time: ties at the top-K cut (M = 4 to 8, two tied groups), unnormalised
+    confidences and exact zeros, exact-boundary FDEs at thresholds other than 2."""
+    base = PredictionSpec(batch_size=3, num_modes=6, steps=4, scale="realistic", ties="cut", near_threshold=False,
+                          seed=31, k=3, confidences="unnormalised")
+    return [(base, True, 3), (base.replace(num_modes=4, k=2, seed=32), True, 2),
+            (base.replace(num_modes=8, k=6, seed=33, ties="fde"), True, 6),
+            (base.replace(confidences="zeros", ties="probability", seed=34, num_modes=5, k=6), True, 6),
+            (base.replace(ties="none", near_threshold=True, miss_threshold=0.5, seed=35, confidences="softmax"), True, 3),
+            (base.replace(ties="none", near_threshold=True, miss_threshold=3.0, seed=36), False, 3)]
 
 
 @register("metrics.brute_force", "minADE, minFDE, miss, brier-minFDE and best mode equal the brute-force evaluator",
           strategy=lambda ctx: _metrics_strategy(), requires=("metrics",), uses_model=False,
-          examples=lambda ctx: [(e, True, 6) for e in hand_worked_losses()] + [(e, False, 6) for e in hand_worked_losses()])
+          examples=lambda ctx: [(e, True, 6) for e in hand_worked_losses()] + [(e, False, 6) for e in hand_worked_losses()]
+          + constructed_cases())
 def metrics_brute_force(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
-    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k)
+    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k, threshold=threshold_of(spec))
 
 
 @register("metrics.min_fde_bound", "minFDE <= the FDE of every scored mode; minFDE and minADE >= 0",
@@ -96,7 +130,7 @@ def min_fde_bound(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
     x = inputs(ctx, spec)
     p = x["probabilities"] if with_p else None
-    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
+    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=threshold_of(spec))
     fdes = brute_force.all_fdes(x["trajectories"], x["future"])  # [B, M]
     b, m = fdes.shape
     scored = np.zeros((b, m), dtype=bool)
@@ -157,38 +191,41 @@ def hand_worked_threshold() -> list[Example]:
                      "probabilities": np.exp(scores) / np.exp(scores).sum(axis=1, keepdims=True)})]
 
 
-@register("metrics.miss_threshold", "a miss is minFDE > 2.0 m strictly: exactly 2.0 m is a hit, 2 + 2^-18 m a miss",
-          strategy=lambda ctx: st.tuples(prediction_specs(near_threshold=True), st.booleans(), st.just(6)),
+@register("metrics.miss_threshold", "a miss is minFDE > t strictly, t drawn: exactly t is a hit, t + 2^-18 m a miss",
+          strategy=lambda ctx: st.tuples(prediction_specs(near_threshold=True, thresholds=MISS_THRESHOLDS),
+                                         st.booleans(), st.just(6)),
           requires=("metrics",), uses_model=False,
           examples=lambda ctx: [(e, True, 6) for e in hand_worked_threshold()])
 def miss_threshold(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
     x = inputs(ctx, spec)
     p = x["probabilities"] if with_p else None
-    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
-    want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=THRESHOLD)
-    return [miss_comparison(ctx, "miss", got["miss"], want["miss"], want["min_fde"]),
+    t = threshold_of(spec)
+    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=t)
+    want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=t)
+    return [miss_comparison(ctx, "miss", got["miss"], want["miss"], want["min_fde"], threshold=t),
             compare("min_fde", np.asarray(got["min_fde"], float), want["min_fde"], ctx.tol("brute_force", "min_fde")),
             compare("MR", float(got["MR"]), want["MR"], ctx.tol("brute_force", "MR"))]
 
 
 @register("metrics.ties", "exact ties in FDE and in probability go to the first mode (stable ranking)",
-          strategy=lambda ctx: _metrics_strategy(min_modes=2, ties=("fde", "duplicate", "probability", "all")),
-          requires=("metrics",), uses_model=False)
+          strategy=lambda ctx: _metrics_strategy(min_modes=2, ties=("fde", "duplicate", "probability", "all", "cut",
+                                                                 "cut")),
+          requires=("metrics",), uses_model=False, examples=lambda ctx: constructed_cases()[:4])
 def ties(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
-    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k)
+    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k, threshold=threshold_of(spec))
 
 
 @register("metrics.mode_count", "fewer, as many or more modes than K: the first K (by probability) are scored",
-          strategy=lambda ctx: st.tuples(prediction_specs(min_modes=1, max_modes=12), st.booleans(), st.integers(1, 8)),
+          strategy=lambda ctx: _metrics_strategy(ks=range(1, 9), min_modes=1, max_modes=12),
           requires=("metrics",), uses_model=False)
 def mode_count(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
     x = inputs(ctx, spec)
     m = spec.num_modes
     relation = "M < K" if m < k else ("M = K" if m == k else "M > K")
-    return _metric_comparisons(ctx, x, with_p, k, suffix=f" ({relation})")
+    return _metric_comparisons(ctx, x, with_p, k, suffix=f" ({relation})", threshold=threshold_of(spec))
 
 
 __all__ = ["THRESHOLD", "miss_comparison"]

@@ -24,7 +24,7 @@ from hypothesis import assume
 
 from .. import brute_force
 from ..compare import Comparison, compare, condition
-from ..strategies import batch_specs, prediction_specs
+from ..strategies import ALPHAS, BETAS, LOGIT_SCALES, batch_specs, prediction_specs
 from .base import Context, register
 
 ALPHA, BETA = 0.5, 1.0
@@ -53,8 +53,9 @@ def _prepared(ctx: Context, spec):
     x = {k: ctx.cast(v) for k, v in spec.build().items()}
     fdes = brute_force.all_fdes(x["trajectories"], x["future"])
     _no_near_tie(ctx, fdes)
-    got = ctx.call("loss_gradients", x["trajectories"], x["scores"], x["future"], alpha=ALPHA, beta=BETA)
-    want = brute_force.loss_gradients(x["trajectories"], x["scores"], x["future"], alpha=ALPHA, beta=BETA)
+    alpha, beta = spec.alpha, spec.beta  # drawn: several wrong formulations coincide at 0.5 and 1
+    got = ctx.call("loss_gradients", x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
+    want = brute_force.loss_gradients(x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     return x, fdes, got, want
 
 
@@ -64,7 +65,8 @@ def _grad(got: dict, term: str, wrt: str) -> np.ndarray:
 
 @register("winner_take_all.loss_gradients",
           "only the best mode receives gradient from the trajectory loss, and the right one",
-          strategy=lambda ctx: prediction_specs(ties=("none", "fde", "duplicate")), requires=("loss_gradients",),
+          strategy=lambda ctx: prediction_specs(ties=("none", "fde", "duplicate"), alphas=ALPHAS, betas=BETAS),
+          requires=("loss_gradients",),
           uses_model=False)
 def loss_gradients(ctx: Context, spec) -> list[Comparison]:
     x, fdes, got, want = _prepared(ctx, spec)
@@ -82,7 +84,8 @@ def loss_gradients(ctx: Context, spec) -> list[Comparison]:
 
 @register("winner_take_all.soft_targets_no_gradient",
           "the soft targets softmax(-FDE) are labels: the score loss sends no gradient to the trajectories",
-          strategy=lambda ctx: prediction_specs(ties=("none", "fde", "duplicate", "probability")),
+          strategy=lambda ctx: prediction_specs(ties=("none", "fde", "duplicate", "probability"), alphas=ALPHAS,
+                                                betas=BETAS, logit_scales=LOGIT_SCALES),
           requires=("loss_gradients",), uses_model=False)
 def soft_targets(ctx: Context, spec) -> list[Comparison]:
     x, fdes, got, want = _prepared(ctx, spec)
