@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 # Gate order of the 4H rows (and of the canonical 4H columns): [i | f | g | o], PyTorch's and
@@ -45,23 +44,28 @@ class LSTM(nn.Module):
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """x (S, T, C), T >= 1 -> outputs (S, T, H), last output h_T (S, H). S is any flattened batch.
 
-        One matmul projects the inputs of all T steps; the recurrent matmul and the gates run
-        per step. T is a static shape, so `torch.compile` / `torch.export` unroll the loop into
-        plain ops (which Inductor fuses).
+        Each step is ONE matmul of the concatenation [x_t, h_{t-1}] with the stacked kernel
+        [W_ih | W_hh]^T, plus the gates: the same z_t as above. The inputs of all steps are
+        not projected ahead in one matmul: that (T, S, 4H) buffer (46 MB for the paper's
+        batch of 64) is written and read back once per forward, and, above the allocator's
+        reuse threshold, page-faulted in afresh each time; per step the (S, 4H) block stays in
+        cache (measured on the 2-core dev machine, 1 thread: ~20% less CPU time for the paper's
+        agent encoder, 704 sequences of 16 steps). T is a static shape, so `torch.compile` /
+        `torch.export` unroll the loop into plain ops (which Inductor fuses).
 
-        (ATen's fused LSTM kernel, `torch.lstm` with a zero second bias, is ~1.5x faster in
-        eager on CPU but is not used: for a batch of one sequence its result changes with
-        `torch.is_grad_enabled()`, so an inference run and a gradient run of the same input
-        could differ, and Inductor cannot compile it.)
+        (ATen's fused LSTM kernel, `torch.lstm` with a zero second bias, needs ~20% less CPU
+        time again and in torch 2.13 it compiles and exports, but it is not used: in float32,
+        for a batch of one sequence, its result changes with `torch.is_grad_enabled()`
+        (measured 1.8e-7), so an inference run and a gradient run of the same input could differ.)
         """
         hidden = self.hidden_size
-        inputs = F.linear(x.transpose(0, 1), self.weight_ih, self.bias)  # [S, T, C] -> [T, S, 4H], all steps
+        kernel = torch.cat([self.weight_ih, self.weight_hh], dim=1).t()  # [4H, C + H] -> [C + H, 4H]
         h = x.new_zeros(x.shape[0], hidden)  # [S, H]
         c = torch.zeros_like(h)
-        recurrent = self.weight_hh.t()  # [H, 4H]
+        steps = x.transpose(0, 1)  # [S, T, C] -> [T, S, C] (a view)
         outputs = []
         for t in range(x.shape[1]):
-            z = torch.addmm(inputs[t], h, recurrent)  # [S, 4H]
+            z = torch.addmm(self.bias, torch.cat([steps[t], h], dim=1), kernel)  # [S, C + H] @ [C + H, 4H] -> [S, 4H]
             i, f, g, o = z.chunk(4, dim=-1)  # [S, H] each, gate order [i | f | g | o]
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
             h = torch.sigmoid(o) * torch.tanh(c)
