@@ -170,7 +170,9 @@ def resolve_factory(spec: str) -> tuple[str, Callable[[Config], Any]]:
     module_name, _, attr = target.partition(":")
     try:
         module = importlib.import_module(module_name)
-    except Exception as exc:  # not found, or the module itself raises on import
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # noqa: B036  not found, or the module raises (SystemExit included) on import
         raise AdapterError(f"--impl {spec!r}: cannot import {module_name!r} ({type(exc).__name__}: {exc})") from exc
     factory = module
     for part in attr.split("."):
@@ -195,7 +197,9 @@ def load_adapter(impl: Any, config: Config) -> Any:
             raise AdapterError(f"impl: expected a name, 'module:callable', a factory or an adapter, got {impl!r}")
         try:
             adapter = factory(config)
-        except Exception as exc:
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # noqa: B036  SystemExit(0) from a factory is a load error, not exit 0
             label = f"--impl {impl!r}" if isinstance(impl, str) else f"impl {factory!r}"
             raise AdapterError(f"{label}: the factory raised {type(exc).__name__}: {exc}") from exc
     validate_adapter(adapter)

@@ -8,8 +8,9 @@
 
 `module:factory` is imported with the current folder on the path (as `python -m` would).
 
-Exit codes: 0 no check failed (passed, not supported, skipped or xfail); 1 a check failed,
-errored, or an expected failure passed; 2 a usage error (an unknown check or file, an
+Exit codes: 0 every selected check ran and none failed (passed, not supported, skipped or
+xfail); 1 a check failed, errored (an adapter raising anything, SystemExit(0) included, is an
+error), an expected failure passed, or the run did not complete; 2 a usage error (an unknown check or file, an
 implementation that cannot be loaded).
 Nothing here imports hypothesis or torch until the command runs.
 """
@@ -62,9 +63,25 @@ def _conform(args: argparse.Namespace) -> int:
             print(f"  {result.name:<30} {result.status:<13} {result.examples:>4} examples  {result.seconds:5.1f}s",
                   file=sys.stderr, flush=True)
 
+    if args.junit_xml:
+        target = Path(args.junit_xml)
+        if target.is_dir() or not target.parent.is_dir():
+            raise ValueError(f"--junit-xml {args.junit_xml!r}: expected a file path in an existing folder")
+    if args.blas_threads is not None and args.blas_threads < 0:
+        raise ValueError(f"--blas-threads: expected 0 (leave the pools as they are) or a count >= 1, got "
+                         f"{args.blas_threads}")
     report = run_suite(args.impl, profile=args.profile, seed=args.seed, checks=args.check or None,
-                       configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress)
+                       configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress,
+                       blas_threads=args.blas_threads or None)
     print(report.table())
+    if args.junit_xml:
+        try:
+            report.write_junit_xml(args.junit_xml)
+        except OSError as exc:
+            print(f"mmtp conform: error: --junit-xml {args.junit_xml!r}: cannot write the report ({exc})",
+                  file=sys.stderr)
+            return 2
+        print(f"JUnit XML report written to {args.junit_xml}")
     if args.json:
         try:
             report.write_json(args.json)
@@ -85,6 +102,9 @@ def register(subparsers) -> None:
                    help="ci: few examples, small configuration (default); thorough: many, small and paper")
     p.add_argument("--seed", type=int, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")
     p.add_argument("--json", metavar="PATH", help="also write a machine-readable report")
+    p.add_argument("--junit-xml", metavar="PATH", help="also write a JUnit XML report (one test case per check)")
+    p.add_argument("--blas-threads", type=int, default=1, metavar="N",
+                   help="BLAS / OpenMP threads per process during the run (default 1; 0 leaves them as they are)")
     p.add_argument("--check", action="append", metavar="NAME",
                    help="run only these checks (a name, a section such as 'masking', or a glob); repeatable")
     p.add_argument("--config", action="append", metavar="small|paper|FILE.json",

@@ -78,10 +78,17 @@ class Report:
     results: list[CheckResult]
     seconds: float
     warnings: list[str] = field(default_factory=list)
+    planned: int | None = None  # how many (check, configuration) results the run was to produce
+    threads: dict = field(default_factory=dict)  # the BLAS thread limit and the pools' sizes
+
+    @property
+    def complete(self) -> bool:
+        """Every selected check produced a result (a run cut short never passes)."""
+        return self.planned is None or len(self.results) >= self.planned
 
     @property
     def passed(self) -> bool:
-        return not any(r.status in FAILING for r in self.results)
+        return self.complete and not any(r.status in FAILING for r in self.results)
 
     @property
     def exit_code(self) -> int:
@@ -122,6 +129,7 @@ class Report:
             "profile": self.profile, "seed": self.seed, "configs": self.configs,
             "verdict": "passed" if self.passed else "failed", "exit_code": self.exit_code,
             "counts": self.counts(), "seconds": round(self.seconds, 3),
+            "complete": self.complete, "planned": self.planned, "threads": self.threads,
             "worst_fraction_of_tolerance": worst, "worst_at": where,
             "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
                             "hypothesis": hypothesis.__version__, "platform": platform.platform()},
@@ -129,6 +137,43 @@ class Report:
             "tolerances": tolerance_table(),
             "checks": [r.to_dict() for r in self.results],
         }
+
+    def to_junit_xml(self) -> str:
+        """A JUnit XML report: one <testsuite> of one <testcase> per check (and configuration);
+        failed is <failure>, error <error>, not supported / skipped / xfail <skipped>, xpass a
+        <failure>; the failure's text is its lines as the table prints them."""
+        import xml.etree.ElementTree as ET
+
+        counts = {"failures": sum(r.status in ("failed", "xpass") for r in self.results),
+                  "errors": sum(r.status == "error" for r in self.results),
+                  "skipped": sum(r.status in ("not supported", "skipped", "xfail") for r in self.results)}
+        suites = ET.Element("testsuites")
+        suite = ET.SubElement(suites, "testsuite", name=f"mmtp-conformance {self.implementation}",
+                              tests=str(len(self.results)), time=f"{self.seconds:.3f}",
+                              **{k: str(v) for k, v in counts.items()})
+        props = ET.SubElement(suite, "properties")
+        for key, value in (("adapter", self.adapter_name), ("version", self.version), ("dtype", self.dtype),
+                           ("profile", self.profile), ("seed", self.seed), ("verdict", "passed" if self.passed
+                                                                               else "failed")):
+            ET.SubElement(props, "property", name=key, value=str(value))
+        for r in self.results:
+            case = ET.SubElement(suite, "testcase", classname=f"mmtp.conformance.{r.name.split('.')[0]}",
+                                 name=f"{r.name}[{r.config}]", time=f"{r.seconds:.3f}")
+            if r.status in ("failed", "xpass", "error"):
+                tag = "error" if r.status == "error" else "failure"
+                node = ET.SubElement(case, tag, message=(r.message or r.doc)[:500], type=r.status)
+                node.text = "\n".join(failure_lines(r))
+            elif r.status in ("not supported", "skipped", "xfail"):
+                ET.SubElement(case, "skipped", message=f"{r.status}: {r.message}".rstrip(": "))
+        if not self.complete:
+            case = ET.SubElement(suite, "testcase", classname="mmtp.conformance", name="run completed")
+            ET.SubElement(case, "error", message=f"{len(self.results)} of {self.planned} checks ran", type="incomplete")
+        return ET.tostring(suites, encoding="unicode", xml_declaration=True)
+
+    def write_junit_xml(self, path) -> None:
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(self.to_junit_xml())
+            f.write("\n")
 
     def write_json(self, path) -> None:
         with open(path, "w", encoding="utf-8") as f:
@@ -139,7 +184,8 @@ class Report:
         multi = len(self.configs) > 1
         lines = [f"mmtp conformance: {self.adapter_name}  [{self.version}]",
                  f"impl {self.implementation}, profile {self.profile}, seed {self.seed}, "
-                 f"config {', '.join(self.configs)}, dtype {self.dtype}", ""]
+                 f"config {', '.join(self.configs)}, dtype {self.dtype}"
+                 + (f", blas threads {self.threads.get('blas_limit') or 'as found'}" if self.threads else ""), ""]
         head = (f"{'check':<42} {'status':<13} {'examples':>8}  {'worst quantity':<46} {'max abs':>9} {'max rel':>9} "
                 f"{'atol':>8} {'rtol':>8} {'err/tol':>8} {'time':>6}")
         lines += [head, "-" * len(head)]
@@ -158,7 +204,9 @@ class Report:
         worst, where = self.worst()
         lines += ["", f"{len(self.results)} checks: {counts}; worst passing error {worst:.2g} of its tolerance"
                   + (f" ({where})" if where else "") + f"; {self.seconds:.1f} s",
-                  f"verdict: {'PASSED' if self.passed else 'FAILED'}"]
+                  f"verdict: {'PASSED' if self.passed else 'FAILED'}"
+                  + ("" if self.complete else f" (the run did not complete: {len(self.results)} of {self.planned} "
+                                              "checks ran)")]
         for r in self.results:
             if r.status == "not supported":
                 lines.append(f"  not supported: {r.name}: {r.message}")

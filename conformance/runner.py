@@ -118,6 +118,11 @@ class CheckError(Exception):
         super().__init__(f"{type(original).__name__}: {original}{where}")
 
 
+def _is_hypothesis_control(exc: BaseException) -> bool:
+    """hypothesis' own control flow (StopTest and the like), which must pass through a test body."""
+    return type(exc).__module__.startswith("hypothesis.")
+
+
 def _example_repr(example: Any) -> str:
     text = repr(example)
     return text if len(text) <= 2000 else text[:2000] + "..."
@@ -148,7 +153,11 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
         except CheckFailure as exc:
             exc.example = example
             raise
-        except Exception as exc:  # the implementation (or the check) raised on a valid input
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # noqa: B036  the implementation (or the check) raised on a valid input:
+            if _is_hypothesis_control(exc):  # SystemExit(0), GeneratorExit or any BaseException is a failure,
+                raise  # never a way out of the run that exits 0
             raise CheckError(exc, example) from exc
         if any(not c.passed for c in comparisons):
             failure = CheckFailure(comparisons)
@@ -176,8 +185,10 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
         result.status, result.message = "error", str(exc)
         result.falsifying_example = _example_repr(exc.example)
         result.reproduce = reproduce
-    except Exception as exc:  # hypothesis itself: flaky failures, unsatisfiable strategies
-        result.status = "error"
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # noqa: B036  hypothesis itself (flaky failures, unsatisfiable strategies), or
+        result.status = "error"  # a BaseException raised while building the check's strategy or examples
         result.message = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
         result.reproduce = reproduce
     result.seconds = time.perf_counter() - start
@@ -248,14 +259,35 @@ def apply_xfail(result: CheckResult, xfail: Iterable[str]) -> CheckResult:
 
 def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable[str] | None = None,
               configs: Sequence[Any] | None = None, skip: Iterable[str] = (), xfail: Iterable[str] = (),
-              shrink: bool = True, progress=None) -> Report:
+              shrink: bool = True, progress=None, blas_threads: int | None = 1) -> Report:
     """Run the suite on `impl`: a built-in name ("reference", "torch", "torch64"), "package.module:factory",
     a factory `f(config) -> adapter`, or an adapter (for one configuration).
 
     `checks` selects by name, section or glob; `configs` overrides the profile's (names or
     Config objects); `skip` / `xfail` are lists of names or patterns; `progress(result)` is
-    called after each check.
+    called after each check. `blas_threads` limits the BLAS / OpenMP thread pools for the run
+    (`threadpoolctl.threadpool_limits`; default 1 per process: on a shared machine the
+    reference ran ~10x slower with the default pools while another process held a core);
+    None leaves them as they are. The report records the limit and the pools' sizes.
     """
+    if blas_threads is not None and (isinstance(blas_threads, bool) or not isinstance(blas_threads, int)
+                                     or blas_threads < 1):
+        raise ValueError(f"blas_threads: expected an int >= 1 or None, got {blas_threads!r}")
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=blas_threads):
+        return _run_suite(impl, profile, seed=seed, checks=checks, configs=configs, skip=skip, xfail=xfail,
+                          shrink=shrink, progress=progress, blas_threads=blas_threads)
+
+
+def _thread_pools() -> list[dict]:
+    from threadpoolctl import threadpool_info
+
+    return [{"api": i.get("internal_api"), "library": i.get("prefix"), "num_threads": i.get("num_threads")}
+            for i in threadpool_info()]
+
+
+def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, progress, blas_threads) -> Report:
     prof = profile_named(profile)
     skip, xfail = list(skip), list(xfail)
     warnings = [f"skip/xfail entry {p!r} matches no check" for p in unmatched(skip + xfail)]
@@ -292,7 +324,8 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
         version=str(getattr(adapter, "version", "unknown")), dtype=dtype_name(adapter.dtype),
         capabilities=sorted(adapter.capabilities), profile=profile, seed=seed,
         configs={name: cfg.to_dict() for name, cfg in config_list}, results=results,
-        seconds=time.perf_counter() - start, warnings=warnings,
+        seconds=time.perf_counter() - start, warnings=warnings, planned=len(cases),
+        threads={"blas_limit": blas_threads, "pools": _thread_pools()},
     )
 
 

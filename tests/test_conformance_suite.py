@@ -597,3 +597,82 @@ def test_compare_reports_finds_every_difference_but_wall_times(tmp_path):
     (tmp_path / "b.json").write_text(json.dumps(changed))
     assert main([str(tmp_path / "a.json"), str(tmp_path / "a.json")]) == 0
     assert main([str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 1
+
+
+# ---- an adapter cannot fool the runner (issue 11) ----------------------------------------------------
+
+class _Exits(ReferenceAdapter):
+    """forward raises what it is given: SystemExit(0) would make a naive runner exit 0."""
+
+    raised: BaseException = SystemExit(0)
+
+    def forward(self, batch):
+        raise self.raised
+
+
+class _CustomBase(BaseException):
+    pass
+
+
+@pytest.mark.parametrize("raised", [SystemExit(0), SystemExit(None), GeneratorExit(), _CustomBase("boom")])
+def test_an_adapter_raising_any_base_exception_fails_its_check(raised):
+    adapter = type("Exits", (_Exits,), {"raised": raised})
+    report = run_suite(adapter, checks=["equivalence.outputs", "metrics.ties"])
+    result = report.result("equivalence.outputs")
+    assert result.status == "error" and type(raised).__name__ in result.message
+    assert report.result("metrics.ties").status == "passed"  # the run went on
+    assert not report.passed and report.exit_code == 1 and report.complete
+
+
+def test_cli_exits_1_when_forward_raises_systemexit_0(tmp_path, monkeypatch, capsys):
+    (tmp_path / "exits_port.py").write_text(
+        "from mmtp.conformance.adapters.reference import ReferenceAdapter\n"
+        "class Exits(ReferenceAdapter):\n    def forward(self, batch):\n        raise SystemExit(0)\n"
+        "def make(config):\n    return Exits(config)\n"
+        "def make_exits(config):\n    raise SystemExit(0)\n")
+    monkeypatch.chdir(tmp_path)
+    code, out, _ = _cli(capsys, "--impl", "exits_port:make", "--check", "equivalence.outputs", "--quiet")
+    assert code == 1 and "ERROR: equivalence.outputs" in out and "SystemExit" in out
+    assert mmtp_main(["conform", "--impl", "exits_port:make_exits", "--check", "determinism"]) == 2  # a load error
+    assert "SystemExit" in capsys.readouterr().err
+
+
+def test_a_run_that_did_not_complete_never_passes():
+    report = run_suite("reference", checks=["determinism.forward"])
+    assert report.passed and report.complete
+    report.planned = 2  # one check's result missing
+    assert not report.complete and not report.passed and report.exit_code == 1
+    assert "did not complete" in report.table() and 'type="incomplete"' in report.to_junit_xml()
+
+
+# ---- JUnit XML and the BLAS thread limit -------------------------------------------------------------
+
+def test_junit_xml_has_one_case_per_check_with_failures_and_skips(tmp_path, capsys):
+    import xml.etree.ElementTree as ET
+
+    path = tmp_path / "conformance.xml"
+    code, _, _ = _cli(capsys, "--impl", "broken_adapters:miss_threshold_ge", "--check", "metrics.miss_threshold",
+                      "--check", "metrics.rigid_invariance", "--check", "winner_take_all.model_gradients",
+                      "--quiet", "--junit-xml", str(path))
+    assert code == 1
+    suite = ET.parse(path).getroot().find("testsuite")
+    cases = {c.get("name"): c for c in suite.findall("testcase")}
+    assert set(cases) == {"metrics.miss_threshold[small]", "metrics.rigid_invariance[small]",
+                          "winner_take_all.model_gradients[small]"}
+    assert suite.get("tests") == "3" and suite.get("failures") == "1" and suite.get("skipped") == "1"
+    failure = cases["metrics.miss_threshold[small]"].find("failure")
+    assert failure is not None and "reproduce: mmtp conform" in failure.text
+    assert cases["metrics.rigid_invariance[small]"].find("failure") is None
+    assert cases["winner_take_all.model_gradients[small]"].find("skipped") is not None
+    assert mmtp_main(["conform", "--impl", "reference", "--junit-xml", str(tmp_path)]) == 2  # a folder
+
+
+def test_blas_threads_are_limited_and_reported():
+    report = run_suite("reference", checks=["determinism.forward"])
+    assert report.threads["blas_limit"] == 1
+    assert all(pool["num_threads"] == 1 for pool in report.threads["pools"])
+    assert report.to_dict()["threads"] == report.threads
+    free = run_suite("reference", checks=["determinism.forward"], blas_threads=None)
+    assert free.threads["blas_limit"] is None
+    with pytest.raises(ValueError, match="blas_threads: expected an int >= 1 or None"):
+        run_suite("reference", checks=["determinism.forward"], blas_threads=0)
