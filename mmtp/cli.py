@@ -24,6 +24,7 @@ SUBSYSTEMS = (
     "mmtp.ports.cli",
     "mmtp.conformance.vectors.cli",
     "mmtp.viz.cli",
+    "mmtp.demo",
     "mmtp.torch_impl.training.cli",
 )
 

@@ -29,7 +29,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.colors import Normalize  # noqa: E402
+from matplotlib.colors import LinearSegmentedColormap, Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from mmtp.scenes import Sample  # noqa: E402
@@ -45,7 +45,8 @@ TARGET = dict(color="tab:blue", lw=2.2, zorder=4)
 NEIGHBOUR = dict(color="tab:orange", lw=1.2, alpha=0.9, zorder=3)
 TRUTH = dict(color="tab:red", lw=2.0, ls="--", zorder=5)
 PREDICTION_CMAP = "Greens"
-ATTENTION_CMAP = "Purples"
+# Purples from a visible light tint (attention just above the threshold) to its darkest
+ATTENTION_CMAP = LinearSegmentedColormap.from_list("attention", plt.get_cmap("Purples")(np.linspace(0.3, 1.0, 64)))
 
 
 def _check(sample: Sample, outputs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -164,7 +165,7 @@ def fig4(sample: Sample, outputs: dict[str, np.ndarray], label: str = "",
     fig, axes = plt.subplots(nrows, ncols, figsize=(4.4 * ncols, 4.2 * nrows + 0.9), dpi=100, squeeze=False)
     top = float(attn.max())
     norm = Normalize(threshold, max(top, threshold * 1.0001))
-    cmap = plt.get_cmap(ATTENTION_CMAP)
+    cmap = ATTENTION_CMAP
     xy = np.asarray(sample.lanes[..., :2], dtype=float)  # (L, W, 2)
     scatter = None
     for panel, m in enumerate(np.argsort(-prob, kind="stable")):

@@ -82,14 +82,11 @@ def load_predictor(*, weights: str | Path | None = None, checkpoint: str | Path 
 
 def checkpoint_weights(path: str | Path) -> tuple[dict[str, np.ndarray], Config]:
     """Canonical weights and configuration of a training checkpoint, read by the trainer's own
-    loader (`mmtp.torch_impl.training.load_checkpoint`, torch.load with weights_only=True)."""
-    from mmtp.torch_impl import training
+    loader (`mmtp.torch_impl.training.load_model`: torch.load with weights_only=True only)."""
+    from mmtp.torch_impl.training import load_model
 
-    loader = getattr(training, "load_checkpoint", None)
-    if loader is None:
-        raise ValueError("--checkpoint: this installation has no mmtp.torch_impl.training.load_checkpoint; "
-                         "export the checkpoint's canonical weights and pass --weights W.npz")
-    return training.checkpoint_canonical(loader(path))
+    model = load_model(path)
+    return model.canonical_weights(), model.config
 
 
 __all__ = ["DRAWN_OUTPUTS", "IMPLS", "Predictor", "checkpoint_weights", "load_predictor"]

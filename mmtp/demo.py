@@ -1,0 +1,365 @@
+"""`mmtp demo`: the project's main job in one command, on the embedded synthetic scenes.
+
+    mmtp demo                      synthetic junctions, no data, no downloads
+    mmtp demo --data PATH          the same on real Argoverse 2 files (scenarios, sensor logs)
+    mmtp demo --out DIR            the output folder (default: a fresh ./mmtp-demo-<time>)
+
+Six steps, each with a progress bar or a one-line status:
+
+1. scenes: training, validation and held-out synthetic junction scenes (where the futures
+   branch), encoded by `mmtp.scenes` (with --data: the items under PATH, the last one held out);
+2. training: `DEMO_CONFIG` (a small model, six modes) with `mmtp train`'s own trainer
+   (`mmtp.torch_impl.training.train`), about a minute on a 2-core CPU; best checkpoint by
+   validation minFDE;
+3. evaluation on the held-out scenes: minADE, minFDE, brier-minFDE and MR at K = 6 and K = 1
+   for the model, constant velocity and the six-mode physics baseline (probabilities fitted on
+   the training scenes), all by `mmtp evaluate`'s code (`evaluate_model`);
+4. agreement: the trained weights through the NumPy reference (`mmtp.reference.forward`) and
+   the torch model (float32 as trained, and float64) on held-out samples; the largest
+   |torch - reference| per output;
+5. conformance: the suite's CI profile on the torch model (`mmtp.conformance.run_suite`) and
+   its verdict;
+6. report: Fig. 3 and Fig. 4 (`mmtp.viz`) of a held-out sample, the learning curves,
+   summary.json (metrics, baselines, agreement, verdict, timings) and summary.md, in the
+   output folder, whose path is printed last.
+
+`run_demo(...)` is the same as a function; its size arguments let a test run it shorter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mmtp.spec import OUTPUT_KEYS, Config
+
+# A small configuration of the paper's model: the paper's windows (2 s history, 3 s future),
+# six modes, six agent-agent heads, fewer lanes and narrower layers (`mmtp params` counts them),
+# so that a minute of CPU training shows what the model learns.
+DEMO_CONFIG = Config(
+    max_neighbours=6, num_lanes=24, embed_dim=64, ffn_dim=128, num_heads=6, head_dim=16, conv_channels=32,
+    waypoint_hidden=32, lane_attribute_hidden=16, decoder_hidden=(128, 64, 32),
+)
+
+
+@dataclass(frozen=True)
+class DemoSize:
+    """How much the demo generates and trains (the defaults: about a minute of training)."""
+
+    train_scenes: int = 300  # synthetic scenes; every eligible target at the current step is a sample
+    val_scenes: int = 20
+    test_scenes: int = 60
+    epochs: int = 8
+    batch_size: int = 32
+    learning_rate: float = 1e-3  # the paper's 1e-4 is for 100 epochs on 200k scenarios
+    agreement_samples: int = 32
+    seed: int = 0
+    threads: int = 1  # torch threads for the whole demo (see run_demo)
+
+
+QUICK = DemoSize(train_scenes=120, val_scenes=10, test_scenes=30, epochs=4)
+
+
+def _status(step: int, text: str) -> None:
+    print(f"[{step}/6] {text}", flush=True)
+
+
+def _fresh_out_dir() -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = Path.cwd() / f"mmtp-demo-{stamp}"
+    k = 1
+    while path.exists():
+        k += 1
+        path = Path.cwd() / f"mmtp-demo-{stamp}-{k}"
+    return path
+
+
+# ---- step 1: scenes ---------------------------------------------------------------------------
+
+def synthetic_split(config: Config, scenes: int, seed: int, desc: str, progress: bool) -> list:
+    """Samples of `scenes` synthetic scenes, each scene's seed `mmtp.scenes.synthetic.scene_seed(seed, k)`."""
+    from tqdm import tqdm
+
+    from mmtp.scenes import EncodingOptions, SceneEncoder, generate_scene
+    from mmtp.scenes.synthetic import scene_seed
+
+    options = EncodingOptions(targets="all")
+    samples = []
+    for k in tqdm(range(scenes), desc=desc, unit="scene", disable=not progress, leave=False, dynamic_ncols=True):
+        scene = generate_scene(scene_seed(seed, k), config.history_steps + config.future_steps, config.history_steps)
+        samples.extend(SceneEncoder(scene, config, options).samples())
+    return samples
+
+
+def real_split(path: str | Path, config: Config, progress: bool) -> tuple[list, list, list, list[str]]:
+    """(train, val, test samples, item names) from the items under `path`: the last item is held
+    out, the second last validates (with two items, a tenth of the first item's samples does)."""
+    from tqdm import tqdm
+
+    from mmtp.scenes import EncodingOptions, SceneEncoder
+    from mmtp.scenes.sources import discover, load_item
+
+    items = list(discover(path))
+    if len(items) < 2:
+        raise ValueError(f"--data {path}: expected at least two scenarios or sensor logs (one is held out), "
+                         f"found {len(items)}")
+    options = EncodingOptions(targets="all", steps="all", step_stride=10, max_samples_per_scene=400)
+    per_item = []
+    for item in tqdm(items, desc="encode", unit="item", disable=not progress, leave=False, dynamic_ncols=True):
+        per_item.append(SceneEncoder(load_item(item, config, on_bad_lane="skip"), config, options).samples())
+    test = per_item[-1]
+    if len(items) >= 3:
+        val, train = per_item[-2], [s for p in per_item[:-2] for s in p]
+    else:
+        first = per_item[0]
+        cut = max(1, len(first) // 10)
+        val, train = first[:cut], first[cut:]
+    if not train or not val or not test:
+        raise ValueError(f"--data {path}: an empty split (train {len(train)}, val {len(val)}, test {len(test)} "
+                         f"samples); give items with more observed tracks")
+    return train, val, test, [i.key for i in items]
+
+
+# ---- step 4: reference vs torch ---------------------------------------------------------------
+
+def reference_agreement(weights: dict[str, np.ndarray], config: Config, samples: list) -> dict[str, Any]:
+    """max |torch - reference| per output (and relative to max |reference|), torch in float32 and
+    in float64, the reference on the same canonical weights and samples."""
+    import torch
+
+    from mmtp.reference import forward
+    from mmtp.scenes import stack_samples
+    from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
+
+    batch = stack_samples(samples)
+    ref = forward(weights, batch, config)
+    out: dict[str, Any] = {"samples": len(samples)}
+    for name, dtype in (("float32", torch.float32), ("float64", torch.float64)):
+        model = MultiModalTransformer(config).to(dtype).load_canonical(weights).eval()
+        with torch.no_grad():
+            got = model.forward_batch(batch_to_tensors(batch, dtype=dtype, config=config))
+        per = {}
+        for key in OUTPUT_KEYS:
+            diff = float(np.max(np.abs(got[key].double().numpy() - ref[key])))
+            scale = float(np.max(np.abs(ref[key])))
+            per[key] = {"max_abs": diff, "max_rel": diff / scale if scale > 0 else diff}
+        worst = max(per, key=lambda k: per[k]["max_abs"])
+        out[name] = {"outputs": per, "largest": {"output": worst, **per[worst]}}
+    return out
+
+
+# ---- step 6: report ---------------------------------------------------------------------------
+
+FIGURE_CHOICE = ("the held-out sample whose six predicted endpoints spread widest, among those whose ground truth "
+                 "turns (its final point more than 20 deg off the target's heading) over more than 10 m")
+
+
+def figure_sample(futures: np.ndarray, trajectories: np.ndarray) -> int:
+    """The sample drawn in the figures (`FIGURE_CHOICE`): futures (B, T_f, 2), trajectories
+    (B, M, T_f, 2), target frame. Without a turning sample, the widest spread of all."""
+    end = futures[:, -1]  # [B, 2]
+    turns = (np.degrees(np.abs(np.arctan2(end[:, 1], end[:, 0]))) > 20.0) & (np.linalg.norm(end, axis=-1) > 10.0)
+    ends = trajectories[:, :, -1]  # [B, M, 2]
+    spread = np.linalg.norm(ends[:, :, None] - ends[:, None, :], axis=-1).max(axis=(1, 2))  # [B]
+    pool = np.flatnonzero(turns) if turns.any() else np.arange(len(end))
+    return int(pool[np.argmax(spread[pool])])
+
+
+def _markdown(summary: dict[str, Any]) -> str:
+    from mmtp.torch_impl.training.evaluate import METRIC_KEYS
+
+    m = summary["metrics"]["argoverse1"]
+    lines = ["# mmtp demo", "",
+             f"Data: {summary['data']}. Model: `DEMO_CONFIG` ({summary['parameters']:,} parameters), trained "
+             f"{summary['training']['epochs']} epochs ({summary['training']['steps']} steps, "
+             f"{summary['training']['seconds']:.0f} s) on {summary['scenes']['train_samples']} samples; "
+             f"best epoch {summary['training']['best_epoch']} by validation minFDE.", "",
+             f"Held-out: {summary['metrics']['samples']} samples (Argoverse 1 convention, miss = minFDE > "
+             f"{summary['metrics']['miss_threshold']} m).", "",
+             "| predictor | K | " + " | ".join(METRIC_KEYS) + " |", "|---|---|" + "---|" * len(METRIC_KEYS)]
+    for name in ("model", "constant_velocity", "physics"):
+        for k in ("K=6", "K=1"):
+            if k in m[name]:
+                lines.append(f"| {name} | {k[2:]} | " + " | ".join(f"{m[name][k][q]:.3f}" for q in METRIC_KEYS) + " |")
+    a = summary["agreement"]
+    lines += ["", f"The model beats constant velocity's minFDE at K = 6: **{summary['beats_constant_velocity']}**.",
+              "", f"Reference vs torch on the trained weights ({a['samples']} held-out samples): largest |difference| "
+              f"{a['float32']['largest']['max_abs']:.2e} (float32, {a['float32']['largest']['output']}), "
+              f"{a['float64']['largest']['max_abs']:.2e} (float64, {a['float64']['largest']['output']}).", ""]
+    s = summary["conformance"]
+    if s is not None:
+        lines += [f"Conformance suite, CI profile, torch model: **{s['verdict']}** ({s['counts']}, {s['seconds']:.0f} s).",
+                  ""]
+    lines += ["Figures: " + ", ".join(f"`{Path(f).name}`" for f in summary["figures"]) +
+              f" ({summary['figure_choice']}).", "",
+              "Step times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in summary["seconds"].items()) + "."]
+    return "\n".join(lines) + "\n"
+
+
+# ---- the demo ---------------------------------------------------------------------------------
+
+def run_demo(out: str | Path | None = None, data: str | Path | None = None, *, size: DemoSize = DemoSize(),
+             config: Config = DEMO_CONFIG, suite: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Run the six steps (module docstring); write everything into `out`; return the summary.
+
+    Torch runs on `size.threads` threads (1 by default) for the demo's duration: this model's
+    operations are small, and on a 2-core machine shared with other work a second intra-op
+    thread spins more than it computes (measured: 0.06 s of CPU per training step on one
+    thread, 0.48 s on two, this project's 2-core dev machine under load).
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(size.threads)
+    try:
+        return _run_demo(out, data, size, config, suite, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: bool) -> dict[str, Any]:
+    import torch
+
+    from mmtp.conformance import all_checks, run_suite
+    from mmtp.torch_impl.training import (PhysicsBaseline, TrainSettings, evaluate_model, fit_physics_probabilities,
+                                          format_table, load_model, plot_learning_curves, train)
+    from mmtp.torch_impl.training.evaluate import ModelPredictor, iterate_batches
+    from mmtp.torch_impl.training.data import as_dataset
+    from mmtp.viz import Predictor, fig3, fig4, save
+
+    out = Path(out) if out is not None else _fresh_out_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    seconds: dict[str, float] = {}
+    tick = time.perf_counter()
+
+    # 1. scenes
+    if data is None:
+        train_s = synthetic_split(config, size.train_scenes, size.seed + 1, "training scenes", progress)
+        val_s = synthetic_split(config, size.val_scenes, size.seed + 2, "validation scenes", progress)
+        test_s = synthetic_split(config, size.test_scenes, size.seed + 3, "held-out scenes", progress)
+        data_label = (f"synthetic junctions, scenes seeded {size.seed + 1} (train, {size.train_scenes}), "
+                      f"{size.seed + 2} (validation, {size.val_scenes}), {size.seed + 3} (held out, {size.test_scenes})")
+    else:
+        train_s, val_s, test_s, names = real_split(data, config, progress)
+        data_label = f"{data}: {', '.join(names[:-1])} (train/validation), {names[-1]} (held out)"
+    seconds["scenes"] = time.perf_counter() - tick
+    _status(1, f"scenes: {len(train_s)} training, {len(val_s)} validation, {len(test_s)} held-out samples "
+               f"({seconds['scenes']:.1f} s)")
+
+    # 2. training, with mmtp train's trainer
+    tick = time.perf_counter()
+    settings = TrainSettings(epochs=size.epochs, batch_size=size.batch_size, learning_rate=size.learning_rate,
+                             lr_halving_epochs=max(1, size.epochs // 2), seed=size.seed, eval_batch_size=256,
+                             threads=size.threads)
+    result = train(config, settings, train_s, val_data=val_s, out_dir=out / "run", progress=progress)
+    model = load_model(result.best_checkpoint)
+    seconds["training"] = time.perf_counter() - tick
+    _status(2, f"training: {result.epoch} epochs, {result.step} steps in {seconds['training']:.0f} s; best epoch "
+               f"{result.best_epoch} (validation minFDE {result.best_min_fde:.2f} m); {result.best_checkpoint}")
+
+    # 3. evaluation on the held-out scenes, beside the baselines
+    tick = time.perf_counter()
+    physics = PhysicsBaseline(fit_physics_probabilities(iterate_batches(as_dataset(train_s, config), 512)),
+                              config.future_steps)
+    metrics = evaluate_model(model, test_s, config, physics=physics)
+    seconds["evaluation"] = time.perf_counter() - tick
+    ao = metrics["argoverse1"]
+    beats = ao["model"]["K=6"]["minFDE"] < ao["constant_velocity"]["K=6"]["minFDE"]
+    _status(3, f"held-out evaluation ({seconds['evaluation']:.1f} s):")
+    print(format_table(metrics), flush=True)
+
+    # 4. the NumPy reference on the trained weights
+    tick = time.perf_counter()
+    weights = {k: np.asarray(v, dtype=np.float64) for k, v in model.canonical_weights().items()}
+    agreement = reference_agreement(weights, config, test_s[: size.agreement_samples])
+    seconds["agreement"] = time.perf_counter() - tick
+    a32, a64 = agreement["float32"]["largest"], agreement["float64"]["largest"]
+    _status(4, f"reference vs torch on the trained weights, {agreement['samples']} samples: largest |difference| "
+               f"{a32['max_abs']:.1e} (float32, {a32['output']}), {a64['max_abs']:.1e} (float64, {a64['output']})")
+
+    # 5. the conformance suite's CI profile on the torch model
+    conformance = None
+    if suite:
+        from tqdm import tqdm
+
+        tick = time.perf_counter()
+        bar = tqdm(total=len(all_checks()), desc="conformance (ci)", unit="check", disable=not progress, leave=False,
+                   dynamic_ncols=True)
+        report = run_suite("torch", "ci", progress=lambda r: bar.update(1))
+        bar.close()
+        report.write_json(out / "conformance.json")
+        seconds["conformance"] = time.perf_counter() - tick
+        conformance = {"verdict": "passed" if report.passed else "failed", "counts": report.counts(),
+                       "seconds": report.seconds, "report": "conformance.json"}
+        _status(5, f"conformance suite, CI profile, torch model: {conformance['verdict'].upper()} "
+                   f"({', '.join(f'{n} {s}' for s, n in report.counts().items())}; {seconds['conformance']:.0f} s)")
+    else:
+        _status(5, "conformance suite: not run (suite=False)")
+
+    # 6. figures, summary.json, summary.md
+    tick = time.perf_counter()
+    predictor = ModelPredictor(model)
+    from mmtp.scenes import stack_samples
+
+    traj, _ = predictor(stack_samples(test_s))
+    chosen = figure_sample(np.stack([t.future for t in test_s]), traj)
+    viz = Predictor(weights, config, "trained by mmtp demo")
+    outputs = viz.predict(test_s[chosen])
+    figures = [save(fig3(test_s[chosen], outputs, viz.label), out / "fig3.png"),
+               save(fig4(test_s[chosen], outputs, viz.label), out / "fig4.png")]
+    figures.append(plot_learning_curves(out / "run" / "metrics.jsonl", out / "learning_curves.png"))
+    seconds["report"] = time.perf_counter() - tick
+    summary = {
+        "format": "mmtp-demo-summary/1",
+        "data": data_label, "config": config.to_dict(), "parameters": int(sum(p.numel() for p in model.parameters())),
+        "size": size.__dict__, "settings": settings.resolve(config).to_dict(),
+        "scenes": {"train_samples": len(train_s), "val_samples": len(val_s), "test_samples": len(test_s)},
+        "training": {"epochs": result.epoch, "steps": result.step, "best_epoch": result.best_epoch,
+                     "best_val_minFDE": result.best_min_fde, "seconds": seconds["training"],
+                     "checkpoint": str(Path(result.best_checkpoint).relative_to(out)), "history": result.history},
+        "metrics": metrics, "beats_constant_velocity": bool(beats),
+        "agreement": agreement, "conformance": conformance,
+        "figures": [str(Path(f).relative_to(out)) for f in figures],
+        "figure_sample": {"index": chosen, "scene_id": test_s[chosen].scene_id, "target_id": test_s[chosen].target_id},
+        "figure_choice": FIGURE_CHOICE,
+        "seconds": seconds, "torch_threads": torch.get_num_threads(),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
+    (out / "summary.md").write_text(_markdown(summary))
+    _status(6, f"figures, summary.json and summary.md written ({seconds['report']:.1f} s); the model "
+               f"{'beats' if beats else 'does NOT beat'} constant velocity's minFDE at K = 6 "
+               f"({ao['model']['K=6']['minFDE']:.2f} m vs {ao['constant_velocity']['K=6']['minFDE']:.2f} m)")
+    summary["out"] = str(out)
+    return summary
+
+
+def _json_default(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def _demo(args: argparse.Namespace) -> int:
+    summary = run_demo(args.out, args.data)
+    print(summary["out"])
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("demo", help="the main job in one command: train, evaluate, check, draw",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", metavar="PATH", help="real Argoverse 2 scenarios / sensor logs instead of synthetic "
+                                                  "scenes (the last item is held out)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: a fresh ./mmtp-demo-<time>)")
+    p.set_defaults(func=_demo)
