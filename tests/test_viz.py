@@ -22,7 +22,7 @@ from matplotlib.collections import PathCollection  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from mmtp.cli import main  # noqa: E402
-from mmtp.scenes import save_samples, synthetic_samples  # noqa: E402
+from mmtp.scenes import save_samples, stack_samples, synthetic_samples  # noqa: E402
 from mmtp.spec import Config, init_weights, save_weights, small_config  # noqa: E402
 from mmtp.viz import fig3, fig4, load_predictor, save, scene_samples  # noqa: E402
 from mmtp.viz.figures import observed_history  # noqa: E402
@@ -187,3 +187,44 @@ def test_plot_on_the_shared_argoverse2_scenario_from_random_weights(tmp_path):
     for f in figs:
         assert_figure_file(f)
     assert Config() == load_predictor().config
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    """A checkpoint of mmtp train's trainer: the small configuration, a few steps on synthetic scenes."""
+    from mmtp.torch_impl.training import TrainSettings, train
+
+    out = tmp_path_factory.mktemp("run")
+    result = train(SMALL, TrainSettings(epochs=2, batch_size=16, learning_rate=1e-3, threads=1),
+                   synthetic_samples(SMALL, 48, seed=11), out_dir=out, progress=False)
+    return result.best_checkpoint
+
+
+def test_a_checkpoints_figures_show_that_models_own_outputs(checkpoint):
+    import torch
+
+    from mmtp.torch_impl import batch_to_tensors
+    from mmtp.torch_impl.training import load_model
+
+    predictor = load_predictor(checkpoint=checkpoint)
+    assert predictor.config == SMALL and predictor.label == f"checkpoint {checkpoint.name}"
+    sample = scene_samples("synthetic:9", SMALL)[0]
+    drawn = predictor.predict(sample)
+    model = load_model(checkpoint)
+    with torch.no_grad():
+        own = model.forward_batch(batch_to_tensors(stack_samples([sample]), config=SMALL))
+    for key in ("trajectories", "probabilities", "map_attention"):
+        np.testing.assert_allclose(drawn[key], own[key][0].double().numpy(), rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.argoverse
+def test_plot_on_the_shared_argoverse2_scenario_from_a_trained_checkpoint(tmp_path, checkpoint):
+    value = os.environ.get("MMTP_ARGOVERSE2_DIR")
+    if not value:
+        pytest.skip("MMTP_ARGOVERSE2_DIR is not set: the real Argoverse 2 samples are absent on this machine")
+    scenario = sorted(p for p in (Path(value) / "scenarios").iterdir() if p.is_dir())[0]
+    assert main(["plot", str(scenario), "--checkpoint", str(checkpoint), "--out", str(tmp_path)]) == 0
+    figs = sorted(tmp_path.glob("*.png"))
+    assert [f.name.split("_")[0] for f in figs] == ["fig3", "fig4"]
+    for f in figs:
+        assert_figure_file(f)
