@@ -4,6 +4,7 @@ modes split over the branches (the paper's mechanism: winner-takes-all keeps the
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mmtp.scenes import synthetic_samples
 from mmtp.scenes.dataset import SampleDataset, collate
@@ -24,6 +25,7 @@ def _fde(traj, future):
     return np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
 
 
+@pytest.mark.slow
 def test_overfits_a_handful_of_synthetic_scenes():
     config = junction_config(history_steps=8, future_steps=6, max_neighbours=3, num_lanes=5, waypoints_per_lane=4)
     scenes = synthetic_samples(config, 8, seed=0)
@@ -38,6 +40,7 @@ def test_overfits_a_handful_of_synthetic_scenes():
     assert abs(metrics["argoverse1"]["model"]["K=6"]["minFDE"] - min_fde.mean()) < 1e-5
 
 
+@pytest.mark.slow
 def test_modes_split_over_the_branches_of_a_junction():
     config = junction_config()
     pairs = junction_samples(config)

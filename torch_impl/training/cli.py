@@ -83,8 +83,10 @@ def cmd_train(args) -> int:
     last = result.history[-1] if result.history else {}
     summary = {k: v for k, v in last.items() if k in ("epoch", "step", "loss", "val_minFDE_K=6", "val_minADE_K=6",
                                                        "samples_per_s")}
-    print(f"trained {result.epoch} epochs, {result.step} steps; best epoch {result.best_epoch + 1} "
-          f"(minFDE {result.best_min_fde:.4f}); last: {json.dumps(summary)}; -> {args.out}")
+    best = (f"best epoch {result.best_epoch + 1} (minFDE {result.best_min_fde:.4f})" if result.best_epoch >= 0
+            else "no epoch finished")
+    print(f"trained {result.epoch} epochs, {result.step} steps{' (stopped at --max-steps)' if result.stopped_early else ''}"
+          f"; {best}; last epoch: {json.dumps(summary)}; -> {args.out}")
     return 0
 
 
