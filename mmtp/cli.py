@@ -26,6 +26,7 @@ SUBSYSTEMS = (
     "mmtp.viz.cli",
     "mmtp.demo",
     "mmtp.torch_impl.training.cli",
+    "mmtp.benchmarks.cli",
 )
 
 

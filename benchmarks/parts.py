@@ -1,0 +1,412 @@
+"""The measured parts of `mmtp bench`, one function each: options in, a dict of figures out.
+
+    python -m mmtp.benchmarks.parts NAME OPTIONS_JSON     run one part, print its JSON on the last line
+
+`mmtp bench` runs every part in a fresh subprocess this way, so that each part's peak memory
+(`peak_rss_bytes`, the process's resident peak) is its own and no part warms another's caches
+or allocator. A part that cannot run here (an optional port not installed, no data, no GPU)
+raises `Unavailable` with the reason; the table says "not built" or "skipped" with it.
+
+Every timed figure is `timing.repeat`'s median after warm-up with its spread, at
+`options["threads"]` threads set by `timing.thread_limits` (torch and every BLAS pool).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mmtp.spec import INPUT_KEYS, Config, init_weights, small_config
+
+from .timing import peak_rss_bytes, repeat, thread_limits
+
+
+class Unavailable(Exception):
+    """The part cannot run on this machine; the message says why."""
+
+
+def config_of(options: dict[str, Any]) -> Config:
+    name = options["config"]
+    if name == "paper":
+        return Config()
+    if name == "small":
+        return small_config()
+    return Config.from_file(name)
+
+
+def _batch(options: dict[str, Any], batch_size: int | None = None) -> dict[str, np.ndarray]:
+    from mmtp.conformance.batches import random_batch
+
+    return random_batch(config_of(options), batch_size or options["batch"], seed=0)
+
+
+def _timed(options: dict[str, Any], fn: Callable[[], Any], slow: bool = False) -> dict[str, Any]:
+    repeats = options["slow_repeats"] if slow else options["repeats"]
+    return repeat(fn, repeats, options["warmup"])
+
+
+# ---- the machine's limit --------------------------------------------------------------------
+
+def matmul(options: dict[str, Any]) -> dict[str, Any]:
+    """One large float32 matmul (n x n by n x n, 2 n^3 FLOPs) in torch: the CPU's practical peak."""
+    import torch
+
+    n = options["matmul_size"]
+    a, b = torch.randn(n, n, device=options["device"]), torch.randn(n, n, device=options["device"])
+    sync = _sync(options)
+    result = _timed(options, lambda: (a @ b, sync()))
+    result.update(size=n, gflops=2 * n**3 / result["median_s"] / 1e9, best_gflops=2 * n**3 / result["min_s"] / 1e9)
+    return result
+
+
+def _sync(options: dict[str, Any]) -> Callable[[], None]:
+    import torch
+
+    return torch.cuda.synchronize if options["device"] == "cuda" else (lambda: None)
+
+
+# ---- forward passes --------------------------------------------------------------------------
+
+def _reference(options: dict[str, Any], dtype) -> dict[str, Any]:
+    from mmtp.reference import forward
+
+    config = config_of(options)
+    weights = {k: v.astype(dtype) for k, v in init_weights(config, seed=0).items()}
+    batch = {k: (v.astype(dtype) if v.dtype.kind == "f" else v) for k, v in _batch(options).items() if k in INPUT_KEYS}
+    out = forward(weights, batch, config)
+    ran_in = str(out["trajectories"].dtype)
+    if ran_in != np.dtype(dtype).name:
+        raise Unavailable(f"the reference runs in {ran_in} only (given {np.dtype(dtype).name} inputs and weights)")
+    result = _timed(options, lambda: forward(weights, batch, config), slow=True)
+    result["dtype"] = ran_in
+    return result
+
+
+def reference64(options):
+    """The NumPy reference in float64, as it runs."""
+    return _reference(options, np.float64)
+
+
+def reference32(options):
+    """The NumPy reference given float32 weights and inputs (it keeps the dtype it is given)."""
+    return _reference(options, np.float32)
+
+
+def _torch_model(options: dict[str, Any], attention: str = "fast", dtype: str = "float32"):
+    import torch
+
+    from mmtp.torch_impl import MultiModalTransformer
+
+    config = config_of(options)
+    model = MultiModalTransformer(config, attention=attention).to(getattr(torch, dtype))
+    return model.load_canonical(init_weights(config, seed=0)).to(options["device"]).eval()
+
+
+def _torch_inputs(options: dict[str, Any], batch_size: int | None = None, dtype: str = "float32") -> tuple:
+    import torch
+
+    from mmtp.torch_impl import batch_to_tensors
+
+    tensors = batch_to_tensors(_batch(options, batch_size), dtype=getattr(torch, dtype))
+    return tuple(tensors[k].to(options["device"]) for k in INPUT_KEYS)
+
+
+def _torch_forward(options, attention="fast", dtype="float32", compiled=False, batch_size=None):
+    import torch
+
+    model = _torch_model(options, attention, dtype)
+    args = _torch_inputs(options, batch_size, dtype)
+    sync = _sync(options)
+    extra = {}
+    with torch.no_grad():
+        if compiled:
+            model = torch.compile(model, fullgraph=True)
+            start = time.perf_counter()
+            model(*args)
+            sync()
+            extra["compile_s"] = time.perf_counter() - start  # the first call: tracing and Inductor
+        result = _timed(options, lambda: (model(*args), sync()), slow=attention == "literal")
+    result.update(extra, dtype=dtype, attention=attention, compiled=compiled)
+    return result
+
+
+def torch_literal(options):
+    """The literal formulation (keys and values projected), float32, eval, no_grad."""
+    return _torch_forward(options, "literal")
+
+
+def torch_literal64(options):
+    """The literal formulation in float64: the reference's precision, for the reference-vs-torch ratio."""
+    return _torch_forward(options, "literal", "float64")
+
+
+def torch_fast(options):
+    """The production model (folded attention), float32, eager."""
+    return _torch_forward(options, "fast")
+
+
+def torch_compiled(options):
+    """The production model under torch.compile(fullgraph=True), float32; compile time reported apart."""
+    return _torch_forward(options, "fast", compiled=True)
+
+
+def _port(options: dict[str, Any], name: str, batch_size: int | None = None) -> dict[str, Any]:
+    from mmtp.conformance.adapter import load_adapter
+
+    config = config_of(options)
+    try:
+        adapter = load_adapter(name, config)
+    except Exception as exc:  # the optional port, or what it needs (onnxruntime, keras), is not installed
+        raise Unavailable(f"not built: {type(exc).__name__}: {exc}") from None
+    adapter.load_weights(init_weights(config, seed=0))
+    batch = {k: v for k, v in _batch(options, batch_size).items() if k in INPUT_KEYS}
+    result = _timed(options, lambda: adapter.forward(batch))
+    result["implementation"] = getattr(adapter, "name", name)
+    return result
+
+
+def onnx(options):
+    """The ONNX port under onnxruntime (its conformance adapter: NumPy in and out)."""
+    return _port(options, "onnx")
+
+
+def keras(options):
+    """The Keras port (its conformance adapter: NumPy in and out)."""
+    return _port(options, "keras")
+
+
+# ---- one sample ------------------------------------------------------------------------------
+
+def latency_fast(options):
+    """Batch 1, production model, eager, float32."""
+    return _torch_forward({**options, "repeats": options["latency_repeats"]}, "fast", batch_size=1)
+
+
+def latency_compiled(options):
+    """Batch 1, production model under torch.compile, float32."""
+    return _torch_forward({**options, "repeats": options["latency_repeats"]}, "fast", compiled=True, batch_size=1)
+
+
+def latency_onnx(options):
+    """Batch 1, the ONNX port."""
+    return _port({**options, "repeats": options["latency_repeats"]}, "onnx", batch_size=1)
+
+
+# ---- training and data -----------------------------------------------------------------------
+
+def train_step(options):
+    """One optimizer step per batch: forward (train mode, dropout on), L = L_score + alpha L_traj,
+    backward, gradient clipping at the recipe's norm, NAdam at the recipe's rate."""
+    import torch
+
+    from mmtp.torch_impl import loss
+
+    config = config_of(options)
+    model = _torch_model(options).train()
+    args = _torch_inputs(options)
+    future = torch.as_tensor(_batch(options)["future"], dtype=torch.float32, device=options["device"])
+    optimizer = torch.optim.NAdam(model.parameters(), lr=config.learning_rate)
+    sync = _sync(options)
+
+    def step():
+        optimizer.zero_grad(set_to_none=True)
+        out = model(*args)
+        loss(out["trajectories"], out["scores"], future, config.loss_alpha, config.smooth_l1_beta)["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.gradient_clip_norm)
+        optimizer.step()
+        sync()
+
+    result = _timed(options, step)
+    result.update(batch=options["batch"], samples_per_s=options["batch"] / result["median_s"])
+    return result
+
+
+def loader(options):
+    """The data loader alone: EncodedDataset + FileGroupedSampler + collate over an encoded cache of
+    synthetic scenes (encoded once into a temporary folder, untimed), one process."""
+    from torch.utils.data import DataLoader
+
+    from mmtp.scenes import EncodingOptions, encode_dataset
+    from mmtp.scenes.dataset import EncodedDataset, FileGroupedSampler, collate
+    from mmtp.scenes.sources import synthetic_items
+
+    config = config_of(options)
+    folder = Path(tempfile.mkdtemp(prefix="mmtp-bench-cache-"))
+    try:
+        encode_dataset(synthetic_items(options["loader_scenes"], seed=0), folder, config,
+                       EncodingOptions(targets="all"), workers=1, progress=False)
+        dataset = EncodedDataset(folder, config=config)
+        data = DataLoader(dataset, batch_size=options["batch"], sampler=FileGroupedSampler(dataset, seed=0),
+                          collate_fn=collate, num_workers=0)
+        result = _timed(options, lambda: sum(len(b["agents"]) for b in data), slow=True)
+        result.update(samples=len(dataset), scenes=options["loader_scenes"],
+                      samples_per_s=len(dataset) / result["median_s"])
+        return result
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _data_dir(options: dict[str, Any]) -> Path:
+    import os
+
+    candidates = [options.get("data"), os.environ.get("MMTP_ARGOVERSE2_DIR")]
+    for c in candidates:
+        if c and (Path(c) / "sensor_logs").is_dir():
+            return Path(c)
+    raise Unavailable("no Argoverse 2 data: pass --data DIR or set MMTP_ARGOVERSE2_DIR")
+
+
+def _encode_logs(options: dict[str, Any], workers: int) -> dict[str, Any]:
+    from mmtp.scenes import EncodingOptions, encode_dataset
+
+    logs = _data_dir(options) / "sensor_logs"
+    config, counts = config_of(options), []
+
+    def run():
+        out = Path(tempfile.mkdtemp(prefix="mmtp-bench-encode-"))
+        try:
+            report = encode_dataset(logs, out, config, EncodingOptions(), workers=workers, progress=False)
+        finally:
+            shutil.rmtree(out, ignore_errors=True)
+        if report.failed:
+            raise RuntimeError(f"encoding {logs}: {report.failed} failures")
+        counts.append(report.samples)
+
+    result = _timed({**options, "warmup": 0}, run, slow=True)
+    samples = counts[-1]
+    result.update(workers=workers, logs=sum(1 for p in logs.iterdir() if p.is_dir()), samples=samples,
+                  samples_per_s=samples / result["median_s"],
+                  samples_per_s_per_worker=samples / result["median_s"] / workers)
+    return result
+
+
+def encode_logs_1(options):
+    """`encode_dataset` on the shared Argoverse 2 sensor logs (load, encode every eligible target at
+    every step, write the cache), one process."""
+    return _encode_logs(options, 1)
+
+
+def encode_logs_workers(options):
+    """The same with `options["workers"]` worker processes (the unit of work is one log)."""
+    return _encode_logs(options, options["workers"])
+
+
+def encode_scenario(options):
+    """One Argoverse 2 motion-forecasting scenario loaded, encoded (its focal track, the default
+    options) and written to a cache file, one process: scenarios per second."""
+    from mmtp.scenes import EncodingOptions, SceneEncoder
+    from mmtp.scenes.cache import save_samples
+    from mmtp.scenes.sources import discover, load_item
+
+    folder = _data_dir(options) / "scenarios"
+    items = list(discover(folder)) if folder.is_dir() else []
+    if not items:
+        raise Unavailable(f"no Argoverse 2 scenario under {folder}")
+    config, out = config_of(options), Path(tempfile.mkdtemp(prefix="mmtp-bench-scenario-"))
+    try:
+        def run():
+            for i, item in enumerate(items):
+                save_samples(out / f"{i}.npz", SceneEncoder(load_item(item, config), config, EncodingOptions()).samples(),
+                             config)
+
+        result = _timed({**options, "repeats": options["latency_repeats"]}, run)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    result.update(scenarios=len(items), scenarios_per_s=len(items) / result["median_s"])
+    return result
+
+
+# ---- the conformance suite -------------------------------------------------------------------
+
+def _suite(options: dict[str, Any], impl: str, profile: str) -> dict[str, Any]:
+    from mmtp.conformance import load_adapter
+    from mmtp.conformance.report import FAILING
+    from mmtp.conformance.runner import run_suite
+
+    try:
+        load_adapter(impl, small_config())  # is this adapter built here?
+    except Exception as exc:
+        raise Unavailable(f"not built: {type(exc).__name__}: {exc}") from None
+    start = time.perf_counter()
+    report = run_suite(impl, profile=profile, seed=0)
+    seconds = time.perf_counter() - start
+    failed = [r.name for r in report.results if r.status in FAILING]
+    return {"median_s": seconds, "min_s": seconds, "max_s": seconds, "repeats": 1, "warmup": 0,
+            "impl": impl, "profile": profile, "exit_code": report.exit_code, "checks": len(report.results),
+            "not_passing": failed}
+
+
+SUITE_IMPLS = ("reference", "torch", "torch64", "torch-literal", "torch64-literal", "onnx", "keras")  # CI profile
+THOROUGH_IMPLS = ("reference", "torch")
+
+
+def _suite_part(impl: str, profile: str):
+    def part(options):
+        return _suite(options, impl, profile)
+
+    part.__doc__ = f"`mmtp conform --impl {impl} --profile {profile}` wall time (in process, 1 BLAS thread)."
+    return part
+
+
+PARTS: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
+    "matmul": matmul,
+    "forward.reference64": reference64, "forward.reference32": reference32,
+    "forward.torch_literal64": torch_literal64, "forward.torch_literal": torch_literal,
+    "forward.torch_fast": torch_fast, "forward.torch_compiled": torch_compiled,
+    "forward.onnx": onnx, "forward.keras": keras,
+    "latency.torch_fast": latency_fast, "latency.torch_compiled": latency_compiled, "latency.onnx": latency_onnx,
+    "train_step": train_step, "loader": loader,
+    "encode.logs_1": encode_logs_1, "encode.logs_workers": encode_logs_workers, "encode.scenario": encode_scenario,
+    **{f"suite.{impl}.ci": _suite_part(impl, "ci") for impl in SUITE_IMPLS},
+    **{f"suite.{impl}.thorough": _suite_part(impl, "thorough") for impl in THOROUGH_IMPLS},
+}
+TORCH_PARTS = ("forward.torch_", "latency.torch_", "train_step", "matmul")
+
+
+def run_part(name: str, options: dict[str, Any]) -> dict[str, Any]:
+    """One part at `options["threads"]` threads; never raises: errors and unavailability are results."""
+    if name not in PARTS:
+        raise ValueError(f"part: expected one of {sorted(PARTS)}, got {name!r}")
+    start = time.perf_counter()
+    try:
+        if options["device"] == "cuda" and not name.startswith(TORCH_PARTS):
+            raise Unavailable("CPU only (--device cuda runs the torch parts on the GPU)")
+        if name.startswith(TORCH_PARTS) or name.startswith("suite.torch"):
+            import torch  # imported before the limits, so that torch's own thread setting is made too
+
+            if options["device"] == "cuda" and not torch.cuda.is_available():
+                raise Unavailable("--device cuda: no CUDA device here")
+        threads = 1 if name.startswith("suite.") else options["threads"]  # the suite sets its own (1)
+        with thread_limits(threads) as pools:
+            result = {"status": "ok", **PARTS[name](options)}
+        result["threads"], result["pools"] = threads, pools
+    except Unavailable as exc:
+        result = {"status": "not built" if str(exc).startswith("not built") else "skipped", "reason": str(exc)}
+    except Exception as exc:  # reported in the table, the run goes on
+        result = {"status": "error", "reason": f"{type(exc).__name__}: {exc}",
+                  "traceback": traceback.format_exc(limit=-3)}
+    result["part_s"] = time.perf_counter() - start
+    result["peak_rss_bytes"] = peak_rss_bytes()
+    return result
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2:
+        print("usage: python -m mmtp.benchmarks.parts NAME OPTIONS_JSON", file=sys.stderr)
+        return 2
+    result = run_part(argv[0], json.loads(argv[1]))
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
