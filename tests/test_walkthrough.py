@@ -21,7 +21,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 WALKTHROUGH = ROOT / "docs" / "walkthrough.md"
@@ -83,8 +82,6 @@ def test_blocks_are_parsed_with_their_outputs():
 
 
 def test_walkthrough_runs_and_prints_what_it_shows(tmp_path, monkeypatch):
-    pytest.importorskip("torch")
-    pytest.importorskip("matplotlib")
     text = WALKTHROUGH.read_text(encoding="utf-8")
     parsed = blocks(text)
     assert len(parsed) >= 10, "the walkthrough lost its code blocks"
