@@ -1,3 +1,84 @@
-"""placeholder"""
+"""`mmtp vectors export DIR` and `mmtp vectors check DIR --impl ...` (docs/vectors.md).
+
+    mmtp vectors export DIR [--config small|paper|FILE.json] [--seed 0] [--overwrite]
+        real Argoverse 2 scenes are added when MMTP_ARGOVERSE2_DIR is set (--real N of them)
+    mmtp vectors check DIR --impl reference|torch|torch64|onnx|keras|module:factory [--json FILE]
+
+`check` exits 0 when every supported output is within its tolerance, 1 when one is not,
+2 when the set is refused (a hash mismatch, a path leaving the folder, a bad manifest).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def _config(value: str):
+    from mmtp.spec import Config, small_config
+
+    if value == "small":
+        return small_config()
+    if value == "paper":
+        return Config()
+    return Config.from_file(value)
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .export import export_vectors
+
+    real = os.environ.get("MMTP_ARGOVERSE2_DIR") if args.real > 0 else None
+    manifest = export_vectors(args.dir, _config(args.config), seed=args.seed, argoverse2_dir=real,
+                              real_limit=args.real, overwrite=args.overwrite)
+    size = sum(f["bytes"] for f in manifest["files"].values())
+    print(f"wrote {len(manifest['cases'])} cases, {len(manifest['weights'])} weight groups, "
+          f"{len(manifest['files'])} files ({size / 1e6:.2f} MB) to {args.dir}"
+          + ("" if real else " (no real scenes: MMTP_ARGOVERSE2_DIR is not set)"))
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    from .check import check_vectors
+
+    if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
+        sys.path.insert(0, os.getcwd())
+    if args.json:
+        target = Path(args.json)
+        if target.is_dir() or not target.parent.is_dir():
+            raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
+    report = check_vectors(args.dir, args.impl)
+    print(report.table())
+    if args.json:
+        report.write_json(args.json)
+        print(f"report written to {args.json}")
+    return report.exit_code
+
+
 def register(subparsers) -> None:
-    pass
+    p = subparsers.add_parser("vectors", help="golden vectors: export a language-neutral set, check an implementation")
+    sub = p.add_subparsers(dest="vectors_command", metavar="ACTION")
+    e = sub.add_parser("export", help="write a vector set from the reference (float64)")
+    e.add_argument("dir", metavar="DIR")
+    e.add_argument("--config", default="small", metavar="small|paper|FILE.json",
+                   help="the configuration (default small: a set of ~1 MB)")
+    e.add_argument("--seed", type=int, default=0, help="weights and cases seed (default 0)")
+    e.add_argument("--real", type=int, default=1, metavar="N",
+                   help="real Argoverse 2 scenarios to include from MMTP_ARGOVERSE2_DIR (default 1; 0 for none)")
+    e.add_argument("--overwrite", action="store_true", help="replace the files of an existing set")
+    e.set_defaults(func=_export)
+    c = sub.add_parser("check", help="run an implementation through a vector set (exit 1 on any failure)")
+    c.add_argument("dir", metavar="DIR")
+    c.add_argument("--impl", required=True, help="reference, torch, torch64, onnx, keras, or package.module:factory")
+    c.add_argument("--json", metavar="FILE", help="also write the report as JSON")
+    c.set_defaults(func=_check)
+
+    def usage(args: argparse.Namespace) -> int:
+        p.print_help()
+        return 2
+
+    p.set_defaults(func=usage)
+
+
+__all__ = ["register"]

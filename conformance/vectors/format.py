@@ -1,0 +1,176 @@
+"""The golden vector set's file format (docs/vectors.md): a folder any language can read.
+
+    DIR/manifest.json                 the index (JSON, below)
+    DIR/weights/<group>.npz           canonical weights, float64 (`mmtp.spec.save_weights`)
+    DIR/weights/<group>.safetensors   the same arrays as safetensors (little-endian F64)
+    DIR/cases/<case>.npz              one case: its inputs and the reference's outputs
+
+Every `.npz` is a plain zip of `.npy` arrays (no pickle); every array name is
+`<section>.<name>` (`input.agents`, `forward.trajectories`, `metrics.argoverse1.minADE`).
+The manifest lists every file with its sha256 and size, every case with its arrays' dtype
+and shape, and the tolerance each output must meet in float32 and float64 with its reason.
+
+Paths in a manifest are relative POSIX paths inside the folder: no absolute path, no `..`,
+no backslash, and nothing that resolves (through a link) outside it. A file whose sha256
+differs from the manifest's is refused, naming it, before anything is read from it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+from collections.abc import Mapping
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import numpy as np
+
+from mmtp.spec import read_npz
+
+FORMAT = "mmtp-vectors/1"
+MANIFEST = "manifest.json"
+SAFETENSORS_DTYPES = {np.dtype("<f8"): "F64", np.dtype("<f4"): "F32", np.dtype("<i8"): "I64", np.dtype("bool"): "BOOL"}
+_MAX_MANIFEST_BYTES = 16 * 1024**2
+
+
+def sha256_of(path: str | os.PathLike) -> str:
+    """The hex sha256 of a file, read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def safe_path(root: str | os.PathLike, relative: Any, what: str = "manifest") -> Path:
+    """`root / relative`, refusing (ValueError naming it) any path that could leave `root`:
+    not a str, empty, absolute, with a backslash or a drive, with `..`, or resolving outside."""
+    if not isinstance(relative, str) or not relative:
+        raise ValueError(f"{what}: a path must be a non-empty string, got {relative!r}")
+    pure = PurePosixPath(relative)
+    if pure.is_absolute() or "\\" in relative or ":" in relative or any(p in ("..", "") for p in relative.split("/")):
+        raise ValueError(f"{what}: path {relative!r} leaves the vector folder (expected a relative path "
+                         "inside it, without '..')")
+    base = Path(root).resolve()
+    target = (base / pure).resolve()
+    if target != base and base not in target.parents:
+        raise ValueError(f"{what}: path {relative!r} resolves outside the vector folder (to {str(target)!r})")
+    return target
+
+
+def write_manifest(root: str | os.PathLike, manifest: Mapping[str, Any]) -> None:
+    text = json.dumps(manifest, indent=1, sort_keys=False, allow_nan=False)
+    (Path(root) / MANIFEST).write_text(text + "\n", encoding="utf-8")
+
+
+def read_manifest(root: str | os.PathLike) -> dict[str, Any]:
+    """The manifest of a vector folder, its format checked; ValueError naming what is wrong."""
+    path = Path(root) / MANIFEST
+    if not Path(root).is_dir():
+        raise ValueError(f"vector set {os.fspath(root)!r}: not a folder")
+    if not path.is_file():
+        raise ValueError(f"vector set {os.fspath(root)!r}: no {MANIFEST}")
+    if path.stat().st_size > _MAX_MANIFEST_BYTES:
+        raise ValueError(f"{os.fspath(path)!r}: larger than {_MAX_MANIFEST_BYTES} bytes")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ValueError(f"{os.fspath(path)!r}: not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise ValueError(f"{os.fspath(path)!r}: expected a JSON object with \"format\": {FORMAT!r}")
+    for key, kind in (("files", dict), ("weights", dict), ("cases", list), ("tolerances", dict)):
+        if not isinstance(manifest.get(key), kind):
+            raise ValueError(f"{os.fspath(path)!r}: expected {key!r} to be a JSON {kind.__name__}")
+    return manifest
+
+
+def verify_files(root: str | os.PathLike, manifest: Mapping[str, Any]) -> None:
+    """Every listed file: a safe path, present, of the listed size and sha256. Every path the
+    weights and cases name must be listed (so that every byte read is hash-checked)."""
+    files = manifest["files"]
+    for relative, entry in files.items():
+        path = safe_path(root, relative, "manifest files")
+        if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
+            raise ValueError(f"manifest files: {relative!r} needs a \"sha256\"")
+        if not path.is_file():
+            raise ValueError(f"vector file {relative!r}: missing")
+        if "bytes" in entry and path.stat().st_size != entry["bytes"]:
+            raise ValueError(f"vector file {relative!r}: {path.stat().st_size} bytes, the manifest says "
+                             f"{entry['bytes']} (sha256 not checked further)")
+        actual = sha256_of(path)
+        if actual != entry["sha256"]:
+            raise ValueError(f"vector file {relative!r}: sha256 {actual} does not match the manifest's "
+                             f"{entry['sha256']}; refusing the set")
+    named = [g.get("npz") for g in manifest["weights"].values() if isinstance(g, dict)]
+    named += [g.get("safetensors") for g in manifest["weights"].values() if isinstance(g, dict) and "safetensors" in g]
+    named += [c.get("file") for c in manifest["cases"] if isinstance(c, dict)]
+    for relative in named:
+        safe_path(root, relative, "manifest")
+        if relative not in files:
+            raise ValueError(f"manifest: {relative!r} is used but not listed (with its sha256) under \"files\"")
+
+
+def read_case_arrays(root: str | os.PathLike, case: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """A case's arrays, through the one safe reader, their dtypes and shapes checked against
+    the manifest's listing before any array is inflated."""
+    listed = case.get("arrays")
+    if not isinstance(listed, dict):
+        raise ValueError(f"case {case.get('name')!r}: no \"arrays\" listing")
+    path = safe_path(root, case["file"], f"case {case.get('name')!r}")
+
+    def headers_fit(headers):
+        wrong = [f"{n}: file {tuple(s)} {d.str}, manifest {tuple(listed[n]['shape'])} {listed[n]['dtype']}"
+                 for n, (s, d) in headers.items()
+                 if n in listed and (tuple(s) != tuple(listed[n]["shape"]) or d.name != listed[n]["dtype"])]
+        missing = sorted(set(listed) - set(headers))
+        extra = sorted(set(headers) - set(listed))
+        if wrong or missing or extra:
+            raise ValueError(f"case {case.get('name')!r}: arrays differ from the manifest: wrong {wrong}, "
+                             f"missing {missing}, unlisted {extra}")
+
+    return read_npz(path, f"case {case.get('name')!r}", check_headers=headers_fit)
+
+
+def array_listing(arrays: Mapping[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+    return {name: {"dtype": a.dtype.name, "shape": list(a.shape)} for name, a in arrays.items()}
+
+
+# ---- safetensors -------------------------------------------------------------------------------
+def write_safetensors(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
+                      metadata: Mapping[str, str] | None = None) -> None:
+    """The safetensors format, written by hand (no dependency):
+
+        8 bytes   N, the header's length, unsigned little-endian
+        N bytes   a JSON object: {name: {"dtype": "F64", "shape": [...], "data_offsets": [begin, end]},
+                  "__metadata__": {str: str}}, padded with spaces to a multiple of 8
+        the data  each array's bytes, C order, little-endian, at [begin, end) after the header
+    """
+    header: dict[str, Any] = {}
+    blobs = []
+    offset = 0
+    for name, value in arrays.items():
+        a = np.ascontiguousarray(value)
+        a = a.astype(a.dtype.newbyteorder("<")) if a.dtype.byteorder == ">" else a
+        dtype = SAFETENSORS_DTYPES.get(a.dtype.newbyteorder("<") if a.dtype.kind != "b" else a.dtype)
+        if dtype is None:
+            raise ValueError(f"write_safetensors: {name!r} has dtype {a.dtype}, expected one of "
+                             f"{sorted(str(d) for d in SAFETENSORS_DTYPES)}")
+        data = a.tobytes()
+        header[name] = {"dtype": dtype, "shape": list(a.shape), "data_offsets": [offset, offset + len(data)]}
+        blobs.append(data)
+        offset += len(data)
+    if metadata:
+        header["__metadata__"] = {str(k): str(v) for k, v in metadata.items()}
+    text = json.dumps(header, separators=(",", ":")).encode("utf-8")
+    text += b" " * (-len(text) % 8)
+    with open(path, "wb") as f:
+        f.write(struct.pack("<Q", len(text)))
+        f.write(text)
+        for data in blobs:
+            f.write(data)
+
+
+__all__ = ["FORMAT", "MANIFEST", "array_listing", "read_case_arrays", "read_manifest", "safe_path", "sha256_of",
+           "verify_files", "write_manifest", "write_safetensors"]
