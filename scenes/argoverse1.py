@@ -34,10 +34,12 @@ import numpy as np
 from .kinematics import headings_from_displacement, velocities_from_positions
 from .map_protocol import Lane, LaneSet, as_lane_set
 from .scene import Scene, Tracks
-from .tables import check_one_row_per_step, column, first_appearance, require_columns
+from .tables import check_grid, check_one_row_per_step, check_types, column, first_appearance, require_columns
 
 AV1_COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
 AV1_TYPES = {"AGENT": "vehicle", "AV": "vehicle", "OTHERS": "other"}
+AV1_TYPES_OF_COLUMNS = {"TIMESTAMP": "float", "TRACK_ID": "string", "OBJECT_TYPE": "string", "X": "float",
+                        "Y": "float", "CITY_NAME": "string"}
 AV1_HISTORY_STEPS = 20
 STEP_S = 0.1
 MAX_GRID_OFFSET_S = 0.025
@@ -89,15 +91,15 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     try:
         table = pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(
             column_types={"TRACK_ID": pa.string(), "OBJECT_TYPE": pa.string(), "CITY_NAME": pa.string()}))
-    except pa.ArrowInvalid as exc:
-        raise ValueError(f"{path}: not a readable CSV ({exc})") from None
+        table.validate(full=True)
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:  # ArrowInvalid: also a non-UTF-8 string column
+        raise ValueError(f"{path}: not a readable CSV ({type(exc).__name__}: {exc})") from None
     require_columns(table.column_names, AV1_COLUMNS, path, "an Argoverse 1 sequence has")
+    check_types(table.schema, AV1_TYPES_OF_COLUMNS, path)
     out = {c: column(table, c, path) for c in AV1_COLUMNS}
     if len(out["TIMESTAMP"]) == 0:
         raise ValueError(f"{path}: no rows")
     for c in ("TIMESTAMP", "X", "Y"):
-        if not np.issubdtype(out[c].dtype, np.number):
-            raise ValueError(f"{path}: column {c!r} must be numeric")
         out[c] = out[c].astype(np.float64)
         if not np.all(np.isfinite(out[c])):
             raise ValueError(f"{path}: column {c!r} has non-finite values")
@@ -125,6 +127,7 @@ def load_argoverse1(path: str | Path, lane_map: Any = None, *, allow_empty_map: 
     city = str(cities[0])
     times = np.unique(rows["TIMESTAMP"])
     offset = times - times[0]
+    check_grid(len(np.unique(rows["TRACK_ID"].astype(str))), float(offset[-1]) / STEP_S, path, unit="TIMESTAMP")
     grid = np.rint(offset / STEP_S).astype(np.int64)
     off = np.abs(offset - grid * STEP_S)
     if np.any(off > MAX_GRID_OFFSET_S):

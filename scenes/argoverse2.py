@@ -18,10 +18,14 @@ A scenario folder holds `scenario_<id>.parquet` (one row per track and timestep,
   and the centreline stored in the map (`centerline`), or, where a map has none (the sensor
   logs'), the midpoint line of `left_lane_boundary` and `right_lane_boundary`.
 
-Errors (ValueError, naming the file): a missing column, duplicate (track, timestep) rows, a
-negative timestep, non-finite values, several or unknown focal ids, a map without
-`lane_segments` or with no usable lane, a lane with fewer than two points (or skip it with a
-warning: `on_bad_lane="skip"`).
+Errors (ValueError, naming the file): a damaged parquet (read and validated by
+`tables.read_table` before any conversion), a missing column, a column whose type is not
+av2-api's (`SCENARIO_TYPES`: a bool position, "observed" as strings), duplicate (track,
+timestep) rows, a negative timestep or one beyond `tables.MAX_STEPS`, non-finite values,
+several or unknown focal ids; a map that is no JSON (or nested too deep to parse), without
+`lane_segments` or with no usable lane, a coordinate that is not a JSON number (`"x": true`),
+an `is_intersection` that is not true/false/null (`"false"`), a lane with fewer than two
+points (or skip it with a warning: `on_bad_lane="skip"`).
 """
 
 from __future__ import annotations
@@ -34,21 +38,37 @@ import numpy as np
 from .lanes import centreline_from_boundaries, turn_direction
 from .map_protocol import Lane, LaneSet
 from .scene import OBJECT_TYPES, Scene, Tracks
-from .tables import check_one_row_per_step, column, first_appearance, require_columns
+from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
+                     require_columns)
 
 SCENARIO_COLUMNS = ("track_id", "object_type", "timestep", "position_x", "position_y", "heading",
                     "velocity_x", "velocity_y", "observed", "focal_track_id")
 OPTIONAL_COLUMNS = ("object_category", "scenario_id", "city")
+# av2-api's scenario schema (av2/datasets/motion_forecasting/scenario_serialization.py) as kinds
+SCENARIO_TYPES = {"track_id": "string", "object_type": "string", "timestep": "int", "position_x": "float",
+                  "position_y": "float", "heading": "float", "velocity_x": "float", "velocity_y": "float",
+                  "observed": "bool", "focal_track_id": "string", "object_category": "int", "scenario_id": "string",
+                  "city": "string"}
 CENTERLINE_SOURCES = ("auto", "stored", "boundaries")
 
 
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _points(raw, where: str) -> np.ndarray:
+    """[{x, y, z}, ...] -> (P, 2). A coordinate must be a JSON number: true, "1.5" or null is a
+    ValueError naming the point (float() would read true as 1.0)."""
     if not isinstance(raw, list):
         raise ValueError(f"{where}: expected a list of {{x, y, z}} points, got {type(raw).__name__}")
+    for k, p in enumerate(raw):
+        if not isinstance(p, dict) or not _number(p.get("x")) or not _number(p.get("y")):
+            shown = {c: p.get(c) for c in ("x", "y")} if isinstance(p, dict) else p
+            raise ValueError(f"{where}: point {k} is {str(shown)[:80]}; expected numeric 'x' and 'y'")
     try:
-        return np.array([[float(p["x"]), float(p["y"])] for p in raw], dtype=np.float64).reshape(-1, 2)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{where}: expected points with numeric 'x' and 'y' ({exc!r})") from None
+        return np.array([[p["x"], p["y"]] for p in raw], dtype=np.float64).reshape(-1, 2)
+    except OverflowError as exc:  # an integer beyond float64
+        raise ValueError(f"{where}: a coordinate is beyond float64 ({exc})") from None
 
 
 def read_av2_lanes(path: str | Path, *, centerline_source: str = "auto",
@@ -58,9 +78,13 @@ def read_av2_lanes(path: str | Path, *, centerline_source: str = "auto",
     if centerline_source not in CENTERLINE_SOURCES:
         raise ValueError(f"centerline_source: expected one of {CENTERLINE_SOURCES}, got {centerline_source!r}")
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such map file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot be read as JSON text ({type(exc).__name__}: {exc})") from None
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError; nesting too deep to parse
+        raise ValueError(f"{path}: not valid JSON ({type(exc).__name__}: {exc})") from None
     if not isinstance(data, dict) or "lane_segments" not in data:
         raise ValueError(f"{path}: expected a JSON object with 'lane_segments'")
     segments = data["lane_segments"]
@@ -71,9 +95,13 @@ def read_av2_lanes(path: str | Path, *, centerline_source: str = "auto",
     for k, seg in enumerate(segments):
         if not isinstance(seg, dict) or "id" not in seg:
             raise ValueError(f"{path}: lane segment #{k} has no 'id'")
+        if not isinstance(seg["id"], (int, str)) or isinstance(seg["id"], bool):
+            raise ValueError(f"{path}: lane segment #{k} has id {str(seg['id'])[:40]}; expected an integer or a string")
         lane_id = str(seg["id"])
         where = f"{path}: lane {lane_id}"
-        lane_type = str(seg.get("lane_type", ""))
+        lane_type = seg.get("lane_type", "")
+        if not isinstance(lane_type, str):
+            raise ValueError(f"{where}: lane_type is {str(lane_type)[:40]}; expected a string")
         if lane_types is not None and lane_type not in lane_types:
             continue
         stored = seg.get("centerline")
@@ -96,10 +124,10 @@ def read_av2_lanes(path: str | Path, *, centerline_source: str = "auto",
             turn = turn_direction(centerline) if len(centerline) >= 2 else -1
         except ValueError:
             turn = -1  # degenerate: LaneSet reports it
-        if "is_intersection" in seg and seg["is_intersection"] is not None:
-            is_intersection = int(bool(seg["is_intersection"]))
-        else:
-            is_intersection = -1
+        flag = seg.get("is_intersection")
+        if flag is not None and not isinstance(flag, bool):  # "false" would read as True
+            raise ValueError(f"{where}: is_intersection is {flag!r}; expected true, false or null")
+        is_intersection = -1 if flag is None else int(flag)
         lanes.append(Lane(id=lane_id, centerline=centerline, turn_direction=turn, is_intersection=is_intersection,
                           has_traffic_control=-1, lane_type=lane_type))
     return lanes
@@ -131,22 +159,19 @@ def scenario_files(path: str | Path) -> tuple[Path, Path]:
 
 def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     """The tracks of a scenario parquet, and what else the file says (focal id, city, ...)."""
-    import pyarrow.parquet as pq
-
     path = Path(path)
-    schema = pq.read_schema(path)
-    require_columns(schema.names, SCENARIO_COLUMNS, path, "an Argoverse 2 scenario needs")
-    columns = list(SCENARIO_COLUMNS) + [c for c in OPTIONAL_COLUMNS if c in schema.names]
-    table = pq.read_table(path, columns=columns)
+    table = read_table(path, "parquet", SCENARIO_COLUMNS + OPTIONAL_COLUMNS)
+    require_columns(table.column_names, SCENARIO_COLUMNS, path, "an Argoverse 2 scenario needs")
+    check_types(table.schema, SCENARIO_TYPES, path)
+    columns = table.column_names
     if table.num_rows == 0:
         raise ValueError(f"{path}: no rows")
     track_id = column(table, "track_id", path).astype(str)
     timestep = column(table, "timestep", path)
-    if not np.issubdtype(timestep.dtype, np.integer):
-        raise ValueError(f"{path}: column 'timestep' must be integers, got {timestep.dtype}")
     if timestep.min() < 0:
         raise ValueError(f"{path}: negative timestep {int(timestep.min())}")
     ids, track, first = first_appearance(track_id)
+    check_grid(len(ids), float(timestep.max()), path)
     num_steps = int(timestep.max()) + 1
     check_one_row_per_step(track, timestep, num_steps, ids, path, unit="timestep")
     values = np.stack([column(table, c, path).astype(np.float64)
@@ -169,7 +194,7 @@ def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     if focal_id not in set(ids):
         raise ValueError(f"{path}: focal track {focal_id!r} (column focal_track_id) is not among the "
                          f"{len(ids)} tracks")
-    observed = column(table, "observed", path).astype(bool)
+    observed = column(table, "observed", path)
     focal_rows = (track_id == focal_id) & observed
     info = {
         "focal_id": focal_id,

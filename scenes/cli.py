@@ -154,6 +154,8 @@ def _encode(args: argparse.Namespace) -> int:
                             allow_empty_map=args.allow_empty_map,
                             on_bad_lane="skip" if args.skip_bad_lanes else "error")
     print(report.summary())
+    for name in report.damaged:
+        print(f"  {args.out}/{name}: was damaged (unreadable); encoded again", file=sys.stderr)
     for key, error in report.failures[:10]:
         print(f"  failed {key}: {error}", file=sys.stderr)
     if report.failed:

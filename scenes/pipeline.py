@@ -33,7 +33,8 @@ datasets:
   A worker process that dies (a crash in a library, the kernel's OOM killer) breaks the
   pool: the items it may have held are then retried one at a time in a fresh worker, and
   the one whose worker dies again is recorded as "worker process died". A full disk while
-  writing (ENOSPC, EDQUOT) is a run-level error: the run stops, naming the folder.
+  writing (ENOSPC, EDQUOT) or a folder turned read-only (EROFS) is a run-level error: the
+  run stops, naming the folder.
 - a progress bar (tqdm) over items, with samples so far.
 - `limit` / `shard=(i, n)` select a subset (`sources.select`).
 - at the end `out/index.json` lists every complete file and its sample count, which
@@ -62,7 +63,8 @@ from .sources import SourceItem, check_map_factory, discover, load_item, select
 
 STALE_TMP_SECONDS = 3600.0
 MAX_IN_FLIGHT_PER_WORKER = 4
-_DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+_OUTPUT_ERRORS = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
+                  errno.EROFS: "the output folder became read-only"}
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,7 @@ class ItemResult:
     samples: int = 0
     seconds: float = 0.0
     error: str | None = None
-    disk_full: bool = False
+    output_problem: str | None = None  # a run-level problem of the output folder (a full disk)
 
 
 def encode_item(item: SourceItem, out_dir: str, settings: EncodeSettings) -> ItemResult:
@@ -111,7 +113,8 @@ def encode_item(item: SourceItem, out_dir: str, settings: EncodeSettings) -> Ite
         result.samples = len(pairs)
     except Exception as exc:  # noqa: BLE001 -- one item's failure of any kind is recorded, the run goes on
         result.error = f"{type(exc).__name__}: {exc}"
-        result.disk_full = isinstance(exc, OSError) and exc.errno in _DISK_FULL
+        if isinstance(exc, OSError) and exc.errno in _OUTPUT_ERRORS:
+            result.output_problem = _OUTPUT_ERRORS[exc.errno]
     result.seconds = time.perf_counter() - start
     return result
 
@@ -162,7 +165,8 @@ def prepare_output(out: Path, settings: EncodeSettings) -> None:
                              f"new folder, or delete this one")
     try:
         probe = out / f".write-probe-{_HOST}-{os.getpid()}"
-        probe.write_text("")
+        with open(probe, "w"):
+            pass
         probe.unlink()
         if not path.exists():
             write_text_atomic(path, json.dumps(want, indent=2, sort_keys=True))
@@ -345,8 +349,8 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
             report.failed += 1
             report.failures.append((res.key, res.error))
             log_failure(res.key, res.path, res.error)
-            if res.disk_full:
-                raise ValueError(f"{out}: the disk is full ({res.error}); free some space and run again to resume")
+            if res.output_problem is not None:
+                raise ValueError(f"{out}: {res.output_problem} ({res.error}); fix it and run again to resume")
             if strict:
                 raise ValueError(f"{res.path}: {res.error}")
         else:

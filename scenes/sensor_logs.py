@@ -5,6 +5,10 @@ the ego-vehicle frame of that sweep), `city_SE3_egovehicle.feather` (the ego pos
 frame, at a denser set of timestamps that includes every sweep) and `map/log_map_archive_*.json`
 (lane segments with boundaries but no centrelines). `load_sensor_log(folder)` returns a `Scene`:
 
+- files: both feathers are read and validated in full before any conversion
+  (`tables.read_table`; a flipped byte is a ValueError naming the file, never a crash) and
+  their column types checked against av2-api's (`COLUMN_TYPES`: a bool `tx_m` is refused);
+  an empty ego-pose table is a ValueError naming it.
 - step grid: the annotated sweeps, each assigned to step round((t - t_0) / 100 ms) with t_0 the
   first sweep. The shared logs' sweeps sit within 3.3 ms of that 10 Hz grid; a sweep more than
   25 ms off it raises ValueError, two sweeps on one step raise, and a dropped sweep leaves an
@@ -39,10 +43,14 @@ import numpy as np
 from .argoverse2 import load_av2_map
 from .kinematics import velocities_from_positions
 from .scene import Scene, Tracks
-from .tables import check_one_row_per_step, column, first_appearance, require_columns
+from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
+                     require_columns)
 
 ANNOTATION_COLUMNS = ("timestamp_ns", "track_uuid", "category", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
 POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
+# av2-api's sensor schema as kinds (annotations.feather and city_SE3_egovehicle.feather)
+COLUMN_TYPES = {"timestamp_ns": "int", "track_uuid": "string", "category": "string", "qw": "float", "qx": "float",
+                "qy": "float", "qz": "float", "tx_m": "float", "ty_m": "float", "tz_m": "float"}
 STEP_NS = 100_000_000
 MAX_GRID_OFFSET_NS = 25_000_000
 EGO_ID = "ego"
@@ -97,16 +105,17 @@ def log_files(path: str | Path) -> tuple[Path, Path, Path]:
 
 
 def _read_feather(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
-    import pyarrow.feather as feather
-
-    table = feather.read_table(path)
+    """The columns of a feather file, validated (`tables.read_table`) and type-checked."""
+    table = read_table(path, "feather", columns)
     require_columns(table.column_names, columns, path, "expected")
+    check_types(table.schema, {c: COLUMN_TYPES[c] for c in columns}, path)
     return {c: column(table, c, path) for c in columns}
 
 
 def sweep_steps(timestamps_ns: np.ndarray, where: str = "log") -> np.ndarray:
     """Step index of each sweep timestamp (sorted, unique) on the 10 Hz grid from the first."""
     t = np.asarray(timestamps_ns, dtype=np.int64)
+    check_grid(1, (float(t[-1]) - float(t[0])) / STEP_NS, where, unit="sweep timestamp")  # before t - t[0] can wrap
     offset = t - t[0]
     steps = np.rint(offset / STEP_NS).astype(np.int64)
     off_grid = np.abs(offset - steps * STEP_NS)
@@ -129,6 +138,8 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
     pose = _read_feather(pose_path, POSE_COLUMNS)
     if len(ann["timestamp_ns"]) == 0:
         raise ValueError(f"{ann_path}: no annotations")
+    if len(pose["timestamp_ns"]) == 0:
+        raise ValueError(f"{pose_path}: no ego poses (the table is empty)")
 
     sweeps = np.unique(ann["timestamp_ns"].astype(np.int64))  # sorted
     steps = sweep_steps(sweeps, str(ann_path))
@@ -167,6 +178,7 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
     ids, track, first = first_appearance(uuid)
     raw_types = category[keep][first].tolist()
     num_steps = int(steps[-1]) + 1
+    check_grid(len(ids) + 1, float(num_steps - 1), ann_path, unit="sweep timestamp")
     step_of_row = steps[sweep_of_row]
     check_one_row_per_step(track, step_of_row, num_steps, ids, ann_path, rows="cuboids")
     a = len(ids) + (1 if include_ego else 0)

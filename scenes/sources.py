@@ -64,6 +64,14 @@ def detect(path: str | Path) -> str | None:
     return None
 
 
+def _is_dir(entry: os.DirEntry) -> bool:
+    """False for a broken link or a link loop (ELOOP), which DirEntry.is_dir raises."""
+    try:
+        return entry.is_dir()
+    except OSError:
+        return False
+
+
 def _identity(folder: Path) -> tuple[int, int] | None:
     try:
         st = folder.stat()
@@ -98,7 +106,7 @@ def discover(path: str | Path) -> Iterator[SourceItem]:
             raise ValueError(f"{folder}: cannot list this folder ({exc.strerror or exc})") from None
         subfolders = []
         for entry in entries:
-            if entry.is_dir():  # False for a broken link or a link loop (ELOOP)
+            if _is_dir(entry):
                 kind = detect(entry.path)
                 if kind is not None:
                     yield SourceItem(kind, entry.path)

@@ -3,8 +3,20 @@
 Argoverse 2 scenario parquets, sensor-log feathers and Argoverse 1 CSVs all hold one row per
 (track, time). Each loader reads its file with pyarrow, then
 
+    read_table(path, fmt, columns)                 the file as a pyarrow Table, validated in full
+                                                   (`Table.validate(full=True)`) before any column
+                                                   is converted: a damaged file (a flipped byte, a
+                                                   corrupt snappy page) is a ValueError naming it,
+                                                   never a crash in the conversion
     require_columns(names, required, path, what)   a missing column is a ValueError naming the
                                                    file, the missing columns and the expected ones
+    check_types(schema, types, path)               each column's Arrow type against the format's
+                                                   schema (av2-api's for Argoverse 2): a bool
+                                                   position, "observed" as strings, a float
+                                                   timestep are ValueErrors naming the column
+    check_grid(tracks, span, path)                 a step range that would need an absurd track
+                                                   grid (a timestep of 10^12) is refused before
+                                                   anything is allocated
     column(table, name, path)                      one column as numpy; a null value is a ValueError
     first_appearance(track_ids)                    tracks in order of first appearance, the track
                                                    index of each row, the first row of each track
@@ -18,6 +30,84 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+
+
+MAX_STEPS = 100_000  # 2.8 hours at 10 Hz: Argoverse 2 scenarios have 110 steps, sensor logs ~160
+MAX_GRID_CELLS = 25_000_000  # tracks x steps: 1 GB of float64 states
+FORMATS = ("parquet", "feather")
+TYPE_KINDS = ("float", "int", "bool", "string")
+
+
+def read_table(path: str | Path, fmt: str, columns: Sequence[str] | None = None):
+    """A parquet or feather file as a pyarrow Table, validated in full before any conversion.
+
+    `columns`: read only these (those present). Any failure to read or validate the file
+    (pyarrow's ArrowInvalid, ArrowException, OSError for a corrupt page) is a ValueError
+    naming the file.
+    """
+    import pyarrow as pa
+
+    if fmt not in FORMATS:
+        raise ValueError(f"fmt: expected one of {FORMATS}, got {fmt!r}")
+    try:
+        if fmt == "parquet":
+            import pyarrow.parquet as pq
+
+            schema = pq.read_schema(path)
+            wanted = None if columns is None else [c for c in columns if c in schema.names]
+            table = pq.read_table(path, columns=wanted)
+        else:
+            import pyarrow.feather as feather
+
+            table = feather.read_table(path)
+            if columns is not None:
+                table = table.select([c for c in columns if c in table.column_names])
+        table.validate(full=True)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except (pa.ArrowException, OSError, ValueError, TypeError, IndexError, KeyError) as exc:
+        raise ValueError(f"{path}: not a readable {fmt} file ({type(exc).__name__}: {exc})") from None
+    return table
+
+
+def _kind_of(arrow_type) -> str:
+    import pyarrow as pa
+
+    if pa.types.is_boolean(arrow_type):
+        return "bool"
+    if pa.types.is_integer(arrow_type):
+        return "int"
+    if pa.types.is_floating(arrow_type):
+        return "float"
+    if pa.types.is_string(arrow_type) or pa.types.is_large_string(arrow_type):
+        return "string"
+    return str(arrow_type)
+
+
+def check_types(schema, types: dict[str, str], path: str | Path) -> None:
+    """Each column named in `types` (and present in `schema`) has that kind of Arrow type:
+    "float" (a floating or integer type: metres and radians, never bool), "int", "bool",
+    "string". Otherwise a ValueError naming the file, the column, its type and the expected one."""
+    for name, kind in types.items():
+        if kind not in TYPE_KINDS:
+            raise ValueError(f"check_types: kind of {name!r} must be one of {TYPE_KINDS}, got {kind!r}")
+        if name not in schema.names:
+            continue
+        have = _kind_of(schema.field(name).type)
+        if have != kind and not (kind == "float" and have == "int"):
+            expected = "a floating-point (or integer) number" if kind == "float" else f"{kind}"
+            raise ValueError(f"{path}: column {name!r} has type {schema.field(name).type}; expected {expected}")
+
+
+def check_grid(num_tracks: int, span_steps: float, path: str | Path, unit: str = "timestep") -> None:
+    """Refuse a step range (`span_steps`, last - first, as a float so no integer wraps) that
+    would need an absurd (tracks, steps) grid, before anything is allocated."""
+    if not np.isfinite(span_steps) or span_steps + 1 > MAX_STEPS:
+        raise ValueError(f"{path}: the {unit}s span {span_steps:.6g} steps at 10 Hz; at most {MAX_STEPS} are "
+                         f"accepted (is a {unit} corrupt?)")
+    if num_tracks * (span_steps + 1) > MAX_GRID_CELLS:
+        raise ValueError(f"{path}: {num_tracks} tracks over {int(span_steps) + 1} steps would need a grid of "
+                         f"{num_tracks * (int(span_steps) + 1)} cells; at most {MAX_GRID_CELLS} are accepted")
 
 
 def require_columns(names: Iterable[str], required: Sequence[str], path: str | Path, what: str) -> None:
@@ -58,4 +148,5 @@ def check_one_row_per_step(track: np.ndarray, step: np.ndarray, num_steps: int, 
         raise ValueError(f"{path}: track {ids[dup // num_steps]} has several {rows} at {unit} {dup % num_steps}")
 
 
-__all__ = ["check_one_row_per_step", "column", "first_appearance", "require_columns"]
+__all__ = ["FORMATS", "MAX_GRID_CELLS", "MAX_STEPS", "check_grid", "check_one_row_per_step", "check_types", "column",
+           "first_appearance", "read_table", "require_columns"]

@@ -376,7 +376,7 @@ def csv_text(rows):
     ([f"{0.1 * t:.1f},a,AGENT,{t},0,{'PIT' if t else 'MIA'}" for t in range(30)], "one CITY_NAME"),
     ([f"{0.1 * t:.1f},a,{'AGENT' if t else 'OTHERS'},{t},0,PIT" for t in range(30)], "several OBJECT_TYPEs"),
     ([f"{0.1 * t:.1f},a,AGENT,{t},0,PIT" for t in range(30)] + ["0.5,b,CAR,1,1,PIT"], "unknown OBJECT_TYPE"),
-    ([f"{0.1 * t:.1f},a,AGENT,x{t},0,PIT" for t in range(30)], "'X' must be numeric"),
+    ([f"{0.1 * t:.1f},a,AGENT,x{t},0,PIT" for t in range(30)], "column 'X' has type string; expected a floating-point"),
 ])
 def test_argoverse1_bad_csvs(tmp_path, rows, match):
     path = tmp_path / "bad.csv"
