@@ -156,6 +156,16 @@ def test_state_dict_to_canonical_takes_numpy_arrays():
         assert np.array_equal(back[name], value), name
 
 
+def test_canonical_weights_are_a_snapshot_not_a_view_of_the_parameters():
+    model = torch_impl.MultiModalTransformer(CONFIG).double().load_canonical(init_weights(CONFIG, 1))
+    snapshot = model.canonical_weights()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(1.0)
+    for name, value in init_weights(CONFIG, 1).items():  # 1-D entries (biases, norms) included
+        assert np.array_equal(snapshot[name], value), name
+
+
 def _npz_with_header(shape, dtype="<f8") -> bytes:
     """A tiny .npz whose one member declares `shape` but holds no data (a hostile header)."""
     header = {"descr": dtype, "fortran_order": False, "shape": shape}

@@ -71,6 +71,8 @@ def canonical_to_state_dict(weights: Mapping[str, np.ndarray], config: Config) -
 def state_dict_to_canonical(state_dict: Mapping[str, Tensor], config: Config) -> dict[str, np.ndarray]:
     """A torch `state_dict` -> canonical NumPy arrays (the tensors' dtype), in canonical order.
 
+    The arrays are copies: a snapshot of a model's weights never changes as the model trains.
+
     Entries may be tensors or NumPy arrays. Raises ValueError naming every missing,
     unexpected or wrongly shaped entry (torch names).
     """
@@ -85,7 +87,7 @@ def state_dict_to_canonical(state_dict: Mapping[str, Tensor], config: Config) ->
     for name, (torch_name, _, _) in table.items():
         entry = state_dict[torch_name]
         value = entry.detach().cpu().numpy() if isinstance(entry, Tensor) else np.asarray(entry)
-        out[name] = np.ascontiguousarray(value.transpose(_axes(value.ndim)))
+        out[name] = value.transpose(_axes(value.ndim)).copy()  # a copy even where the permutation is the identity
     return out
 
 
