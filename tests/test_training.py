@@ -15,10 +15,9 @@ from mmtp.cli import main
 from mmtp.scenes import EncodingOptions, encode_scene, generate_scene, synthetic_samples
 from mmtp.scenes.dataset import EncodedDataset, FileGroupedSampler
 from mmtp.spec import Config, init_weights, load_weights, small_config
-from mmtp.torch_impl import MultiModalTransformer
 from mmtp.torch_impl.training import (PHYSICS_MODES, PhysicsBaseline, TrainSettings, constant_velocity,
                                       epoch_order, evaluate_predictors, fit_physics_probabilities, load_checkpoint,
-                                      load_model, predictions, read_submission, step_batches, train,
+                                      load_model, predictions, read_submission, step_batches,
                                       write_submission)
 from mmtp.torch_impl.training.baselines import turn_rate_trajectory
 
@@ -53,7 +52,8 @@ def test_settings_default_to_the_papers_recipe():
     assert (s.learning_rate, s.lr_halving_epochs, s.gradient_clip_norm, s.batch_size, s.epochs, s.loss_alpha) == (
         1e-4, 20, 5.0, 64, 100, 0.5)
     mine = Config(learning_rate=3e-4, batch_size=16)
-    assert TrainSettings().resolve(mine).learning_rate == 3e-4 and TrainSettings(batch_size=8).resolve(mine).batch_size == 8
+    assert TrainSettings().resolve(mine).learning_rate == 3e-4
+    assert TrainSettings(batch_size=8).resolve(mine).batch_size == 8
     assert [s.learning_rate_at(e) for e in (0, 19, 20, 39, 40)] == [1e-4, 1e-4, 5e-5, 5e-5, 2.5e-5]
 
 
@@ -201,7 +201,8 @@ def test_submission_parquet_schema(tmp_path):
         rows = [i for i, s in enumerate(d["scenario_id"]) if s == f"s{k}"]
         assert np.isclose(sum(d["probability"][i] for i in rows), 1.0)
         assert all(len(d["predicted_trajectory_x"][i]) == 60 for i in rows)
-        assert np.array_equal(np.array([d["predicted_trajectory_y"][i] for i in rows]), records[k]["trajectories"][..., 1])
+        written = np.array([d["predicted_trajectory_y"][i] for i in rows])
+        assert np.array_equal(written, records[k]["trajectories"][..., 1])
     with pytest.raises(ValueError, match="60 future steps"):
         write_submission([dict(records[0], trajectories=records[0]["trajectories"][:, :30])], tmp_path / "x.parquet")
     with pytest.raises(ValueError, match="predicted twice"):
@@ -337,3 +338,9 @@ def test_commands_name_what_is_wrong(run, tmp_path, capsys):
     assert main(["train", "--synthetic", "4", "--out", str(run / "run"), "--config", str(run / "small.json"),
                  "--batch-size", "4", "--resume", "--no-progress"]) == 2  # other settings than the checkpoint's
     assert "batch_size" in capsys.readouterr().err
+
+
+def test_a_new_run_does_not_overwrite_an_old_one(run, capsys):
+    assert main(["train", "--synthetic", "4", "--out", str(run / "run"), "--config", str(run / "small.json"),
+                 "--no-progress"]) == 2
+    assert "already holds a run" in capsys.readouterr().err

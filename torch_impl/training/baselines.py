@@ -78,7 +78,8 @@ def turn_rate_trajectory(position: np.ndarray, velocity: np.ndarray, yaw_rate: n
     return position[:, None, :] + np.stack([arc * np.cos(mid), arc * np.sin(mid)], axis=-1)  # [B, T_f, 2]
 
 
-def constant_velocity(batch: Mapping[str, np.ndarray], future_steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def constant_velocity(batch: Mapping[str, np.ndarray],
+                      future_steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Y[t] = p_0 + v t dt: (B, 1, T_f, 2) and probabilities (B, 1) = 1. `future_steps`
     defaults to batch['future']'s length."""
     future_steps = _steps(batch, future_steps)

@@ -1,6 +1,7 @@
 """`mmtp train`, `mmtp evaluate`, `mmtp predict`, `mmtp export-weights`, `mmtp curves`.
 
-    mmtp train --train DIR [DIR ...] [--val DIR ...] --out RUN [--settings FILE.json] [--epochs N] ... [--resume] [--plot]
+    mmtp train --train DIR [DIR ...] [--val DIR ...] --out RUN [--settings FILE.json] [--epochs N] ...
+               [--resume] [--plot]
     mmtp train --synthetic 512 --val-synthetic 128 --out RUN --config small.json
     torchrun --nproc-per-node 4 -m mmtp train --train ... --out RUN --device cuda      (DDP, one process per GPU)
     mmtp evaluate RUN/best.pt|WEIGHTS.npz DATA [DATA ...] [--train DIR ...] [--convention argoverse2] [--json]
@@ -14,9 +15,7 @@ overrides them, and flags override the file. The effective settings go to RUN/se
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from pathlib import Path
 
 SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help)
@@ -29,7 +28,7 @@ SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help)
     "--seed": ("seed", int, "weights, order and dropout seed (0)"),
     "--device": ("device", str, "cpu | cuda | cuda:N (cpu)"),
     "--dtype": ("dtype", str, "float32 | float64"),
-    "--amp": ("amp", str, "none | bf16 (autocast around the forward pass)"),
+    "--amp": ("amp", str, "auto | none | bf16: bf16 autocast around the forward pass (auto: on CUDA)"),
     "--workers": ("workers", int, "DataLoader workers (0)"),
     "--shuffle": ("shuffle", str, "files | uniform | none (files)"),
     "--checkpoint-every": ("checkpoint_every", int, "also checkpoint every N steps (0: per epoch)"),
@@ -85,8 +84,9 @@ def cmd_train(args) -> int:
                                                        "samples_per_s")}
     best = (f"best epoch {result.best_epoch + 1} (minFDE {result.best_min_fde:.4f})" if result.best_epoch >= 0
             else "no epoch finished")
-    print(f"trained {result.epoch} epochs, {result.step} steps{' (stopped at --max-steps)' if result.stopped_early else ''}"
-          f"; {best}; last epoch: {json.dumps(summary)}; -> {args.out}")
+    stopped = " (stopped at --max-steps)" if result.stopped_early else ""
+    print(f"trained {result.epoch} epochs, {result.step} steps{stopped}; {best}; last epoch: {json.dumps(summary)}; "
+          f"-> {args.out}")
     return 0
 
 

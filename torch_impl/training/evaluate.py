@@ -136,7 +136,8 @@ def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Confi
     return out
 
 
-def evaluate_model(model, data, config: Config | None = None, *, train_data=None, physics: PhysicsBaseline | None = None,
+def evaluate_model(model, data, config: Config | None = None, *, train_data=None,
+                   physics: PhysicsBaseline | None = None,
                    conventions: tuple[str, ...] = ("argoverse1",), batch_size: int = 256, device="cpu",
                    dtype: torch.dtype = torch.float32, baselines: bool = True, progress: bool = False,
                    workers: int = 0) -> dict[str, Any]:

@@ -29,7 +29,7 @@ from mmtp.spec import Config
 RECIPE_FIELDS = ("learning_rate", "lr_halving_epochs", "gradient_clip_norm", "batch_size", "epochs", "loss_alpha",
                  "smooth_l1_beta")
 SHUFFLES = ("files", "uniform", "none")
-AMP = ("none", "bf16")
+AMP = ("auto", "none", "bf16")
 DTYPES = ("float32", "float64")
 
 
@@ -47,7 +47,8 @@ class TrainSettings:
     seed: int = 0  # weights (mmtp.spec.init_weights), sample order, dropout
     device: str = "cpu"  # "cpu", "cuda", "cuda:1"; under torchrun each process takes cuda:LOCAL_RANK
     dtype: str = "float32"  # parameters' dtype
-    amp: str = "none"  # "bf16": torch.autocast(bfloat16) around the forward pass (GPU; CPU works, slowly)
+    amp: str = "auto"  # "bf16": torch.autocast(bfloat16) around the forward pass; "auto": bf16 on a CUDA
+    #                    device that supports it, none elsewhere
     attention: str = "fast"  # MultiModalTransformer's formulation
     workers: int = 0  # DataLoader worker processes
     shuffle: str = "files"  # "files": cache files in random order, samples shuffled within each (locality);
@@ -85,11 +86,13 @@ class TrainSettings:
         real("gradient_clip_norm")
         real("loss_alpha")
         real("miss_threshold")
-        for name, allowed in (("shuffle", SHUFFLES), ("amp", AMP), ("dtype", DTYPES), ("attention", ("fast", "literal"))):
+        for name, allowed in (("shuffle", SHUFFLES), ("amp", AMP), ("dtype", DTYPES),
+                              ("attention", ("fast", "literal"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"TrainSettings.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
         if not isinstance(self.device, str) or not self.device:
-            raise ValueError(f"TrainSettings.device: expected a device name such as 'cpu' or 'cuda', got {self.device!r}")
+            raise ValueError(f"TrainSettings.device: expected a device name such as 'cpu' or 'cuda', "
+                             f"got {self.device!r}")
 
     def resolve(self, config: Config) -> "TrainSettings":
         """These settings with every recipe field that is None taken from `config`."""
@@ -97,6 +100,14 @@ class TrainSettings:
         if self.miss_threshold is None:
             changes["miss_threshold"] = config.miss_threshold
         return dataclasses.replace(self, **changes)
+
+    def uses_bf16(self, device) -> bool:
+        """Whether the forward pass runs under bf16 autocast on `device` (a torch.device)."""
+        import torch
+
+        if self.amp == "auto":
+            return device.type == "cuda" and torch.cuda.is_bf16_supported()
+        return self.amp == "bf16"
 
     def learning_rate_at(self, epoch: int) -> float:
         """lr(epoch) = learning_rate * 0.5 ** floor(epoch / lr_halving_epochs) (resolved settings)."""

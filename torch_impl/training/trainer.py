@@ -2,7 +2,7 @@
 
 Per step (paper, Sec. III-C and IV-A):
 
-    out   = model(batch)                                   (bf16 autocast around it with amp="bf16")
+    out   = model(batch)                                   (bf16 autocast around it: amp "bf16", or "auto" on CUDA)
     L     = L_score + alpha * L_traj                       mmtp.torch_impl.loss (winner takes all)
     g     = dL/dtheta                                      averaged over processes by DDP
     g     = g * min(1, c / ||g||_2)                        clip_grad_norm_(c = gradient_clip_norm)
@@ -129,6 +129,7 @@ def _train(config, settings, data: TrainingData, val: TrainingData | None, out_d
         torch.set_num_threads(settings.threads)
     dtype = DTYPES[settings.dtype]
     main = context.is_main
+    bf16 = settings.uses_bf16(device)
     if settings.batch_size % context.world_size:
         raise ValueError(f"batch_size: the global batch {settings.batch_size} does not split over "
                          f"{context.world_size} processes")
@@ -147,6 +148,8 @@ def _train(config, settings, data: TrainingData, val: TrainingData | None, out_d
                "seconds": 0.0}
 
     source = _resume_source(resume, out_dir)
+    if source is None and not resume and out_dir is not None and (out_dir / "last.pt").exists():
+        raise ValueError(f"{out_dir}: already holds a run (last.pt); resume it (--resume) or train into a new folder")
     if source is not None:  # --- resumption: everything from the checkpoint ------------------
         ckpt: Checkpoint = load_checkpoint(source, config)
         have = ckpt.settings
@@ -176,7 +179,6 @@ def _train(config, settings, data: TrainingData, val: TrainingData | None, out_d
     if context.distributed:
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     result = TrainResult(model, out_dir, epoch=epoch, step=step, best_min_fde=best, best_epoch=best_epoch)
-    local_batch = settings.batch_size // context.world_size
 
     def save(path_name, epoch_, batch_in_epoch, metrics):
         if out_dir is not None and main:
@@ -196,7 +198,7 @@ def _train(config, settings, data: TrainingData, val: TrainingData | None, out_d
         position = skip
         for batch in loader:
             inputs, future = model_inputs(batch, device, dtype)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=settings.amp == "bf16"):
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                 out = net(*inputs)
             terms = loss(out["trajectories"].to(dtype), out["scores"].to(dtype), future, settings.loss_alpha,
                          settings.smooth_l1_beta, validate=False)
@@ -243,8 +245,8 @@ def _train(config, settings, data: TrainingData, val: TrainingData | None, out_d
         epoch += 1
         if main and val is not None:
             start = time.perf_counter()
-            metrics = evaluate_predictors({"model": ModelPredictor(model, device, dtype, settings.amp)}, val, config,
-                                          batch_size=settings.eval_batch_size,
+            predictor = ModelPredictor(model, device, dtype, "bf16" if bf16 else "none")
+            metrics = evaluate_predictors({"model": predictor}, val, config, batch_size=settings.eval_batch_size,
                                           miss_threshold=settings.miss_threshold)["argoverse1"]["model"]
             model.train()
             for k, m in metrics.items():
