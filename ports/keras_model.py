@@ -245,8 +245,21 @@ def build_model(config: Config | None = None, initialize: bool = True) -> MultiM
     model = MultiModalTransformerKeras(config)
     if not initialize:
         with keras.StatelessScope(initialize_variables=False):
-            return _build(model)
+            _build(model)
+        _forget_deferred(model.weights)
+        return model
     return _build(model)
+
+
+def _forget_deferred(variables) -> None:
+    """Take these variables off Keras' global list of deferred ones (Keras internals: the list
+    is `global_state`'s "uninitialized_variables"), so that no later Keras call runs their
+    initialisers; `keras_weights.load_canonical` gives them their values."""
+    from keras.src.backend.common import global_state
+
+    ours = {id(v) for v in variables}
+    pending = global_state.get_global_attribute("uninitialized_variables") or []
+    global_state.set_global_attribute("uninitialized_variables", [v for v in pending if id(v) not in ours])
 
 
 def _build(model: MultiModalTransformerKeras) -> MultiModalTransformerKeras:

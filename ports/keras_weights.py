@@ -82,18 +82,6 @@ def variable_table(model) -> dict:
     return {name: table[name] for name in order}
 
 
-class _Value:
-    """An initialiser that returns a given array (shape and dtype already the variable's)."""
-
-    def __init__(self, value: np.ndarray):
-        self.value = value
-
-    def __call__(self, shape, dtype=None):
-        if tuple(shape) != self.value.shape:
-            raise ValueError(f"initialiser: expected shape {self.value.shape}, got {tuple(shape)}")
-        return self.value
-
-
 def load_canonical(model, weights: Mapping[str, np.ndarray]) -> None:
     """Assign canonical weights to a built Keras port (cast to its dtype). Raises ValueError
     naming every missing, unexpected or wrongly shaped entry, and values the dtype cannot hold."""
@@ -109,15 +97,10 @@ def load_canonical(model, weights: Mapping[str, np.ndarray]) -> None:
         staged[name] = value.reshape(tuple(variable.shape))  # (E, H d) -> (E, H, d) and the like; C order
     if overflow:
         raise ValueError(f"weights: values too large for the Keras model's dtype in {overflow}")
-    deferred = [name for name, variable in table.items() if variable._value is None]
-    if deferred:  # built by build_model(initialize=False): Keras deferred the initialisers; ours are the values
-        from keras.src.backend.common.variables import initialize_all_variables
-
-        for name in deferred:
-            table[name]._initializer = _Value(staged[name])
-        initialize_all_variables()  # Keras' own step for deferred variables (and empties its list)
     for name, variable in table.items():
-        if name not in deferred:
+        if variable._value is None:  # built by build_model(initialize=False): no value yet (Keras internals)
+            variable._initialize(staged[name])
+        else:
             variable.assign(staged[name])
 
 
