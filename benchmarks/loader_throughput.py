@@ -10,6 +10,8 @@ Parts, all at the paper's sizes (Config(): 11 agents x 20 steps, 40 lanes x 10 w
                    scenario), read in a random file order: every sample is one np.load of its own
                    file, i.e. the random access of a 200k-file split (the per-sample cost does not
                    depend on how many files there are).
+  consolidated     the same files after `mmtp consolidate` (one memory-mapped .npy per array,
+                   `mmtp.scenes.consolidated`), read in a uniform random order.
   log file         `--log-cache`: a sensor-log cache (thousands of samples in one file), read in the
                    file-grouped order training uses (FileGroupedSampler's).
   training step    forward + backward + NAdam step of the paper's model (6.3M parameters) on one
@@ -85,9 +87,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(tmp) / "scenarios"
         mmtp(["scenes", "encode", "synthetic", str(cache), "--synthetic", str(args.files), "--no-progress"])
-        parts = [("scenario files, random file order", cache, "uniform")]
+        mmtp(["consolidate", str(cache), str(Path(tmp) / "consolidated")])
+        parts = [("scenario files, random file order", cache, "uniform"),
+                 ("consolidated, uniform random order", Path(tmp) / "consolidated", "uniform")]
         if args.log_cache:
             parts.append(("log file, file-grouped order", Path(args.log_cache), "files"))
+            mmtp(["consolidate", args.log_cache, str(Path(tmp) / "log_consolidated")])
+            parts.append(("log consolidated, uniform random order", Path(tmp) / "log_consolidated", "uniform"))
         for name, folder, shuffle in parts:
             data = as_dataset(str(folder), config)
             order = epoch_order(data.group_sizes, 0, 0, shuffle)

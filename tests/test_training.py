@@ -17,7 +17,7 @@ from mmtp.scenes.dataset import EncodedDataset, FileGroupedSampler
 from mmtp.spec import Config, init_weights, load_weights, small_config
 from mmtp.torch_impl.training import (PHYSICS_MODES, PhysicsBaseline, TrainSettings, constant_velocity,
                                       epoch_order, evaluate_predictors, fit_physics_probabilities, load_checkpoint,
-                                      load_model, predictions, read_submission, step_batches,
+                                      load_model, predictions, read_submission, step_batches, train,
                                       write_submission)
 from mmtp.torch_impl.training.baselines import turn_rate_trajectory
 
@@ -344,3 +344,23 @@ def test_a_new_run_does_not_overwrite_an_old_one(run, capsys):
     assert main(["train", "--synthetic", "4", "--out", str(run / "run"), "--config", str(run / "small.json"),
                  "--no-progress"]) == 2
     assert "already holds a run" in capsys.readouterr().err
+
+
+def test_a_consolidated_folder_holds_the_caches_samples_in_order(cache, run, tmp_path):
+    from mmtp.scenes.consolidated import ConsolidatedDataset
+
+    assert main(["consolidate", str(cache), str(cache), str(tmp_path / "c")]) == 0  # the same cache twice
+    merged = ConsolidatedDataset(tmp_path / "c")
+    plain = EncodedDataset(cache)
+    assert len(merged) == 2 * len(plain)
+    for i in list(range(len(plain))) + [len(plain), 2 * len(plain) - 1]:
+        a, b = merged[i], plain[i % len(plain)]
+        assert a.keys() == b.keys()
+        for key in a:
+            assert np.array_equal(a[key], b[key]) if isinstance(b[key], np.ndarray) else a[key] == b[key], key
+    assert main(["consolidate", str(cache), str(tmp_path / "c")]) == 2  # never over an existing folder
+    with pytest.raises(ValueError, match="num_lanes"):
+        ConsolidatedDataset(tmp_path / "c", config=SMALL.replace(num_lanes=9))
+    # the trainer reads it like a cache folder
+    out = train(SMALL, TrainSettings(epochs=1, batch_size=16, threads=1), str(tmp_path / "c"), progress=False)
+    assert out.step == -(-len(merged) // 16)

@@ -7,6 +7,8 @@
     mmtp evaluate RUN/best.pt|WEIGHTS.npz DATA [DATA ...] [--train DIR ...] [--convention argoverse2] [--json]
     mmtp predict RUN/best.pt DATA [DATA ...] OUT.parquet|OUT.jsonl
     mmtp export-weights RUN/best.pt OUT.npz
+    mmtp consolidate CACHE [CACHE ...] OUT                 one memory-mapped .npy per array (any folder argument
+                                                           above may be such a folder)
     mmtp curves RUN/metrics.jsonl OUT.png
 
 Settings: defaults are the paper's recipe from the configuration; a JSON file (`--settings`)
@@ -146,6 +148,14 @@ def cmd_curves(args) -> int:
     return 0
 
 
+def cmd_consolidate(args) -> int:
+    from mmtp.scenes.consolidated import ConsolidatedDataset, consolidate
+
+    out = consolidate(args.caches, args.out)
+    print(f"{len(ConsolidatedDataset(out))} samples -> {out} (one memory-mapped .npy per array)")
+    return 0
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("train", help="train the model (the paper's recipe by default)",
                               description="Train MultiModalTransformer (the paper's recipe by default).")
@@ -189,6 +199,11 @@ def register(subparsers) -> None:
     p.add_argument("checkpoint")
     p.add_argument("out")
     p.set_defaults(func=cmd_export)
+
+    p = subparsers.add_parser("consolidate", help="cache folders -> one memory-mappable folder (fast random access)")
+    p.add_argument("caches", nargs="+", help="cache folders from `mmtp scenes encode`")
+    p.add_argument("out", help="a new folder")
+    p.set_defaults(func=cmd_consolidate)
 
     p = subparsers.add_parser("curves", help="learning curves of a run as a PNG")
     p.add_argument("metrics", help="RUN/metrics.jsonl")

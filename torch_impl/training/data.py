@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from mmtp.scenes.consolidated import ConsolidatedDataset, is_consolidated
 from mmtp.scenes.dataset import EncodedDataset, SampleDataset, collate
 from mmtp.spec import INPUT_KEYS, Config
 
@@ -55,9 +56,9 @@ class TrainingData:
 
 
 class _Concat(Dataset):
-    """Several EncodedDatasets end to end."""
+    """Several EncodedDatasets / ConsolidatedDatasets end to end."""
 
-    def __init__(self, parts: Sequence[EncodedDataset]) -> None:
+    def __init__(self, parts: Sequence) -> None:
         self.parts = list(parts)
         self.offsets = np.concatenate([[0], np.cumsum([len(p) for p in self.parts])]).astype(np.int64)
 
@@ -89,7 +90,8 @@ def _check_cache_config(root: Path, config: Config) -> dict[str, Any]:
 
 def as_dataset(data: Any, config: Config, *, in_memory: bool = False) -> TrainingData:
     """`data` as TrainingData: a list of `mmtp.scenes.Sample` (e.g. `synthetic_samples`), a
-    `SampleDataset` / `EncodedDataset`, a cache folder (str or Path), or a list of cache folders.
+    `SampleDataset` / `EncodedDataset`, a cache folder (str or Path), or a list of cache folders;
+    a folder may also be a consolidated one (`mmtp consolidate`, `mmtp.scenes.consolidated`).
 
     Raises ValueError for an empty dataset, a folder that is not a cache, or a cache encoded
     with other sizes than `config`'s (naming them); FileNotFoundError for a missing folder.
@@ -103,14 +105,21 @@ def as_dataset(data: Any, config: Config, *, in_memory: bool = False) -> Trainin
     elif isinstance(data, EncodedDataset):
         out = TrainingData(data, data.counts.copy(), [str(data.root)], [data.manifest])
     elif isinstance(data, Sequence) and len(data) > 0 and all(isinstance(d, (str, os.PathLike)) for d in data):
-        parts, manifests = [], []
+        parts, manifests, sizes = [], [], []
         for d in data:
             root = Path(d)
             if not root.is_dir():
                 raise FileNotFoundError(f"{root}: no such cache folder")
-            manifests.append(_check_cache_config(root, config))
-            parts.append(EncodedDataset(root, config=config, in_memory=in_memory))
-        sizes = np.concatenate([p.counts for p in parts]).astype(np.int64)
+            if is_consolidated(root):  # scenes.consolidated: one memory-mapped array per key
+                part = ConsolidatedDataset(root, config=config)
+                manifests.extend(part.layout.get("manifests", []))
+                sizes.append(part.file_sizes)
+            else:
+                manifests.append(_check_cache_config(root, config))
+                part = EncodedDataset(root, config=config, in_memory=in_memory)
+                sizes.append(part.counts)
+            parts.append(part)
+        sizes = np.concatenate(sizes).astype(np.int64)
         out = TrainingData(parts[0] if len(parts) == 1 else _Concat(parts), sizes, [str(d) for d in data], manifests)
     elif isinstance(data, Sequence) and len(data) > 0 and hasattr(data[0], "agents"):
         out = TrainingData(SampleDataset(data), np.ones(len(data), dtype=np.int64), ["samples"])
