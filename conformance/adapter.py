@@ -30,6 +30,9 @@ not a requirement):
         Argoverse 1 semantics, the keys of `mmtp.reference.evaluate`: per sample "min_ade",
         "min_fde", "miss", "best_mode" and, with probabilities, "brier_min_fde",
         "best_probability"; the means "minADE", "minFDE", "MR", "brier-minFDE"
+    metrics(..., convention="argoverse2")                            ("metrics_argoverse2")
+        Argoverse 2 semantics (`mmtp.reference.metrics`): every submitted mode scored in
+        submitted order (M <= K), probabilities in [0, 1] normalised over all of them
     loss_gradients(trajectories, scores, future, alpha, beta) -> dict  ("loss_gradients")
         {term: {"trajectories": dterm/dY, "scores": dterm/ds}} for term in
         "loss", "score_loss", "trajectory_loss"
@@ -37,6 +40,10 @@ not a requirement):
         gradients through the model in inference mode (dropout off) on a batch with a
         "future": {term: {"map_heads": ..., "decoder_input": ..., "trajectories": ...,
         "scores": ...}} for the same three terms, w.r.t. those named tensors of the graph
+
+    parameter_gradients(batch, alpha, beta) -> dict                  ("parameter_gradients")
+        through the model in inference mode on a batch with a "future": {term: {canonical
+        weight name: d term / d weight, in the canonical layout}} for the same three terms
 
 A method of a capability the adapter does not declare is never called: the checks that
 need it are reported as "not supported". An adapter may also raise `NotSupported` from a
@@ -60,8 +67,10 @@ CAPABILITIES = {
     "intermediates": "forward also returns named intermediates (mmtp.reference.INTERMEDIATE_KEYS)",
     "loss": "the training loss and its parts on given predictions",
     "metrics": "minADE, minFDE, miss rate and brier-minFDE (Argoverse 1)",
+    "metrics_argoverse2": "metrics(..., convention='argoverse2') scores Argoverse 2's way",
     "loss_gradients": "gradients of the loss terms w.r.t. trajectories and scores",
     "model_gradients": "gradients of the loss terms w.r.t. the model's map_heads, decoder_input, outputs",
+    "parameter_gradients": "gradients of the loss terms w.r.t. every canonical weight, through the model",
 }
 
 # Built-in implementations: name -> "module:factory".
@@ -129,6 +138,9 @@ class Adapter:
     def model_gradients(self, batch, alpha=0.5, beta=1.0) -> dict[str, dict[str, np.ndarray]]:
         raise NotSupported("model_gradients")
 
+    def parameter_gradients(self, batch, alpha=0.5, beta=1.0) -> dict[str, dict[str, np.ndarray]]:
+        raise NotSupported("parameter_gradients")
+
 
 def validate_adapter(adapter: Any) -> None:
     """Refuse an adapter that lacks the protocol's attributes, with a message naming them."""
@@ -149,7 +161,7 @@ def validate_adapter(adapter: Any) -> None:
             problems.append(f"unknown capabilities {unknown}; known are {sorted(CAPABILITIES)}")
         if caps and "forward" not in caps:
             problems.append("capabilities must include 'forward'")
-        for cap in sorted(caps & {"loss", "metrics", "loss_gradients", "model_gradients"}):
+        for cap in sorted(caps & {"loss", "metrics", "loss_gradients", "model_gradients", "parameter_gradients"}):
             if not callable(getattr(adapter, cap, None)):
                 problems.append(f"declares {cap!r} but has no method {cap}()")
         try:

@@ -151,10 +151,55 @@ def metrics(trajectories, future, probabilities=None, k: int = 6, miss_threshold
     return result
 
 
+def metrics_argoverse2(trajectories, future, probabilities=None, miss_threshold: float = 2.0) -> dict:
+    """Argoverse 2's evaluator (`av2.datasets.motion_forecasting.eval.metrics`), sample by sample.
+
+    Every submitted mode is scored, in submitted order (no ranking, no pruning: at most K
+    modes are accepted); the best mode is the first with the smallest FDE; minADE is its
+    ADE; a miss is minFDE > miss_threshold; with probabilities (each in [0, 1]), they are
+    normalised over all submitted modes: brier-minFDE = minFDE + (1 - p_best / sum_m p_m)^2.
+    """
+    y, g = np.asarray(trajectories, float), np.asarray(future, float)
+    b_count, m_count, t_count, _ = y.shape
+    p = None if probabilities is None else np.asarray(probabilities, float)
+    out = {"min_ade": [], "min_fde": [], "miss": [], "best_mode": []}
+    if p is not None:
+        out["brier_min_fde"], out["best_probability"] = [], []
+    for b in range(b_count):
+        fde = [_dist(y[b, m], g[b], t_count - 1) for m in range(m_count)]
+        mode = _first_argmin(fde)
+        out["min_fde"].append(fde[mode])
+        out["min_ade"].append(sum(_dist(y[b, mode], g[b], t) for t in range(t_count)) / t_count)
+        out["miss"].append(fde[mode] > miss_threshold)
+        out["best_mode"].append(mode)
+        if p is not None:
+            best_p = float(p[b, mode]) / sum(float(v) for v in p[b])
+            out["best_probability"].append(best_p)
+            out["brier_min_fde"].append(fde[mode] + (1.0 - best_p) ** 2)
+    result = {key: np.array(v) for key, v in out.items()}
+    result["best_mode"] = result["best_mode"].astype(np.int64)
+    result["miss"] = result["miss"].astype(bool)
+    result["minADE"] = sum(out["min_ade"]) / b_count
+    result["minFDE"] = sum(out["min_fde"]) / b_count
+    result["MR"] = sum(out["miss"]) / b_count
+    if p is not None:
+        result["brier-minFDE"] = sum(out["brier_min_fde"]) / b_count
+    return result
+
+
+def reader_order(probabilities) -> np.ndarray:
+    """The order in which av2's submission reader hands a track's modes to the evaluator: by
+    probability, highest first (equal probabilities in submitted order), (B, M) indices."""
+    p = np.asarray(probabilities, float)
+    return np.array([sorted(range(p.shape[1]), key=lambda m: -float(p[b, m])) for b in range(p.shape[0])],
+                    dtype=np.int64).reshape(p.shape)
+
+
 def all_fdes(trajectories, future) -> np.ndarray:
     """FDE of every mode, (B, M)."""
     y, g = np.asarray(trajectories, float), np.asarray(future, float)
     return np.array([[_dist(y[b, m], g[b], y.shape[2] - 1) for m in range(y.shape[1])] for b in range(y.shape[0])])
 
 
-__all__ = ["all_fdes", "loss", "loss_gradients", "metrics", "smooth_l1", "smooth_l1_derivative"]
+__all__ = ["all_fdes", "loss", "loss_gradients", "metrics", "metrics_argoverse2", "reader_order", "smooth_l1",
+           "smooth_l1_derivative"]

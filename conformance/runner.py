@@ -165,13 +165,13 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
             raise failure
         worst.add(comparisons)
 
-    test = given(check.strategy(ctx))(body)
-    for explicit in reversed(check.examples(ctx) if check.examples else []):
-        test = hypothesis.example(explicit)(test)
-    test = profile.settings(n, shrink)(test)
-    test = hypothesis.seed(seed)(test)
     start = time.perf_counter()
     try:
+        test = given(check.strategy(ctx))(body)  # inside the try: a check that cannot build its inputs is an error
+        for explicit in reversed(check.examples(ctx) if check.examples else []):
+            test = hypothesis.example(explicit)(test)
+        test = profile.settings(n, shrink)(test)
+        test = hypothesis.seed(seed)(test)
         test()
         result.comparisons = list(worst.by_quantity.values())
     except _Unsupported as exc:

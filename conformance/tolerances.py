@@ -51,6 +51,10 @@ DEFAULTS: dict[tuple[str, str], Tolerance] = {
     ("invariance", F32): Tolerance(1e-4, 1e-4, "float32: rotating coordinates of up to ~250 m rounds them by ~1e-5 m"),
     ("exact", F64): Tolerance(0.0, 0.0, "must hold bit for bit"),
     ("exact", F32): Tolerance(0.0, 0.0, "must hold bit for bit"),
+    ("finite_difference", F64): Tolerance(1e-8, 1e-5, "float64: central differences of the reference, step 1e-5 "
+                                          "along a unit direction: truncation and rounding ~1e-9 (measured < 1e-8 rel)"),
+    ("finite_difference", F32): Tolerance(1e-5, 2e-3, "float32 gradients against float64 differences: single-precision "
+                                          "rounding of a ~10-layer backward pass (torch float32 measured 2e-5 rel)"),
     ("padding", F64): Tolerance(1e-300, 0.0, "a padded key gets no attention (exp(-1e9) underflows to 0)"),
     ("padding", F32): Tolerance(1e-38, 0.0, "a padded key gets no attention (exp(-1e9) underflows to 0)"),
 }

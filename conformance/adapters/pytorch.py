@@ -52,8 +52,8 @@ def _threads(method):
 
 
 class TorchAdapter(Adapter):
-    capabilities = frozenset({"forward", "attention", "intermediates", "loss", "metrics", "loss_gradients",
-                              "model_gradients"})
+    capabilities = frozenset({"forward", "attention", "intermediates", "loss", "metrics", "metrics_argoverse2",
+                              "loss_gradients", "model_gradients", "parameter_gradients"})
 
     def __init__(self, config: Config, dtype: torch.dtype = torch.float32, attention: str = "fast",
                  num_threads: int | None = 1):
@@ -115,11 +115,11 @@ class TorchAdapter(Adapter):
         return {k: _numpy(v) for k, v in out.items()}
 
     @_threads
-    def metrics(self, trajectories, future, probabilities=None, k=6, miss_threshold=2.0):
+    def metrics(self, trajectories, future, probabilities=None, k=6, miss_threshold=2.0, convention="argoverse1"):
         p = None if probabilities is None else self._tensor(probabilities)
         with torch.no_grad():
             out = self.evaluate_fn(self._tensor(trajectories), self._tensor(future), p, k=k,
-                                   miss_threshold=miss_threshold)
+                                   miss_threshold=miss_threshold, convention=convention)
         return {key: _numpy(v) for key, v in out.items()}
 
     # ---- gradients -------------------------------------------------------------------------------
@@ -128,7 +128,10 @@ class TorchAdapter(Adapter):
         names, tensors = list(wrt), list(wrt.values())
         out = {}
         for term in _TERMS:
-            grads = torch.autograd.grad(terms[term], tensors, retain_graph=True, allow_unused=True)
+            if not terms[term].requires_grad:  # a term that depends on none of them: its gradients are 0
+                grads = [None] * len(tensors)
+            else:
+                grads = torch.autograd.grad(terms[term], tensors, retain_graph=True, allow_unused=True)
             out[term] = {n: (np.zeros(tuple(t.shape), dtype=_numpy(t).dtype) if g is None else _numpy(g))
                          for n, g, t in zip(names, grads, tensors)}
         return out
@@ -151,6 +154,24 @@ class TorchAdapter(Adapter):
             terms = self.loss_fn(out["trajectories"], out["scores"], x["future"], alpha=alpha, beta=beta)
             wrt = {k: out[k] for k in ("map_heads", "decoder_input", "trajectories", "scores")}
             return self._grads(terms, wrt)
+
+
+    @_threads
+    def parameter_gradients(self, batch, alpha=0.5, beta=1.0):
+        """d term / d weight for every canonical weight (the bridge's layouts are permutations, so
+        the gradients convert exactly as the weights do: `state_dict_to_canonical`)."""
+        from mmtp.torch_impl.bridge import state_dict_to_canonical
+
+        if "future" not in batch:
+            raise ValueError("parameter_gradients: the batch needs a 'future'")
+        self.model.eval()
+        params = dict(self.model.named_parameters())
+        x = self._inputs(batch)
+        with torch.enable_grad():
+            out = self.model.forward_batch(x)
+            terms = self.loss_fn(out["trajectories"], out["scores"], x["future"], alpha=alpha, beta=beta)
+            grads = self._grads(terms, params)
+        return {term: state_dict_to_canonical(g, self.config) for term, g in grads.items()}
 
 
 def make_float32(config: Config) -> TorchAdapter:

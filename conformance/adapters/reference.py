@@ -25,7 +25,8 @@ from ..adapter import Adapter
 class ReferenceAdapter(Adapter):
     name = "reference (NumPy, float64)"
     dtype = np.float64
-    capabilities = frozenset({"forward", "attention", "intermediates", "loss", "metrics", "loss_gradients"})
+    capabilities = frozenset({"forward", "attention", "intermediates", "loss", "metrics", "metrics_argoverse2",
+                              "loss_gradients"})
 
     def __init__(self, config: Config):
         super().__init__(config)
@@ -44,8 +45,8 @@ class ReferenceAdapter(Adapter):
     def loss(self, trajectories, scores, future, alpha=0.5, beta=1.0):
         return loss(trajectories, scores, future, alpha=alpha, beta=beta)
 
-    def metrics(self, trajectories, future, probabilities=None, k=6, miss_threshold=2.0):
-        return evaluate(trajectories, future, probabilities, k=k, miss_threshold=miss_threshold)
+    def metrics(self, trajectories, future, probabilities=None, k=6, miss_threshold=2.0, convention="argoverse1"):
+        return evaluate(trajectories, future, probabilities, k=k, miss_threshold=miss_threshold, convention=convention)
 
     def loss_gradients(self, trajectories, scores, future, alpha=0.5, beta=1.0):
         """The loss's gradients in closed form (the reference defines p_gt as a label):

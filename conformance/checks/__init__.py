@@ -9,6 +9,7 @@
     loss                the loss against its brute-force definition, and its properties
     metrics             the metrics (Argoverse 1) against the brute-force evaluator, and their properties
     winner_take_all     only the best mode gets the trajectory loss's gradient; soft targets are labels
+    gradients           the loss's gradient w.r.t. every weight equals the reference's finite differences
     determinism         the same inputs give the same outputs; inputs are not modified
 
 A check's id is `<module>.<property>`: the section is the module's name, so `--check
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 from . import (  # noqa: F401  (registration happens on import, in this order)
     interface, equivalence, masking, permutation, batch_independence, normalisation, loss, metrics,
-    winner_take_all, determinism,
+    winner_take_all, gradients, determinism,
 )
 from .base import REGISTRY, Check, Context, Example, register
 

@@ -137,6 +137,8 @@ class Context:
     def call(self, capability: str, *args, **kwargs):
         if not self.has(capability):
             raise NotSupported(capability)
+        if capability == "metrics_argoverse2":  # a convention of the metrics method
+            return self.adapter.metrics(*args, convention="argoverse2", **kwargs)
         return getattr(self.adapter, capability)(*args, **kwargs)
 
 

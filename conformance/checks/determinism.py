@@ -33,9 +33,8 @@ def _unchanged(before: dict, after: dict, call: str) -> list[Comparison]:
     out = []
     for key, value in before.items():
         now = after[key]
-        same = (now.dtype == value.dtype and now.shape == value.shape
-                and np.array_equal(now.view(np.uint8) if now.flags.c_contiguous else now, value.view(np.uint8)
-                                   if value.flags.c_contiguous else value))
+        same = (now.dtype == value.dtype and now.shape == value.shape  # bit for bit, NaN payloads included
+                and np.array_equal(np.ascontiguousarray(now).view(np.uint8), np.ascontiguousarray(value).view(np.uint8)))
         out.append(condition(f"{key} unchanged by {call}", np.array([same]), f"modified by {call}",
                              reason="inputs are read-only, bit for bit"))
     return out
@@ -55,10 +54,13 @@ def inputs_unchanged(ctx: Context, spec) -> list[Comparison]:
     ctx.use_weights(0)
     out = ctx.adapter.forward(batch)  # the caller's own arrays, not a copy
     comparisons = _unchanged(before, batch, "forward")
-    preds = {"trajectories": np.array(out["trajectories"], dtype=ctx.dtype, copy=True),
-             "scores": np.array(out["scores"], dtype=ctx.dtype, copy=True),
-             "probabilities": np.array(out["probabilities"], dtype=ctx.dtype, copy=True),
-             "future": np.asarray(batch["future"], dtype=ctx.dtype).copy()}
+    del out  # the loss and metrics get finite predictions of the forward's shapes, whatever it returned
+    b, m, t = batch["future"].shape[0], ctx.config.num_modes, batch["future"].shape[1]
+    future = np.ascontiguousarray(batch["future"], dtype=ctx.dtype)
+    scores = rng.normal(0.0, 2.0, (b, m))
+    preds = {"trajectories": (future[:, None] + rng.normal(0.0, 1.0, (b, m, t, 2))).astype(ctx.dtype),
+             "scores": scores.astype(ctx.dtype), "probabilities": (np.exp(scores) / np.exp(scores).sum(1, keepdims=True)
+                                                                  ).astype(ctx.dtype), "future": future.copy()}
     kept = {k: v.copy() for k, v in preds.items()}
     if ctx.has("loss"):
         ctx.adapter.loss(preds["trajectories"], preds["scores"], preds["future"], alpha=0.5, beta=1.0)

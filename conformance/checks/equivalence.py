@@ -8,9 +8,13 @@ intermediates it returns are compared by name (intermediates of padded slots are
 of the contract and are left out). float64 proves the equivalence; float32 is checked
 against the same float64 oracle with its own tolerances.
 
-float32 sees realistic, tiny and zero coordinates only (see `_common.FLOAT32_SCALES`: at
-the "far" scale float32's rounding of the map attention's logits reweights near-tied
-waypoints, the problem's conditioning, not the port's); float64 sees all scales.
+float32 sees realistic, tiny and zero coordinates in the checks above (see
+`_common.FLOAT32_SCALES`: at the "far" scale float32's rounding of the map attention's logits
+reweights near-tied waypoints, the problem's conditioning, not the port's); float64 sees all
+scales. `equivalence.far_scale` compares float32 at the far scale too, with a
+conditioning-aware tolerance: the float32 `reference` tolerance plus 10 times how far the
+float64 reference itself moves when its inputs and weights are rounded as float32 rounds
+them, element by element.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from hypothesis import strategies as st
 from mmtp.spec import INTERMEDIATE_KEYS
 
 from ..compare import Comparison, condition
-from ..strategies import BatchSpec
+from ..strategies import BatchSpec, batch_specs
 from ._common import ATTENTION, PREDICTIONS, compare_outputs, constructed_examples, specs_for
 from .base import Context, register
 
@@ -59,3 +63,55 @@ def intermediates(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparis
     result = _run(ctx, example, lambda out: found.extend(k for k in INTERMEDIATE_KEYS if k in out) or found)
     return result + [condition("intermediates returned", np.array([bool(found)]),
                                f"declares 'intermediates' but returned none of {list(INTERMEDIATE_KEYS)}")]
+
+
+# ---- far from the origin, with a conditioning-aware tolerance (issue 15, gap 9) ------------------------
+
+CONDITIONING_FACTOR = 10.0
+"""How many times the reference's own spread under float32-sized perturbations a float32
+implementation may differ by, on top of the float32 `reference` tolerance."""
+
+
+def _perturbed(a: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """`a` with each element moved by up to one float32 rounding (2^-24 relative)."""
+    return a * (1.0 + 2.0**-24 * rng.uniform(-1.0, 1.0, np.shape(a)))
+
+
+def conditioning_spread(ctx: Context, batch: dict, weights_seed: int, seed: int, keys) -> dict[str, np.ndarray]:
+    """Per element, how far the float64 reference moves when its inputs and weights are rounded
+    as float32 rounds them (the worst of two random perturbations): the problem's conditioning
+    at that input, which no float32 implementation can beat."""
+    rng = np.random.default_rng(seed)
+    from mmtp.reference import forward as reference_forward
+
+    base = ctx.reference(batch, weights_seed)
+    spread = {k: np.zeros(np.shape(base[k])) for k in keys}
+    for _ in range(2):
+        moved = {k: (_perturbed(v, rng) if np.asarray(v).dtype.kind == "f" else v) for k, v in batch.items()}
+        weights = {k: _perturbed(v, rng) for k, v in ctx.weights(weights_seed).items()}
+        out = reference_forward(weights, moved, ctx.config)
+        for k in keys:
+            spread[k] = np.maximum(spread[k], np.abs(np.asarray(out[k]) - np.asarray(base[k])))
+    return spread
+
+
+@register("equivalence.far_scale",
+          "far from the origin (km), outputs equal the reference's within its tolerance plus 10x the "
+          "reference's own spread under float32 rounding of inputs and weights",
+          strategy=lambda ctx: st.tuples(batch_specs(ctx.config, scales=("far",), vary_shapes=True),
+                                         st.sampled_from(ctx.weight_seeds),
+                                         st.integers(0, 2**32 - 1)), budget=0.3)
+def far_scale(ctx: Context, example) -> list[Comparison]:
+    spec, weights_seed, seed = example
+    batch = spec.build(ctx.config)
+    keys = list(PREDICTIONS) + (list(ATTENTION) if ctx.has("attention") else [])
+    actual = ctx.forward(batch, weights_seed)
+    expected = ctx.reference(batch, weights_seed)
+    if ctx.dtype == np.float32:  # float64 is held to its plain tolerance: km are well within its reach
+        spread = conditioning_spread(ctx, batch, weights_seed, seed, keys)
+        for k in keys:
+            a, e = np.asarray(actual[k], dtype=np.float64), np.asarray(expected[k])
+            if a.shape == e.shape:  # the part of the difference beyond the conditioning allowance
+                excess = np.maximum(np.abs(a - e) - CONDITIONING_FACTOR * spread[k], 0.0)
+                actual = {**actual, k: np.where(np.isfinite(a), e + np.sign(a - e) * excess, a)}
+    return compare_outputs(ctx, "reference", actual, expected, batch, keys=keys, suffix=" (far)")

@@ -20,6 +20,9 @@ The miss threshold and the confidences (softmax, unnormalised, with exact zeros)
 the rare cases (ties at the cut, zeros, exact boundaries at other thresholds) also run as
 constructed explicit examples every time.
     metrics.mode_count      fewer, as many and more modes than K (K from 1 to 8)
+    metrics.argoverse2      Argoverse 2's convention on the modes as av2's reader hands them
+                            (re-sorted by probability: an exact FDE tie goes to the more probable
+                            mode), against its brute force, ties and thresholds drawn
 """
 
 from __future__ import annotations
@@ -66,10 +69,14 @@ METRIC_MEANS = ("minADE", "minFDE", "MR", "brier-minFDE")
 
 
 def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int, suffix: str = "",
-                        threshold: float = THRESHOLD) -> list[Comparison]:
+                        threshold: float = THRESHOLD, convention: str = "argoverse1") -> list[Comparison]:
     p = x["probabilities"] if with_probabilities else None
-    got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
-    want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
+    if convention == "argoverse2":
+        got = ctx.call("metrics_argoverse2", x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
+        want = brute_force.metrics_argoverse2(x["trajectories"], x["future"], p, miss_threshold=threshold)
+    else:
+        got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
+        want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
     out = []
     for key in METRIC_SAMPLES + METRIC_MEANS:
         if key not in want:
@@ -226,6 +233,45 @@ def mode_count(ctx: Context, example) -> list[Comparison]:
     m = spec.num_modes
     relation = "M < K" if m < k else ("M = K" if m == k else "M > K")
     return _metric_comparisons(ctx, x, with_p, k, suffix=f" ({relation})", threshold=threshold_of(spec))
+
+
+def _as_the_reader_hands_them(x: dict, with_p: bool) -> dict:
+    """The modes re-sorted as av2's submission reader does (by probability, highest first), so
+    that an exact FDE tie goes to the more probable mode, as on the leaderboard."""
+    if not with_p:
+        return x
+    order = brute_force.reader_order(x["probabilities"])  # [B, M]
+    rows = np.arange(order.shape[0])[:, None]
+    return {**x, "trajectories": x["trajectories"][rows, order], "probabilities": x["probabilities"][rows, order]}
+
+
+def hand_worked_argoverse2() -> list[tuple]:
+    """Modes 0 and 2 tie exactly in FDE with different paths; mode 2 is the more probable, so the
+    reader hands it first and it wins (minADE and brier from mode 2), where submitted order would pick 0."""
+    future = np.zeros((1, 2, 2))
+    future[0, :, 0] = [1.0, 2.0]
+    y = np.zeros((1, 3, 2, 2))
+    y[0, 0] = [[0.0, 1.0], [2.0, 1.0]]  # FDE 1, ADE 1
+    y[0, 1] = [[1.0, 0.0], [5.0, 0.0]]  # FDE 3
+    y[0, 2] = [[1.0, 0.0], [2.0, -1.0]]  # FDE 1, ADE 0.5
+    p = np.array([[0.2, 0.1, 0.6]])  # in [0, 1], not summing to one
+    data = {"trajectories": y, "scores": np.log(p), "future": future, "probabilities": p}
+    return [(Example("exact FDE tie, the later mode more probable (AV2 reader order)", data), True, 6),
+            (Example("the same without probabilities: submitted order", data), False, 6)]
+
+
+@register("metrics.argoverse2",
+          "Argoverse 2: every mode scored in the order av2's reader hands them (by probability), "
+          "probabilities normalised over all, equal to the brute force; ties and thresholds drawn",
+          strategy=lambda ctx: _metrics_strategy(ks=(6,), max_modes=6, ties=("none", "fde", "duplicate", "probability",
+                                                                             "all"),
+                                                 confidences=("softmax", "unnormalised", "zeros")),
+          requires=("metrics_argoverse2",), uses_model=False, examples=lambda ctx: hand_worked_argoverse2())
+def argoverse2(ctx: Context, example) -> list[Comparison]:
+    spec, with_p, k = example
+    x = _as_the_reader_hands_them(inputs(ctx, spec), with_p)
+    return _metric_comparisons(ctx, x, with_p, k, threshold=threshold_of(spec), convention="argoverse2",
+                               suffix=" (argoverse2)")
 
 
 __all__ = ["THRESHOLD", "miss_comparison"]
