@@ -44,7 +44,7 @@ from mmtp.spec import OUTPUT_KEYS, Config
 # six modes, six agent-agent heads, fewer lanes and narrower layers (`mmtp params` counts them),
 # so that a minute of CPU training shows what the model learns.
 DEMO_CONFIG = Config(
-    max_neighbours=6, num_lanes=24, embed_dim=64, ffn_dim=128, num_heads=6, head_dim=16, conv_channels=32,
+    max_neighbours=6, num_lanes=16, embed_dim=64, ffn_dim=128, num_heads=6, head_dim=16, conv_channels=32,
     waypoint_hidden=32, lane_attribute_hidden=16, decoder_hidden=(128, 64, 32),
 )
 
@@ -56,15 +56,17 @@ class DemoSize:
     train_scenes: int = 300  # synthetic scenes; every eligible target at the current step is a sample
     val_scenes: int = 20
     test_scenes: int = 60
-    epochs: int = 8
+    epochs: int = 10
     batch_size: int = 32
-    learning_rate: float = 1e-3  # the paper's 1e-4 is for 100 epochs on 200k scenarios
+    learning_rate: float = 2e-3  # the paper's 1e-4 is for 100 epochs on 200k scenarios
     agreement_samples: int = 32
     seed: int = 0
     threads: int = 1  # torch threads for the whole demo (see run_demo)
+    suite_checks: tuple[str, ...] | None = None  # the suite's checks to run (None: the whole CI profile)
 
 
-QUICK = DemoSize(train_scenes=120, val_scenes=10, test_scenes=30, epochs=4)
+# The shorter run of tests/test_demo.py: a fifth of the training, the suite's checks of one section.
+QUICK = DemoSize(train_scenes=100, val_scenes=8, test_scenes=30, epochs=3, suite_checks=("determinism",))
 
 
 def _status(step: int, text: str) -> None:
@@ -189,13 +191,17 @@ def _markdown(summary: dict[str, Any]) -> str:
             if k in m[name]:
                 lines.append(f"| {name} | {k[2:]} | " + " | ".join(f"{m[name][k][q]:.3f}" for q in METRIC_KEYS) + " |")
     a = summary["agreement"]
-    lines += ["", f"The model beats constant velocity's minFDE at K = 6: **{summary['beats_constant_velocity']}**.",
+    fde = {name: m[name]["K=6"]["minFDE"] for name in ("model", "constant_velocity", "physics")}
+    lines += ["", f"minFDE at K = 6: the model {fde['model']:.2f} m, constant velocity {fde['constant_velocity']:.2f} m "
+              f"(beaten: **{'yes' if summary['beats_constant_velocity'] else 'no'}**), the six-mode physics baseline "
+              f"{fde['physics']:.2f} m (beaten: {'yes' if fde['model'] < fde['physics'] else 'no'}).",
               "", f"Reference vs torch on the trained weights ({a['samples']} held-out samples): largest |difference| "
               f"{a['float32']['largest']['max_abs']:.2e} (float32, {a['float32']['largest']['output']}), "
               f"{a['float64']['largest']['max_abs']:.2e} (float64, {a['float64']['largest']['output']}).", ""]
     s = summary["conformance"]
     if s is not None:
-        lines += [f"Conformance suite, CI profile, torch model: **{s['verdict']}** ({s['counts']}, {s['seconds']:.0f} s).",
+        counts = ", ".join(f"{n} {status}" for status, n in s["counts"].items())
+        lines += [f"Conformance suite, CI profile, torch model: **{s['verdict']}** ({counts}; {s['seconds']:.0f} s).",
                   ""]
     lines += ["Figures: " + ", ".join(f"`{Path(f).name}`" for f in summary["figures"]) +
               f" ({summary['figure_choice']}).", "",
@@ -290,16 +296,19 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
         from tqdm import tqdm
 
         tick = time.perf_counter()
-        bar = tqdm(total=len(all_checks()), desc="conformance (ci)", unit="check", disable=not progress, leave=False,
-                   dynamic_ncols=True)
-        report = run_suite("torch", "ci", progress=lambda r: bar.update(1))
+        bar = tqdm(total=len(all_checks()) if size.suite_checks is None else None, desc="conformance (ci)",
+                   unit="check", disable=not progress, leave=False, dynamic_ncols=True)
+        report = run_suite("torch", "ci", checks=size.suite_checks, progress=lambda r: bar.update(1))
         bar.close()
         report.write_json(out / "conformance.json")
         seconds["conformance"] = time.perf_counter() - tick
         conformance = {"verdict": "passed" if report.passed else "failed", "counts": report.counts(),
-                       "seconds": report.seconds, "report": "conformance.json"}
+                       "failed": sorted(report.failing_checks()), "checks": "all" if size.suite_checks is None else
+                       list(size.suite_checks), "seconds": report.seconds, "report": "conformance.json"}
+        failed = f"; failing: {', '.join(conformance['failed'])}" if conformance["failed"] else ""
         _status(5, f"conformance suite, CI profile, torch model: {conformance['verdict'].upper()} "
-                   f"({', '.join(f'{n} {s}' for s, n in report.counts().items())}; {seconds['conformance']:.0f} s)")
+                   f"({', '.join(f'{n} {s}' for s, n in report.counts().items())}{failed}; "
+                   f"{seconds['conformance']:.0f} s)")
     else:
         _status(5, "conformance suite: not run (suite=False)")
 

@@ -37,6 +37,7 @@ from mmtp.scenes import Sample  # noqa: E402
 ATTENTION_THRESHOLD = 0.01  # the paper's Fig. 4: waypoints with attention above this are drawn
 MARGIN_M = 8.0  # metres of context around the drawn trajectories
 MIN_SPAN_M = 40.0  # the smallest side of the view, metres
+LABEL_SPACING_M = 2.5  # Fig. 3 labels a mode's probability only this far from a more probable mode's label
 FORMATS = ("png", "svg")
 
 LANE = dict(color="0.78", lw=1.0, zorder=1)
@@ -142,8 +143,13 @@ def fig3(sample: Sample, outputs: dict[str, np.ndarray], label: str = "") -> Fig
         xy = np.vstack([[0.0, 0.0], traj[m]])  # (T_f + 1, 2), from the current position
         ax.plot(xy[:, 0], xy[:, 1], color=cmap(shade), lw=1.0 + 2.5 * norm(prob[m]), zorder=4)
         ax.plot(xy[-1, 0], xy[-1, 1], "o", ms=4, color=cmap(shade), zorder=4)
-        ax.annotate(f"{prob[m]:.2f}", xy[-1], xytext=(3, 3), textcoords="offset points", fontsize=7,
-                    color=cmap(0.9), zorder=7)
+    labelled: list[np.ndarray] = []
+    for m in np.argsort(-prob, kind="stable"):  # probabilities at the endpoints, none over another
+        end = traj[m, -1]
+        if all(np.linalg.norm(end - e) > LABEL_SPACING_M for e in labelled):
+            ax.annotate(f"{prob[m]:.2f}", end, xytext=(3, 3), textcoords="offset points", fontsize=7,
+                        color=cmap(0.9), zorder=7)
+            labelled.append(end)
     ax.plot([], [], color=cmap(0.8), lw=2.5, label=f"{len(prob)} predicted modes (darker = more probable)")
     _draw_truth(ax, sample)
     _view(ax, sample, traj)
