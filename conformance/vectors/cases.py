@@ -32,8 +32,7 @@ class Case:
     group: str = "main"  # which weights / configuration (see export.GROUPS)
     predictions: dict[str, np.ndarray] | None = None  # planted trajectories/scores; None: the reference's own
     parameters: dict = field(default_factory=lambda: {"alpha": 0.5, "beta": 1.0, "k": 6, "miss_threshold": 2.0})
-    tolerance_scale: dict[str, float] = field(default_factory=dict)  # float32 loosening per output, with the reason
-    reasons: dict[str, str] = field(default_factory=dict)
+    tolerances: dict[str, dict] = field(default_factory=dict)  # per-output overrides {output: {dtype: {atol, rtol, reason}}}
 
 
 def float32_exact(a: np.ndarray) -> np.ndarray:
@@ -154,12 +153,8 @@ def build_cases(config: Config, k1_config: Config, seed: int = 0) -> list[Case]:
                       "2 + 2^-18 (a miss) and 2 - 2^-18 (a hit): a miss is FDE > 2.0 strictly",
                       miss, predictions=_threshold_predictions(c, miss["future"], seed + 100)))
     far = _batch(c, batch_size=2, num_agents=n, num_lanes=l, scale="far", seed=seed + 11)
-    cases.append(Case(
-        "large_coordinates", "positions and speeds x 100 (kilometres: a frame that was never centred)", far,
-        tolerance_scale={"*": 100.0},
-        reasons={"*": "float32 at the km scale: the map attention's logits reach ~1e5 and float32's rounding "
-                      "of its query (~1e-7 relative) moves them by ~1e-2, reweighting near-tied waypoints "
-                      "(the problem's conditioning in single precision; docs/conformance.md)"}))
+    cases.append(Case("large_coordinates", "positions and speeds x 100 (kilometres: a frame that was never "
+                      "centred); float32 keeps the default tolerances here (measured within 0.3 of them)", far))
     cases.append(Case("single_mode", "K = 1: a configuration with one mode (one multi-modal head; "
                       "probabilities exactly 1)",
                       _batch(k1_config, batch_size=2, num_agents=n, num_lanes=l, seed=seed + 12), group="k1",

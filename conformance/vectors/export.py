@@ -156,16 +156,8 @@ def export_vectors(root: str | os.PathLike, config: Config, seed: int = 0, argov
         files[relative] = relative
         entry = {"name": case.name, "description": case.description, "weights": case.group, "file": relative,
                  "parameters": case.parameters, "arrays": array_listing(arrays)}
-        if case.tolerance_scale:
-            overrides = {}
-            for name in arrays:
-                if name.startswith(("forward.", "intermediate.")) and name.rsplit(".", 1)[-1] not in DISCRETE:
-                    base = _tolerance_entry(name)["float32"]
-                    factor = case.tolerance_scale.get(name, case.tolerance_scale.get("*"))
-                    if factor:
-                        overrides[name] = {"float32": {"atol": base["atol"] * factor, "rtol": base["rtol"] * factor,
-                                                       "reason": case.reasons.get(name, case.reasons.get("*"))}}
-            entry["tolerances"] = overrides
+        if case.tolerances:  # none of the built-in cases needs one (each meets the defaults)
+            entry["tolerances"] = case.tolerances
         case_entries.append(entry)
     output_names = sorted({n for c in case_entries for n in c["arrays"]
                            if not n.startswith(("input.", "prediction."))})
