@@ -28,7 +28,6 @@ from typing import Any
 
 QUICK_SKIPS = ("forward.torch_compiled", "latency.torch_compiled", "suite.*.thorough")
 QUICK_SUITE = ("reference", "torch")  # --quick times the CI profile on these adapters only
-PART_TIMEOUT_S = 600
 
 
 def _cpu_model() -> str:
@@ -79,13 +78,14 @@ def plan(args: argparse.Namespace) -> list[str]:
     return [n for n in names if not any(fnmatch(n, p) or n.startswith(p) for p in args.skip)]
 
 
-def _run_isolated(name: str, options: dict[str, Any]) -> dict[str, Any]:
+def _run_isolated(name: str, options: dict[str, Any], timeout_s: float) -> dict[str, Any]:
     command = [sys.executable, "-m", "mmtp.benchmarks.parts", name, json.dumps(options)]
     start = time.perf_counter()
     try:
-        done = subprocess.run(command, capture_output=True, text=True, timeout=PART_TIMEOUT_S)
+        done = subprocess.run(command, capture_output=True, text=True, timeout=timeout_s)
     except subprocess.TimeoutExpired:
-        return {"status": "error", "reason": f"timed out after {PART_TIMEOUT_S} s", "part_s": time.perf_counter() - start}
+        return {"status": "error", "reason": f"timed out after {timeout_s:.0f} s (--part-timeout)",
+                "part_s": time.perf_counter() - start}
     lines = done.stdout.strip().splitlines()
     try:
         return json.loads(lines[-1])
@@ -106,7 +106,7 @@ def run_bench(args: argparse.Namespace, progress=None) -> dict[str, Any]:
     parts: dict[str, Any] = {}
     start = time.perf_counter()
     for name in plan(args):
-        parts[name] = run_part(name, options) if args.in_process else _run_isolated(name, options)
+        parts[name] = run_part(name, options) if args.in_process else _run_isolated(name, options, args.part_timeout)
         if args.in_process:
             parts[name]["peak_rss_bytes"] = None  # the process's peak, shared by every part: not this part's
         if progress:
@@ -195,6 +195,8 @@ def register(subparsers) -> None:
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the torch parts run (cpu)")
     p.add_argument("--part", action="append", default=[], metavar="PREFIX", help="only parts starting so (repeatable)")
     p.add_argument("--skip", action="append", default=[], metavar="PREFIX|GLOB", help="skip these parts (repeatable)")
+    p.add_argument("--part-timeout", type=_positive, default=600, metavar="S",
+                   help="stop a part after S seconds and report it as timed out (600)")
     p.add_argument("--in-process", action="store_true", help="run the parts in this process (no per-part peak memory)")
     p.add_argument("--list", action="store_true", help="list the parts and exit")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

@@ -105,8 +105,10 @@ def targets(parts: dict[str, Any], config, batch: int) -> list[dict[str, Any]]:
 
 
 def _seconds(part: dict[str, Any] | None, scale: float = 1e3, unit: str = "ms") -> str:
-    if not part or part.get("status") != "ok":
-        return f"{(part or {}).get('status', 'not run')}: {(part or {}).get('reason', '')}"[:90]
+    if not part:
+        return "not run (--quick, --part or --skip)"
+    if part.get("status") != "ok":
+        return f"{part['status']}: {part.get('reason', '')}"[:100]
     peak = part.get("peak_rss_bytes")
     return (f"{part['median_s'] * scale:9.1f} {unit}  [{part['min_s'] * scale:.1f} .. {part['max_s'] * scale:.1f}]"
             f"  n={part['repeats']}  threads={part['threads']}" + (f"  peak {peak / 2**20:.0f} MiB" if peak else ""))
@@ -124,7 +126,8 @@ def table(result: dict[str, Any]) -> str:
                  + (f"{matmul['gflops']:.0f} GFLOP/s (best {matmul['best_gflops']:.0f})" if matmul else
                     _seconds(parts.get("matmul"))))
     flops = result["flops_per_sample"]
-    lines.append("FLOPs per sample: " + ", ".join(f"{k} {v['total'] / 1e9:.3f} G" for k, v in flops.items()))
+    lines.append("FLOPs per sample (matrix products): "
+                 + ", ".join(f"{k} {v['total'] / 1e6:.1f} M" for k, v in flops.items()))
     lines.append(f"\nforward, batch {batch}")
     for name, label, _ in FORWARD_ROWS:
         extra = d["forward"].get(name)
