@@ -9,6 +9,7 @@ import torch
 from torch import Tensor
 
 from mmtp.spec import FUTURE_KEY, INPUT_KEYS, Config, validate_batch
+from mmtp.spec.batch import check_working_range
 
 OPTIONAL_KEYS = (FUTURE_KEY,)
 # The NumPy dtype whose range a torch float dtype has (bfloat16's range is float32's).
@@ -25,7 +26,9 @@ def batch_to_tensors(batch: Mapping[str, np.ndarray], dtype: torch.dtype = torch
     hold; the model zeroes them), after checks of the keys and dtypes. With `config` the batch
     is first validated and cleaned by the contract's `mmtp.spec.validate_batch` (shapes, finite
     present slots, attribute ranges, a present target; padded slots zeroed), in the range of
-    `dtype`, so a coordinate that float32 cannot hold is refused rather than becoming inf.
+    `dtype`, so a coordinate that float32 cannot hold is refused rather than becoming inf;
+    present values beyond the dtype's working range (`mmtp.spec.batch.WORKING_RANGE`: 1e15 m
+    for float32, past which its forward can overflow to NaN; 1e100 m for float64) are refused.
 
     Raises ValueError naming the key for a missing or unknown key or a wrong dtype.
     """
@@ -40,6 +43,7 @@ def batch_to_tensors(batch: Mapping[str, np.ndarray], dtype: torch.dtype = torch
                          f"{list(INPUT_KEYS)} and optionally {list(OPTIONAL_KEYS)}")
     if config is not None:
         batch = validate_batch(batch, config, dtype=_RANGE_OF.get(dtype, np.float64))
+        check_working_range(batch, _RANGE_OF.get(dtype, np.float64))
     out = {}
     for key in batch:
         a = np.asarray(batch[key])

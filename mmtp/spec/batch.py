@@ -119,6 +119,32 @@ def validate_batch(batch: Mapping, config: Config, *, require_future: bool = Fal
     return clean
 
 
+# The magnitude of present coordinates (metres) a model computing in a dtype keeps finite. A
+# value the dtype can hold may still overflow inside the model: the layer norms square their
+# features. Measured with the paper's initial weights (tests/fuzz/test_fuzz_model.py): the
+# float64 reference warns of an overflow from about 1e150 m, the float32 torch forward gives
+# NaN at 1e30 m and is finite at 1e20 m; the bounds leave orders of magnitude for larger weights.
+WORKING_RANGE = {"float64": 1e100, "float32": 1e15}
+
+
+def check_working_range(batch: Mapping[str, np.ndarray], dtype=np.float64) -> None:
+    """Refuse present values beyond `WORKING_RANGE` for `dtype` (float32's for anything
+    narrower than float64), naming the key and the value. `batch`: `validate_batch`'s clean
+    copy (padded slots already zero)."""
+    name = "float64" if np.dtype(dtype).itemsize >= 8 else "float32"
+    bound = WORKING_RANGE[name]
+    for key in ("agents", "lanes"):  # the model's float inputs (the future enters no layer)
+        a = batch.get(key)
+        if a is None or not np.size(a):
+            continue
+        big = np.abs(np.asarray(a, dtype=np.float64))
+        if np.max(big) > bound:
+            where = np.unravel_index(np.argmax(big), big.shape)
+            raise ValueError(f"batch[{key!r}]: value {float(np.asarray(a)[where]):.3g} at {list(map(int, where))} is "
+                             f"beyond the working range of a {np.dtype(dtype)} model (|x| <= {bound:g} m, past which "
+                             f"its layer norms overflow)")
+
+
 def validate_future(future, config: Config, batch_size: int | None = None, dtype=np.float64) -> np.ndarray:
     """Check a ground-truth future (B, T_f, 2): shape, a real numeric dtype and finiteness.
 
@@ -139,4 +165,4 @@ def validate_future(future, config: Config, batch_size: int | None = None, dtype
     return future
 
 
-__all__ = ["check_layout", "validate_batch", "validate_future"]
+__all__ = ["WORKING_RANGE", "check_layout", "check_working_range", "validate_batch", "validate_future"]

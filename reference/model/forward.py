@@ -7,6 +7,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from mmtp.spec import INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, check_weights, subtree, validate_batch
+from mmtp.spec.batch import check_working_range
 
 from ..layers import softmax
 from .agent_agent_encoder import agent_agent_encoder
@@ -41,6 +42,7 @@ def forward(weights: Mapping[str, np.ndarray], batch: Mapping, config: Config | 
         raise ValueError(f"weights: expected a mapping of canonical names to arrays, got {type(weights).__name__}")
     check_weights(weights, config)
     x = validate_batch(batch, config)
+    check_working_range(x)  # |x| <= 1e100 m, where the layer norms stay finite
     w = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}
     rate = config.dropout if rng is not None else 0.0
 
