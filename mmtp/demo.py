@@ -65,7 +65,7 @@ class DemoSize:
     suite_checks: tuple[str, ...] | None = None  # the suite's checks to run (None: the whole CI profile)
 
 
-# The shorter run of tests/test_demo.py: a fifth of the training, the suite's checks of one section.
+# The shorter run of tests/test_demo.py: a tenth of the training steps, one section of the suite.
 QUICK = DemoSize(train_scenes=100, val_scenes=8, test_scenes=30, epochs=3, suite_checks=("determinism",))
 
 
@@ -205,7 +205,8 @@ def _markdown(summary: dict[str, Any]) -> str:
                   ""]
     lines += ["Figures: " + ", ".join(f"`{Path(f).name}`" for f in summary["figures"]) +
               f" ({summary['figure_choice']}).", "",
-              "Step times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in summary["seconds"].items()) + "."]
+              "Step times, wall-clock (CPU) seconds: " + ", ".join(
+                  f"{k} {v:.1f} ({summary['cpu_seconds'][k]:.1f})" for k, v in summary["seconds"].items()) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -234,16 +235,16 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
     import torch
 
     from mmtp.conformance import all_checks, run_suite
-    from mmtp.torch_impl.training import (PhysicsBaseline, TrainSettings, evaluate_model, fit_physics_probabilities,
-                                          format_table, load_model, plot_learning_curves, train)
-    from mmtp.torch_impl.training.evaluate import ModelPredictor, iterate_batches
-    from mmtp.torch_impl.training.data import as_dataset
+    from mmtp.scenes import stack_samples
+    from mmtp.torch_impl.training import (ModelPredictor, TrainSettings, evaluate_model, format_table, load_model,
+                                          plot_learning_curves, train)
     from mmtp.viz import Predictor, fig3, fig4, save
 
     out = Path(out) if out is not None else _fresh_out_dir()
     out.mkdir(parents=True, exist_ok=True)
-    seconds: dict[str, float] = {}
-    tick = time.perf_counter()
+    seconds: dict[str, float] = {}  # wall-clock per step
+    cpu: dict[str, float] = {}  # this process's CPU time per step
+    tick, cpu_tick = time.perf_counter(), time.process_time()
 
     # 1. scenes
     if data is None:
@@ -256,36 +257,39 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
         train_s, val_s, test_s, names = real_split(data, config, progress)
         data_label = f"{data}: {', '.join(names[:-1])} (train/validation), {names[-1]} (held out)"
     seconds["scenes"] = time.perf_counter() - tick
+    cpu["scenes"] = time.process_time() - cpu_tick
     _status(1, f"scenes: {len(train_s)} training, {len(val_s)} validation, {len(test_s)} held-out samples "
                f"({seconds['scenes']:.1f} s)")
 
     # 2. training, with mmtp train's trainer
-    tick = time.perf_counter()
+    tick, cpu_tick = time.perf_counter(), time.process_time()
     settings = TrainSettings(epochs=size.epochs, batch_size=size.batch_size, learning_rate=size.learning_rate,
                              lr_halving_epochs=max(1, size.epochs // 2), seed=size.seed, eval_batch_size=256,
                              threads=size.threads)
     result = train(config, settings, train_s, val_data=val_s, out_dir=out / "run", progress=progress)
     model = load_model(result.best_checkpoint)
     seconds["training"] = time.perf_counter() - tick
-    _status(2, f"training: {result.epoch} epochs, {result.step} steps in {seconds['training']:.0f} s; best epoch "
+    cpu["training"] = time.process_time() - cpu_tick
+    _status(2, f"training: {result.epoch} epochs, {result.step} steps in {seconds['training']:.0f} s "
+               f"({cpu['training']:.0f} s of CPU); best epoch "
                f"{result.best_epoch} (validation minFDE {result.best_min_fde:.2f} m); {result.best_checkpoint}")
 
     # 3. evaluation on the held-out scenes, beside the baselines
-    tick = time.perf_counter()
-    physics = PhysicsBaseline(fit_physics_probabilities(iterate_batches(as_dataset(train_s, config), 512)),
-                              config.future_steps)
-    metrics = evaluate_model(model, test_s, config, physics=physics)
+    tick, cpu_tick = time.perf_counter(), time.process_time()
+    metrics = evaluate_model(model, test_s, config, train_data=train_s)  # physics probabilities fitted on train_s
     seconds["evaluation"] = time.perf_counter() - tick
+    cpu["evaluation"] = time.process_time() - cpu_tick
     ao = metrics["argoverse1"]
     beats = ao["model"]["K=6"]["minFDE"] < ao["constant_velocity"]["K=6"]["minFDE"]
     _status(3, f"held-out evaluation ({seconds['evaluation']:.1f} s):")
     print(format_table(metrics), flush=True)
 
     # 4. the NumPy reference on the trained weights
-    tick = time.perf_counter()
+    tick, cpu_tick = time.perf_counter(), time.process_time()
     weights = {k: np.asarray(v, dtype=np.float64) for k, v in model.canonical_weights().items()}
     agreement = reference_agreement(weights, config, test_s[: size.agreement_samples])
     seconds["agreement"] = time.perf_counter() - tick
+    cpu["agreement"] = time.process_time() - cpu_tick
     a32, a64 = agreement["float32"]["largest"], agreement["float64"]["largest"]
     _status(4, f"reference vs torch on the trained weights, {agreement['samples']} samples: largest |difference| "
                f"{a32['max_abs']:.1e} (float32, {a32['output']}), {a64['max_abs']:.1e} (float64, {a64['output']})")
@@ -295,13 +299,14 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
     if suite:
         from tqdm import tqdm
 
-        tick = time.perf_counter()
+        tick, cpu_tick = time.perf_counter(), time.process_time()
         bar = tqdm(total=len(all_checks()) if size.suite_checks is None else None, desc="conformance (ci)",
                    unit="check", disable=not progress, leave=False, dynamic_ncols=True)
         report = run_suite("torch", "ci", checks=size.suite_checks, progress=lambda r: bar.update(1))
         bar.close()
         report.write_json(out / "conformance.json")
         seconds["conformance"] = time.perf_counter() - tick
+        cpu["conformance"] = time.process_time() - cpu_tick
         conformance = {"verdict": "passed" if report.passed else "failed", "counts": report.counts(),
                        "failed": sorted(report.failing_checks()), "checks": "all" if size.suite_checks is None else
                        list(size.suite_checks), "seconds": report.seconds, "report": "conformance.json"}
@@ -313,11 +318,8 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
         _status(5, "conformance suite: not run (suite=False)")
 
     # 6. figures, summary.json, summary.md
-    tick = time.perf_counter()
-    predictor = ModelPredictor(model)
-    from mmtp.scenes import stack_samples
-
-    traj, _ = predictor(stack_samples(test_s))
+    tick, cpu_tick = time.perf_counter(), time.process_time()
+    traj, _ = ModelPredictor(model)(stack_samples(test_s))
     chosen = figure_sample(np.stack([t.future for t in test_s]), traj)
     viz = Predictor(weights, config, "trained by mmtp demo")
     outputs = viz.predict(test_s[chosen])
@@ -325,6 +327,7 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
                save(fig4(test_s[chosen], outputs, viz.label), out / "fig4.png")]
     figures.append(plot_learning_curves(out / "run" / "metrics.jsonl", out / "learning_curves.png"))
     seconds["report"] = time.perf_counter() - tick
+    cpu["report"] = time.process_time() - cpu_tick
     summary = {
         "format": "mmtp-demo-summary/1",
         "data": data_label, "config": config.to_dict(), "parameters": int(sum(p.numel() for p in model.parameters())),
@@ -338,7 +341,7 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
         "figures": [str(Path(f).relative_to(out)) for f in figures],
         "figure_sample": {"index": chosen, "scene_id": test_s[chosen].scene_id, "target_id": test_s[chosen].target_id},
         "figure_choice": FIGURE_CHOICE,
-        "seconds": seconds, "torch_threads": torch.get_num_threads(),
+        "seconds": seconds, "cpu_seconds": cpu, "torch_threads": torch.get_num_threads(),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
     (out / "summary.md").write_text(_markdown(summary))
