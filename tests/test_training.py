@@ -364,3 +364,18 @@ def test_a_consolidated_folder_holds_the_caches_samples_in_order(cache, run, tmp
     # the trainer reads it like a cache folder
     out = train(SMALL, TrainSettings(epochs=1, batch_size=16, threads=1), str(tmp_path / "c"), progress=False)
     assert out.step == -(-len(merged) // 16)
+
+
+@pytest.mark.argoverse
+def test_evaluate_on_a_shared_sensor_log_prints_the_model_and_both_baselines(run, tmp_path, capsys):
+    log = sorted((_argoverse2_dir() / "sensor_logs").iterdir())[0]
+    cache = tmp_path / "log"
+    assert main(["scenes", "encode", str(log), str(cache), "--config", str(run / "small.json"), "--stride", "20",
+                 "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(run / "run" / "best.pt"), str(cache), "--train", str(cache), "--no-progress"]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()]
+    table = {(r[1], r[2]): [float(v) for v in r[3:7]] for r in rows if len(r) == 7 and r[0] == "argoverse1"}
+    assert set(table) == {(p, k) for p in ("model", "constant_velocity", "physics") for k in ("6", "1")}
+    assert all(np.isfinite(v).all() and v[3] <= 1 for v in table.values())
+    assert rows[-1][0] == str(len(EncodedDataset(cache)))  # "N samples; ..."

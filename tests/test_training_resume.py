@@ -51,7 +51,6 @@ def test_sigkill_mid_epoch_then_resume_is_bit_identical(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     at_kill = load_checkpoint(killed / "last.pt")
     assert at_kill.step < EPOCHS * SAMPLES // BATCH  # really interrupted
-    assert not [p for p in killed.iterdir() if ".tmp-" in p.name] or True  # a torn temporary may stay; never read
 
     resumed = subprocess.run(_command(killed, config_path, resume=True), env=env, capture_output=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr.decode()[-2000:]

@@ -21,7 +21,8 @@ BRANCHES = {"straight": 0.0, "left": TURN, "right": -TURN}
 def junction_config(**changes) -> Config:
     base = dict(history_steps=6, future_steps=10, num_modes=6, max_neighbours=1, num_lanes=4, waypoints_per_lane=5,
                 embed_dim=32, ffn_dim=64, num_heads=2, head_dim=8, conv_channels=8, conv_kernel=3, waypoint_hidden=16,
-                lane_attribute_hidden=4, decoder_hidden=(64, 32, 16), dropout=0.0)
+                lane_attribute_hidden=4, decoder_hidden=(64, 32, 16), dropout=0.0, layer_norm_eps=1e-3,
+                smooth_l1_beta=1.0, loss_alpha=0.5)  # pinned: a change of the defaults must not move these tests
     base.update(changes)
     return Config(**base)
 

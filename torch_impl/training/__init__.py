@@ -26,10 +26,12 @@ Stable interfaces (used by `mmtp demo` and `mmtp plot`):
   `evaluate_predictors`, `format_table`, `ModelPredictor` (evaluate).
 - `predictions`, `write_jsonl`, `write_submission`, `read_submission`, `to_city` (predict).
 - `plot_learning_curves(metrics.jsonl, out.png)` (curves).
+- Every data argument also takes a folder written by `mmtp consolidate` (`mmtp.scenes.consolidated`:
+  one memory-mapped .npy per array, for fast random access over single-sample scenario splits).
 
 Modules, one concept each: settings, data (datasets, epoch order, per-process batches),
 checkpoint, distributed (torchrun environment, process group), trainer, baselines, evaluate,
-predict, curves, cli (`mmtp train | evaluate | predict | export-weights | curves`).
+predict, curves, cli (`mmtp train | evaluate | predict | export-weights | consolidate | curves`).
 docs/training.md is the guide.
 """
 
