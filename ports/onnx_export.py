@@ -29,6 +29,7 @@ This module imports torch (and onnxscript, which the dynamo exporter needs).
 from __future__ import annotations
 
 import io
+import logging
 import os
 import warnings
 from collections.abc import Mapping
@@ -93,6 +94,8 @@ def export_onnx_bytes(weights: Mapping[str, np.ndarray], config: Config) -> byte
     if not isinstance(config, Config):
         raise ValueError(f"config: expected a mmtp.spec.Config, got {type(config).__name__}")
     check_weights(weights, config)
+    # the exporter logs a warning per torchvision operator it cannot register (none is used here)
+    logging.getLogger("torch.onnx._internal.exporter._registration").setLevel(logging.ERROR)
     module = _module(weights, config)
     dims = {name: torch.export.Dim(name, min=0 if name == "L" else 1, max=_MAX_DIM) for name in ("B", "N", "L", "W")}
     dynamic = {key: {axis: dims[name] for axis, name in axes.items()} for key, axes in DYNAMIC_AXES.items()}

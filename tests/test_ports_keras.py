@@ -1,7 +1,7 @@
 """The Keras 3 port on the JAX backend: Keras counts the paper's 6,328,125 parameters; built
 with Keras' default arguments it is the default configuration; canonical weights load and
 read back exactly; it agrees with the reference (exact shapes and shape buckets); and the
-committed golden vector set passes."""
+freshly exported golden vector set passes."""
 
 from __future__ import annotations
 
@@ -17,14 +17,13 @@ keras = pytest.importorskip("keras")  # the `ports` extra (CI installs it with `
 from mmtp.conformance.adapters.keras import KerasAdapter, pad_batch  # noqa: E402
 from mmtp.conformance.batches import build_batch  # noqa: E402
 from mmtp.conformance.vectors.check import check_vectors  # noqa: E402
+from mmtp.conformance.vectors.export import export_vectors  # noqa: E402
 from mmtp.ports.keras_model import _forget_deferred, build_model  # noqa: E402
 from mmtp.ports.keras_weights import canonical_weights, load_canonical, variable_table  # noqa: E402
 from mmtp.reference import forward  # noqa: E402
 from mmtp.spec import (PAPER_PARAMETER_COUNT, Config, init_weights, parameter_count, parameter_shapes,  # noqa: E402
                        small_config)
-from pathlib import Path  # noqa: E402
 
-COMMITTED = Path(__file__).resolve().parent / "data" / "vectors" / "small"
 TOL = {"atol": 2e-5, "rtol": 2e-4}  # the suite's float32 'reference' default (conformance/tolerances.py)
 
 
@@ -123,8 +122,9 @@ def test_pad_batch_adds_only_masked_slots(small_batch):
     assert np.array_equal(padded["lane_attributes"][:3, :6], batch["lane_attributes"])
 
 
-def test_committed_vector_set_passes_on_keras():
-    report = check_vectors(COMMITTED, "keras")
+def test_exported_vector_set_passes_on_keras(tmp_path):
+    export_vectors(tmp_path / "set", small_config(), seed=0)  # then checked: the issue's "exported then checked"
+    report = check_vectors(tmp_path / "set", "keras")
     assert report.exit_code == 0, report.table()
     assert report.dtype == "float32"
     supported = [r for r in report.rows if r.status == "passed"]

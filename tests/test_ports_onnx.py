@@ -1,13 +1,11 @@
 """The ONNX port: `mmtp export onnx` writes a graph with dynamic B, N, L, W, masks as inputs and
 both attention maps as outputs; canonical weights map onto its initializers exactly as the
 torch bridge does; under onnxruntime it agrees with the reference at shapes other than the
-export's (L = 0 included); and the committed golden vector set passes.
+export's (L = 0 included); and a freshly exported golden vector set passes.
 
 Exporting takes ~15 s of CPU per configuration, so each is exported once per module."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,12 +17,12 @@ from mmtp.cli import main as mmtp_main  # noqa: E402
 from mmtp.conformance.adapters.onnx import OnnxAdapter  # noqa: E402
 from mmtp.conformance.batches import build_batch  # noqa: E402
 from mmtp.conformance.vectors.check import check_vectors  # noqa: E402
+from mmtp.conformance.vectors.export import export_vectors  # noqa: E402
 from mmtp.ports.onnx_export import CONFIG_KEY, ONNX_OUTPUTS, export_onnx  # noqa: E402
 from mmtp.ports.onnx_weights import initializer_name, stored_config, to_initializers, with_weights  # noqa: E402
 from mmtp.reference import forward  # noqa: E402
 from mmtp.spec import INPUT_KEYS, init_weights, parameter_shapes, small_config  # noqa: E402
 
-COMMITTED = Path(__file__).resolve().parent / "data" / "vectors" / "small"
 TOL = {"atol": 2e-5, "rtol": 2e-4}  # the suite's float32 'reference' default (conformance/tolerances.py)
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
 
@@ -109,11 +107,12 @@ def test_export_cli_refuses_bad_arguments(tmp_path, capsys):
     assert "without --config and --seed" in capsys.readouterr().err
 
 
-def test_committed_vector_set_passes_on_onnxruntime(exported):
+def test_exported_vector_set_passes_on_onnxruntime(exported, tmp_path):
     def factory(config):
         return OnnxAdapter(config, model_path=exported[config.to_json()])
 
-    report = check_vectors(COMMITTED, factory)
+    export_vectors(tmp_path / "set", small_config(), seed=0)  # then checked: the issue's "exported then checked"
+    report = check_vectors(tmp_path / "set", factory)
     assert report.exit_code == 0, report.table()
     assert report.dtype == "float32"
     passed = {r.output for r in report.rows if r.status == "passed"}
