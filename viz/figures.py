@@ -109,9 +109,9 @@ def _draw_truth(ax, sample: Sample) -> None:
 
 
 def _view(ax, sample: Sample, traj: np.ndarray) -> None:
-    """Equal-aspect limits around the target, its future, the predictions and the neighbours."""
+    """Equal-aspect limits around the target's history, its future and the predictions (neighbours
+    and lanes farther out are cut off)."""
     pts = [observed_history(sample, 0), np.asarray(sample.future, float), traj.reshape(-1, 2)]
-    pts += [observed_history(sample, int(s)) for s in np.flatnonzero(sample.agents_mask)[1:]]
     pts = np.concatenate([p for p in pts if len(p)])
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     lo, hi = pts.min(0) - MARGIN_M, pts.max(0) + MARGIN_M
