@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from .kinematics import headings_from_displacement, velocities_from_positions
+from .lanes import check_coordinates
 from .map_protocol import Lane, LaneSet, as_lane_set
 from .scene import Scene, Tracks
 from .tables import check_grid, check_one_row_per_step, check_types, column, first_appearance, require_columns
@@ -103,6 +104,7 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
         out[c] = out[c].astype(np.float64)
         if not np.all(np.isfinite(out[c])):
             raise ValueError(f"{path}: column {c!r} has non-finite values")
+    check_coordinates(np.stack([out["X"], out["Y"]], axis=-1), f"{path}: X, Y (row, column)")
     return out
 
 

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .lanes import centreline_from_boundaries, turn_direction
+from .lanes import centreline_from_boundaries, check_coordinates, turn_direction
 from .map_protocol import Lane, LaneSet
 from .scene import OBJECT_TYPES, Scene, Tracks
 from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
@@ -66,9 +66,13 @@ def _points(raw, where: str) -> np.ndarray:
             shown = {c: p.get(c) for c in ("x", "y")} if isinstance(p, dict) else p
             raise ValueError(f"{where}: point {k} is {str(shown)[:80]}; expected numeric 'x' and 'y'")
     try:
-        return np.array([[p["x"], p["y"]] for p in raw], dtype=np.float64).reshape(-1, 2)
+        points = np.array([[p["x"], p["y"]] for p in raw], dtype=np.float64).reshape(-1, 2)
     except OverflowError as exc:  # an integer beyond float64
         raise ValueError(f"{where}: a coordinate is beyond float64 ({exc})") from None
+    if not np.all(np.isfinite(points)):  # JSON's Infinity / NaN, or 1e400
+        raise ValueError(f"{where}: point {int(np.argwhere(~np.isfinite(points))[0][0])} is not finite")
+    check_coordinates(points, where)
+    return points
 
 
 def read_av2_lanes(path: str | Path, *, centerline_source: str = "auto",
@@ -180,6 +184,7 @@ def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     if np.any(bad):
         k = np.flatnonzero(bad)[0]
         raise ValueError(f"{path}: non-finite position/velocity/heading for track {track_id[k]} at timestep {timestep[k]}")
+    check_coordinates(values, f"{path}: position_x/y, velocity_x/y, heading (row, column)")
     states = np.zeros((len(ids), num_steps, 5))
     present = np.zeros((len(ids), num_steps), dtype=bool)
     states[track, timestep] = values

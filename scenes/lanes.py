@@ -37,6 +37,21 @@ MIN_TURN_LENGTH_M = 1.0
 BOUNDARY_SPACING_M = 2.0
 
 
+# The coordinates (metres, city frame) the geometry keeps finite: distances square their
+# arguments and velocities divide by 0.1 s, so a point at 1e308 m overflows; real maps and
+# tracks are within 1e6 m of their city origin. Loaders refuse points beyond this by name.
+MAX_COORDINATE = 1e100
+
+
+def check_coordinates(values: np.ndarray, name: str) -> None:
+    """Refuse finite values beyond MAX_COORDINATE (non-finite ones are each caller's message)."""
+    big = np.isfinite(values) & (np.abs(values) > MAX_COORDINATE)
+    if np.any(big):
+        k = tuple(int(i) for i in np.argwhere(big)[0])
+        raise ValueError(f"{name}: coordinate {float(values[k]):.3g} at {list(k)} is beyond "
+                         f"+-{MAX_COORDINATE:g} m, the range the geometry keeps finite")
+
+
 def as_polyline(points, name: str = "lane") -> np.ndarray:
     """Validate and return a (P, 2) float64 polyline with consecutive duplicates removed."""
     try:
@@ -50,6 +65,7 @@ def as_polyline(points, name: str = "lane") -> np.ndarray:
         raise ValueError(f"{name}: has {p.shape[0]} point(s); a lane needs at least two")
     if not np.all(np.isfinite(p)):
         raise ValueError(f"{name}: has non-finite coordinates")
+    check_coordinates(p, name)
     keep = np.r_[True, np.any(np.diff(p, axis=0) != 0.0, axis=1)]
     p = p[keep]
     if p.shape[0] < 2:

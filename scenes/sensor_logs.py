@@ -42,6 +42,7 @@ import numpy as np
 
 from .argoverse2 import load_av2_map
 from .kinematics import velocities_from_positions
+from .lanes import check_coordinates
 from .scene import Scene, Tracks
 from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
                      require_columns)
@@ -76,12 +77,14 @@ def quaternion_matrices(qw, qx, qy, qz, where: str = "quaternion", name=None) ->
     A zero or non-finite quaternion is a ValueError naming `where` and `name(k)` (default "row k").
     """
     q = np.stack([np.asarray(v, dtype=np.float64) for v in (qw, qx, qy, qz)], axis=-1)
-    norm = np.linalg.norm(q, axis=-1)
-    if np.any(~np.isfinite(norm) | (norm < 1e-9)):
-        k = int(np.flatnonzero(~np.isfinite(norm) | (norm < 1e-9))[0])
+    scale = np.max(np.abs(q), axis=-1)  # divided out first, so |q| of 1e308 cannot overflow
+    bad = ~np.all(np.isfinite(q), axis=-1) | (scale < 1e-9)
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
         raise ValueError(f"{where}: {name(k) if name else f'row {k}'} has a zero or non-finite quaternion "
                          f"{q[k].tolist()}")
-    w, x, y, z = np.moveaxis(q / norm[:, None], -1, 0)
+    q = q / scale[:, None]
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
     return np.stack([
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
         np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
@@ -155,6 +158,9 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
     r_ego = quaternion_matrices(*(pose[c][pose_rows] for c in ("qw", "qx", "qy", "qz")), where=str(pose_path),
                                 name=lambda k: f"the pose at sweep {int(sweeps[k])} ns (row {int(pose_rows[k])})")
     t_ego = np.stack([pose[c][pose_rows] for c in ("tx_m", "ty_m", "tz_m")], axis=-1).astype(np.float64)
+    if not np.all(np.isfinite(t_ego)):
+        raise ValueError(f"{pose_path}: a non-finite ego position (tx_m, ty_m, tz_m)")
+    check_coordinates(t_ego, f"{pose_path}: tx_m, ty_m, tz_m (sweep, column)")
 
     category = ann["category"].astype(str)
     keep = category != "EGO_VEHICLE"
@@ -170,6 +176,7 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
     if not np.all(np.isfinite(t_obj)):
         raise ValueError(f"{ann_path}: {cuboid(int(np.flatnonzero(~np.all(np.isfinite(t_obj), axis=1))[0]))} has a "
                          f"non-finite cuboid centre")
+    check_coordinates(t_obj, f"{ann_path}: tx_m, ty_m, tz_m (row, column)")
     r_city = np.einsum("kij,kjl->kil", r_ego[sweep_of_row], r_obj)
     t_city = np.einsum("kij,kj->ki", r_ego[sweep_of_row], t_obj) + t_ego[sweep_of_row]
     yaw = np.arctan2(r_city[:, 1, 0], r_city[:, 0, 0])
