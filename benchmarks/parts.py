@@ -82,8 +82,8 @@ def _reference(options: dict[str, Any], dtype) -> dict[str, Any]:
     config = config_of(options)
     weights = {k: v.astype(dtype) for k, v in init_weights(config, seed=0).items()}
     batch = {k: (v.astype(dtype) if v.dtype.kind == "f" else v) for k, v in _batch(options).items() if k in INPUT_KEYS}
-    out = forward(weights, batch, config)
-    ran_in = str(out["trajectories"].dtype)
+    one = {k: v[:1] for k, v in batch.items()}  # a batch of one says which dtype it runs in
+    ran_in = str(forward(weights, one, config)["trajectories"].dtype)
     if ran_in != np.dtype(dtype).name:
         raise Unavailable(f"the reference runs in {ran_in} only (given {np.dtype(dtype).name} inputs and weights)")
     result = _timed(options, lambda: forward(weights, batch, config), slow=True)

@@ -15,4 +15,6 @@ def linear(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
     Returns:
         (..., d_out)
     """
-    return x @ weight + bias  # [..., d_in] @ [d_in, d_out] -> [..., d_out]
+    y = x @ weight  # [..., d_in] @ [d_in, d_out] -> [..., d_out]
+    y += bias  # in place: no second (..., d_out) temporary (the agent-map keys and values: 315 MB each in float64 at B = 64)
+    return y
