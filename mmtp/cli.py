@@ -25,7 +25,7 @@ SUBSYSTEMS = (
     "mmtp.conformance.vectors.cli",
     "mmtp.viz.cli",
     "mmtp.demo",
-    "mmtp.torch_impl.training.cli",
+    "mmtp.training_cli",
     "mmtp.benchmarks.cli",
 )
 

@@ -1,4 +1,9 @@
-"""`mmtp train`, `mmtp evaluate`, `mmtp predict`, `mmtp export-weights`, `mmtp curves`.
+"""`mmtp train`, `mmtp evaluate`, `mmtp predict`, `mmtp export-weights`, `mmtp consolidate`, `mmtp curves`:
+the command line of `mmtp.torch_impl.training`.
+
+It lives here, not inside `mmtp.torch_impl`, because importing any module of that package
+imports torch (its `__init__` does), and building the `mmtp` parser must not
+(tests/test_torch_bridge.py); every import of torch or of the package is inside a command.
 
     mmtp train --train DIR [DIR ...] [--val DIR ...] --out RUN [--settings FILE.json] [--epochs N] ...
                [--resume] [--plot]
@@ -52,7 +57,7 @@ def _config(args):
 
 
 def _settings(args):
-    from .settings import TrainSettings
+    from mmtp.torch_impl.training.settings import TrainSettings
 
     settings = TrainSettings.from_file(args.settings) if args.settings else TrainSettings()
     changes = {field: getattr(args, flag[2:].replace("-", "_")) for flag, (field, _, _) in SETTING_FLAGS.items()
@@ -71,7 +76,7 @@ def _data(paths, synthetic, seed, config):
 
 
 def cmd_train(args) -> int:
-    from .trainer import train
+    from mmtp.torch_impl.training.trainer import train
 
     config = _config(args)
     settings = _settings(args)
@@ -95,13 +100,13 @@ def cmd_train(args) -> int:
 def _load(path, args):
     import torch
 
-    from .checkpoint import load_model
+    from mmtp.torch_impl.training.checkpoint import load_model
 
     return load_model(path, device=args.device, dtype=torch.float32)
 
 
 def cmd_evaluate(args) -> int:
-    from .evaluate import evaluate_model, format_table
+    from mmtp.torch_impl.training.evaluate import evaluate_model, format_table
 
     model = _load(args.model, args)
     conventions = ("argoverse1", "argoverse2") if args.convention == "both" else (args.convention,)
@@ -118,8 +123,8 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_predict(args) -> int:
-    from .evaluate import ModelPredictor
-    from .predict import predictions, write_jsonl, write_submission
+    from mmtp.torch_impl.training.evaluate import ModelPredictor
+    from mmtp.torch_impl.training.predict import predictions, write_jsonl, write_submission
 
     model = _load(args.model, args)
     records = predictions(ModelPredictor(model, args.device), [str(p) for p in args.data], model.config,
@@ -135,14 +140,14 @@ def cmd_predict(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .checkpoint import export_weights
+    from mmtp.torch_impl.training.checkpoint import export_weights
 
     print(f"-> {export_weights(args.checkpoint, args.out)} (canonical weights; mmtp.spec.load_weights reads them)")
     return 0
 
 
 def cmd_curves(args) -> int:
-    from .curves import plot_learning_curves
+    from mmtp.torch_impl.training.curves import plot_learning_curves
 
     print(f"-> {plot_learning_curves(args.metrics, args.out)}")
     return 0

@@ -31,7 +31,8 @@ Stable interfaces (used by `mmtp demo` and `mmtp plot`):
 
 Modules, one concept each: settings, data (datasets, epoch order, per-process batches),
 checkpoint, distributed (torchrun environment, process group), trainer, baselines, evaluate,
-predict, curves, cli (`mmtp train | evaluate | predict | export-weights | consolidate | curves`).
+predict, curves. The commands (`mmtp train | evaluate | predict | export-weights | consolidate |
+curves`) are `mmtp.training_cli` (outside this package, so that building the parser imports no torch).
 docs/training.md is the guide.
 """
 

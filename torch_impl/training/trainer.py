@@ -16,8 +16,9 @@ the run also writes `last.pt` every that many steps, mid-epoch.
 Resumption (`resume=True`, or a checkpoint path): model, optimiser, scheduler, every RNG and the
 sampler position are restored and the steps already taken in the epoch are skipped, so the run
 continues with the same batches and the same dropout masks: an interrupted and resumed run ends
-bit-identical to one that was never interrupted (tests/test_training_resume.py, SIGKILL at a
-random step). `metrics.jsonl` keeps only the lines of epochs the checkpoint had finished.
+bit-identical to one that was never interrupted (tests/test_training_resume.py, SIGKILL
+mid-epoch, at whatever step the run has reached). `metrics.jsonl` keeps only the lines of
+epochs the checkpoint had finished.
 
 Files in `out_dir`: settings.json (resolved settings, config, data), metrics.jsonl, last.pt,
 best.pt, and, with `plot=True`, learning_curves.png.
