@@ -44,7 +44,8 @@ from mmtp.spec import OUTPUT_KEYS, Config
 # six modes, six agent-agent heads, fewer lanes and narrower layers (`mmtp params` counts them),
 # so that a minute of CPU training shows what the model learns. No dropout: the paper's 0.1
 # regularises 100 epochs on 200k scenarios; a one-minute run underfits with it (held-out minFDE
-# at K = 6 1.93 m with 0.1, 1.30 m without, this project's 2-core CPU dev machine, `mmtp demo`).
+# at K = 6, batch 32 at lr 2e-3: 1.93 m with 0.1, 1.30 m without; batch 16 at lr 1e-3 without:
+# 1.02 m; this project's 2-core CPU dev machine, `run_demo` with those settings).
 DEMO_CONFIG = Config(
     max_neighbours=6, num_lanes=16, embed_dim=64, ffn_dim=128, num_heads=6, head_dim=16, conv_channels=32,
     waypoint_hidden=32, lane_attribute_hidden=16, decoder_hidden=(128, 64, 32), dropout=0.0,
@@ -59,8 +60,8 @@ class DemoSize:
     val_scenes: int = 20
     test_scenes: int = 60
     epochs: int = 10
-    batch_size: int = 32
-    learning_rate: float = 2e-3  # the paper's 1e-4 is for 100 epochs on 200k scenarios
+    batch_size: int = 16
+    learning_rate: float = 1e-3  # the paper's 1e-4 (batch 64) is for 100 epochs on 200k scenarios
     agreement_samples: int = 32
     seed: int = 0
     threads: int = 1  # torch threads for the whole demo (see run_demo)
