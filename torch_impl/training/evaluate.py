@@ -72,7 +72,6 @@ def score(trajectories: np.ndarray, probabilities: np.ndarray, future: np.ndarra
         order = argoverse2_order(probabilities)[:, :k]  # [B, K'] the reader's order, first K
         trajectories = np.take_along_axis(trajectories, order[:, :, None, None], axis=1)
         probabilities = np.take_along_axis(probabilities, order, axis=1)
-        probabilities = np.clip(probabilities, 0.0, 1.0)
     out = evaluate(torch.from_numpy(np.ascontiguousarray(trajectories)), torch.from_numpy(future),
                    torch.from_numpy(np.ascontiguousarray(probabilities)), k=k, miss_threshold=miss_threshold,
                    convention=convention)
