@@ -112,7 +112,10 @@ def _resolve_map(lane_map, city: str, allow_empty_map: bool, on_bad_lane: str, w
     if lane_map is None:
         return as_lane_set(None, f"{where} (no map)", allow_empty=allow_empty_map)
     if not hasattr(lane_map, "lanes") and callable(lane_map):
-        lane_map = lane_map(city)
+        try:
+            lane_map = lane_map(city)
+        except Exception as exc:  # noqa: BLE001 -- whatever the user's map raises
+            raise ValueError(f"{where}: the map of city {city!r} raised {type(exc).__name__}: {exc}") from None
     return as_lane_set(lane_map, f"map of {city}", on_bad_lane=on_bad_lane, allow_empty=allow_empty_map)
 
 

@@ -24,6 +24,9 @@ from .encoding import EncodingOptions, SceneEncoder, stack_samples, windows_conf
 from .sources import detect, discover, load_item, parse_shard, synthetic_items
 
 
+MAX_SYNTHETIC = 10_000_000  # their keys are listed up front: 10^7 is a few hundred MB, 10^20 would never end
+
+
 def _config(args: argparse.Namespace) -> Config:
     base = Config()
     if args.config:
@@ -45,9 +48,19 @@ def _synthetic_seed(path: str, default: int) -> int:
         raise ValueError(f"{path}: expected synthetic:SEED with an integer seed") from None
 
 
+OPTION_FLAGS = {"targets": "--targets", "steps": "--steps", "step_stride": "--stride",
+                "target_history": "--target-history", "max_samples_per_scene": "--max-samples-per-scene"}
+
+
 def _options(args: argparse.Namespace) -> EncodingOptions:
-    return EncodingOptions(targets=args.targets, steps=args.steps, step_stride=args.stride,
-                           target_history=args.target_history, max_samples_per_scene=args.max_samples_per_scene)
+    try:
+        return EncodingOptions(targets=args.targets, steps=args.steps, step_stride=args.stride,
+                               target_history=args.target_history, max_samples_per_scene=args.max_samples_per_scene)
+    except ValueError as exc:  # name the flag, not the field
+        message = str(exc)
+        for field, flag in OPTION_FLAGS.items():
+            message = message.replace(f"EncodingOptions.{field}:", f"{flag} (EncodingOptions.{field}):")
+        raise ValueError(message) from None
 
 
 def _item_summary(item, args, config, options) -> dict:
@@ -140,8 +153,8 @@ def _encode(args: argparse.Namespace) -> int:
 
     config, options = _config(args), _options(args)
     if args.path == "synthetic" or args.path.startswith("synthetic:"):
-        if args.synthetic < 1:
-            raise ValueError(f"--synthetic: expected a number of scenes >= 1, got {args.synthetic}")
+        if not 1 <= args.synthetic <= MAX_SYNTHETIC:
+            raise ValueError(f"--synthetic: expected a number of scenes in 1 .. {MAX_SYNTHETIC}, got {args.synthetic}")
         seed = _synthetic_seed(args.path, args.seed)
         if seed < 0:
             raise ValueError(f"{args.path} (--seed): expected a seed >= 0, got {seed}")

@@ -302,7 +302,7 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
     if dtype not in DTYPES:
         raise ValueError(f"dtype: expected one of {DTYPES}, got {dtype!r}")
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
-        raise ValueError(f"workers: expected an int >= 1, got {workers!r}")
+        raise ValueError(f"workers (--workers): expected an int >= 1, got {workers!r}")
     check_map_factory(av1_map)
     out = Path(out_dir)
     prepare_output(out, settings)

@@ -189,7 +189,11 @@ def resolve_map_factory(spec: str | None):
     if spec is None:
         return None
     if spec not in _MAP_FACTORIES:
-        _MAP_FACTORIES[spec] = _map_factory(spec)()
+        factory = _map_factory(spec)
+        try:
+            _MAP_FACTORIES[spec] = factory()
+        except Exception as exc:  # noqa: BLE001 -- whatever the user's factory raises
+            raise ValueError(f"--av1-map {spec}: the factory raised {type(exc).__name__}: {exc}") from None
     return _MAP_FACTORIES[spec]
 
 
@@ -217,7 +221,10 @@ def load_item(item: SourceItem, config: Config | None = None, *, av1_map: Any = 
             seed = int(item.name)
         except ValueError:
             raise ValueError(f"{item.path}: expected synthetic:SEED with an integer seed") from None
-        return generate_scene(seed, config.history_steps + config.future_steps, config.history_steps)
+        try:
+            return generate_scene(seed, config.history_steps + config.future_steps, config.history_steps)
+        except ValueError as exc:
+            raise ValueError(f"{item.path}: {exc}") from None
     raise ValueError(f"unknown source kind {item.kind!r}; expected one of {KINDS}")
 
 

@@ -320,7 +320,7 @@ def test_cli_inspect_and_encode_synthetic(tmp_path, capsys):
     (["encode", "synthetic:abc", "{tmp}/o"], "synthetic:abc: expected synthetic:SEED with an integer seed"),
     (["encode", "synthetic:-1", "{tmp}/o"], "expected a seed >= 0, got -1"),
     (["inspect", "synthetic:-5"], "generate_scene: expected an integer seed >= 0, got -5"),
-    (["encode", "synthetic", "{tmp}/o", "--synthetic", "-3"], "--synthetic: expected a number of scenes >= 1"),
+    (["encode", "synthetic", "{tmp}/o", "--synthetic", "-3"], "--synthetic: expected a number of scenes in 1 .. 10000000"),
     (["encode", "synthetic", "{tmp}/o", "--limit", "-1"], "--limit.*expected None or an int >= 0"),
     (["inspect", "synthetic", "--config", "{tmp}/a-file"], "--config: config file .*a-file.*not valid JSON"),
     (["inspect", "synthetic", "--config", "{tmp}/none.json"], "--config .*none.json: no such file"),

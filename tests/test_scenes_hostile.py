@@ -140,7 +140,7 @@ def test_run_level_errors_stop_the_run_up_front(tmp_path):
             encode_dataset(synthetic_items(2), tmp_path / "out", CONFIG, av1_map=spec, progress=False)
         assert not (tmp_path / "out").exists()  # refused before the folder was made
     for workers in (0, True, 1.5):
-        with pytest.raises(ValueError, match="workers: expected an int >= 1"):
+        with pytest.raises(ValueError, match="workers \\(--workers\\): expected an int >= 1"):
             encode_dataset(synthetic_items(2), tmp_path / "out", CONFIG, workers=workers, progress=False)
 
 

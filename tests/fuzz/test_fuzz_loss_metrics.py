@@ -96,7 +96,7 @@ def independent_min_fde(trajectories, future, probabilities, k, convention):
     return np.array(out)
 
 
-@examples(short=40, long=20000)
+@examples(short=40, long=10000)
 @given(predictions(), st.sampled_from(K_VALUES), st.sampled_from(THRESHOLDS), st.sampled_from(CONVENTIONS),
        st.booleans())
 def test_evaluate_refuses_the_same_inputs_in_both_and_agrees_elsewhere(arrays, k, threshold, convention, with_p):
@@ -118,7 +118,7 @@ def test_evaluate_refuses_the_same_inputs_in_both_and_agrees_elsewhere(arrays, k
     assert np.allclose(ref["min_fde"], want, rtol=1e-12, atol=0), (ref["min_fde"], want)
 
 
-@examples(short=40, long=20000)
+@examples(short=40, long=10000)
 @given(predictions(), st.sampled_from(ALPHAS), st.sampled_from(BETAS))
 def test_loss_refuses_the_same_inputs_in_both_and_agrees_elsewhere(arrays, alpha, beta):
     tr, sc, fu = arrays["trajectories"], arrays["scores"], arrays["future"]

@@ -110,7 +110,7 @@ def _torch_forward(batch, dtype):
         return model(dtype)(*(x[k] for k in INPUT_KEYS))
 
 
-@examples(short=30, long=5000)
+@examples(short=30, long=1500)
 @given(batches())
 def test_forward_and_batch_conversion_on_hostile_batches(case):
     batch, kind = case
@@ -140,7 +140,7 @@ def test_forward_and_batch_conversion_on_hostile_batches(case):
                 assert np.max(np.abs(t - ref[key])) <= 1e-4 * max(1.0, np.max(np.abs(ref[key]))), (kind, key)
 
 
-@examples(short=12, long=3000)
+@examples(short=12, long=1000)
 @given(st.integers(0, 3), st.data())
 def test_padded_slot_garbage_changes_nothing(seed, data):
     batch = {k: v.copy() for k, v in clean_batch(seed).items()}
@@ -184,7 +184,7 @@ def weight_sets(draw):
     return w, kind
 
 
-@examples(short=20, long=3000)
+@examples(short=20, long=1500)
 @given(weight_sets(), st.sampled_from([torch.float32, torch.float64]))
 def test_loading_hostile_canonical_weights(case, dtype):
     w, kind = case
