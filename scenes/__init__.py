@@ -2,7 +2,7 @@
 
     from mmtp.scenes import load_scenario, encode_scene, stack_samples
     scene = load_scenario("../shared/data/argoverse2/scenarios/0a1e6f0a-...")
-    batch = stack_samples(encode_scene(scene, Config()))          # reference/batch.py layout
+    batch = stack_samples(encode_scene(scene, Config()))          # mmtp.spec.batch layout
 
     from mmtp.scenes import synthetic_batch                       # the embedded default
     batch = synthetic_batch(Config(), n=64, seed=0)

@@ -5,7 +5,7 @@
     collate(items)                 a list of __getitem__ dicts -> a batch of tensors
     FileGroupedSampler(dataset)    shuffles files, then samples within each file
 
-Each item is a dict of numpy arrays in the model's format (reference/batch.py) plus provenance:
+Each item is a dict of numpy arrays in the model's format (mmtp.spec.batch) plus provenance:
 agents (N, T_h, 5), agents_mask (N,), lanes (L, W, 3), lane_attributes (L, 3) int64,
 lanes_mask (L,), future (T_f, 2), origin (2,), heading (), current_step (), and the strings
 scene_id, target_id. `collate` stacks them with a leading B: floats become float32 tensors (or

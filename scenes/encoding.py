@@ -121,7 +121,7 @@ def check_config(config: Config) -> None:
 
 @dataclass
 class Sample:
-    """One encoded sample: the model's inputs (see reference/batch.py) and where it came from.
+    """One encoded sample: the model's inputs (see mmtp.spec.batch) and where it came from.
 
     `origin` (city, metres) and `heading` (rad) define the sample's frame: `frame()` inverts it.
     `agent_ids` / `lane_ids` name each slot ("" for padding).

@@ -202,3 +202,19 @@ def test_loading_hostile_canonical_weights(case, dtype):
         assert all(np.array_equal(again[k], back[k]) for k in back)
     if dtype == torch.float64:
         assert ok == ok_ref or kind == "dtype", f"{kind}: torch {'loaded' if ok else loaded}, reference {ok_ref}"
+
+
+def test_entry_points_refuse_the_wrong_kind_of_argument():
+    """The lead's fixes of issue 11, verified: each is a ValueError naming the argument."""
+    import pytest
+
+    batch = clean_batch(0)
+    for call, name in ((lambda: forward("weights", batch, CONFIG), "weights"),
+                       (lambda: forward(weights(), batch, "config"), "config"),
+                       (lambda: forward(weights(), [1, 2], CONFIG), "batch"),
+                       (lambda: batch_to_tensors(batch, torch.int64), "dtype"),
+                       (lambda: MultiModalTransformer("config"), "config")):
+        with pytest.raises(ValueError, match=name):
+            call()
+    canonical = state_dict_to_canonical({k: v.numpy() for k, v in model(torch.float64).state_dict().items()}, CONFIG)
+    assert all(np.array_equal(canonical[k], weights()[k]) for k in weights())  # arrays accepted, exact
