@@ -1,7 +1,8 @@
-"""The Keras 3 port on the JAX backend: Keras counts the paper's 6,328,125 parameters; built
-with Keras' default arguments it is the default configuration; canonical weights load and
-read back exactly; it agrees with the reference (exact shapes and shape buckets); and the
-freshly exported golden vector set passes."""
+"""The Keras 3 port on the JAX backend, run by tests/test_ports_keras.py in a child process
+(never in the main pytest process: JAX and a later fork do not mix). Keras counts the paper's
+6,328,125 parameters; built with Keras' default arguments it is the default configuration;
+canonical weights load and read back exactly; it agrees with the reference (exact shapes and
+shape buckets); and a freshly exported golden vector set passes."""
 
 from __future__ import annotations
 
