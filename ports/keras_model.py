@@ -14,7 +14,7 @@ Dropout(config.dropout) follows every fully connected layer where the reference 
 (training only). Keras' defaults are the configuration's: `LayerNormalization()` has epsilon
 1e-3 (`Config.layer_norm_eps`), `LSTM` one bias vector, `MultiHeadAttention` biases on its
 query, key, value and output projections; `model.count_params()` is 6,328,125 for the
-paper's configuration (tests/test_ports_keras.py).
+paper's configuration (tests/ports_keras_checks.py).
 
 Padded slots may hold anything: they are replaced by zeros (lane attributes by -1) before
 any layer, as in the reference. Runs on any Keras backend; mmtp uses JAX (`KERAS_BACKEND`
