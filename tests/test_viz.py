@@ -228,3 +228,22 @@ def test_plot_on_the_shared_argoverse2_scenario_from_a_trained_checkpoint(tmp_pa
     assert [f.name.split("_")[0] for f in figs] == ["fig3", "fig4"]
     for f in figs:
         assert_figure_file(f)
+
+
+@pytest.mark.argoverse
+def test_one_sample_of_a_sensor_log_is_encoded_alone_and_equals_that_of_the_whole_log():
+    from mmtp.viz.inputs import scene_sample
+
+    value = os.environ.get("MMTP_ARGOVERSE2_DIR")
+    if not value:
+        pytest.skip("MMTP_ARGOVERSE2_DIR is not set: the real Argoverse 2 samples are absent on this machine")
+    log = sorted(p for p in (Path(value) / "sensor_logs").iterdir() if p.is_dir())[0]
+    every = scene_samples(log, SMALL)
+    assert len(every) > 10
+    for index in (0, len(every) // 2, len(every) - 1):
+        one = scene_sample(log, SMALL, index)
+        assert (one.target_id, one.current_step) == (every[index].target_id, every[index].current_step)
+        for key in ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask", "future"):
+            np.testing.assert_array_equal(getattr(one, key), getattr(every[index], key))
+    with pytest.raises(ValueError, match=f"--sample: expected an integer in 0..{len(every) - 1}"):
+        scene_sample(log, SMALL, len(every))

@@ -28,14 +28,14 @@ def plot_scene(scene: str, out: str | Path, *, weights=None, checkpoint=None, co
                seed: int = 0, sample: int = 0, fmt: str = "png", impl: str = "torch", predictor=None) -> list[Path]:
     """Fig. 3 and Fig. 4 of sample `sample` of `scene`, written into `out`. -> the two paths"""
     from .figures import FORMATS, fig3, fig4, save
-    from .inputs import pick, scene_samples
+    from .inputs import scene_sample
     from .model import load_predictor
 
     if fmt not in FORMATS:
         raise ValueError(f"fmt: expected one of {FORMATS}, got {fmt!r}")
     if predictor is None:
         predictor = load_predictor(weights=weights, checkpoint=checkpoint, config=config, seed=seed, impl=impl)
-    chosen = pick(scene_samples(scene, predictor.config), sample, scene)
+    chosen = scene_sample(scene, predictor.config, sample)
     outputs = predictor.predict(chosen)
     stem = f"{_safe(chosen.scene_id)}_{sample}"
     out = Path(out)
