@@ -279,7 +279,7 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
     cpu["training"] = time.process_time() - cpu_tick
     _status(2, f"training: {result.epoch} epochs, {result.step} steps in {seconds['training']:.0f} s "
                f"({cpu['training']:.0f} s of CPU); best epoch "
-               f"{result.best_epoch} (validation minFDE {result.best_min_fde:.2f} m); {result.best_checkpoint}")
+               f"{result.best_epoch + 1} (validation minFDE {result.best_min_fde:.2f} m); {result.best_checkpoint}")
 
     # 3. evaluation on the held-out scenes, beside the baselines
     tick, cpu_tick = time.perf_counter(), time.process_time()
@@ -340,7 +340,8 @@ def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: 
         "data": data_label, "config": config.to_dict(), "parameters": int(sum(p.numel() for p in model.parameters())),
         "size": size.__dict__, "settings": settings.resolve(config).to_dict(),
         "scenes": {"train_samples": len(train_s), "val_samples": len(val_s), "test_samples": len(test_s)},
-        "training": {"epochs": result.epoch, "steps": result.step, "best_epoch": result.best_epoch,
+        "training": {"epochs": result.epoch, "steps": result.step,
+                     "best_epoch": result.best_epoch + 1,  # counted from 1, as the learning curves; metrics.jsonl from 0
                      "best_val_minFDE": result.best_min_fde, "seconds": seconds["training"],
                      "checkpoint": str(Path(result.best_checkpoint).relative_to(out)), "history": result.history},
         "metrics": metrics, "beats_constant_velocity": bool(beats),
