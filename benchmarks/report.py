@@ -146,7 +146,7 @@ def table(result: dict[str, Any]) -> str:
                                    ("encode.logs_workers", "encode AV2 sensor logs, workers", "samples_per_s", "samples/s"),
                                    ("encode.scenario", "encode one AV2 scenario, 1 process", "scenarios_per_s", "scenarios/s")):
         part = _ok(parts, name)
-        rate = f"  -> {part[key]:.0f} {unit}" + (f" ({part['workers']} workers)" if "workers" in part else "") if part else ""
+        rate = f"  -> {part[key]:.0f} {unit}" + (f" ({part['workers']} workers)" if part.get("workers", 1) > 1 else "") if part else ""
         lines.append(f"  {label:<44} {_seconds(parts.get(name), 1.0, 's')}{rate}")
     lines.append("\nconformance suite (wall time, 1 BLAS thread)")
     for name in sorted(n for n in parts if n.startswith("suite.")):
