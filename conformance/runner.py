@@ -33,7 +33,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import hypothesis
-import numpy as np
 from hypothesis import HealthCheck, Phase, Verbosity, given, settings
 from hypothesis.errors import UnsatisfiedAssumption
 

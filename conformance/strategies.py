@@ -21,6 +21,14 @@ lanes (slot counts: padding may leave fewer present); padding anywhere except th
 slot (none, some, most, or all of the neighbours / lanes); partial histories (leading steps
 missing); coordinates realistic (metres around the target), tiny (1e-4 of that), zero
 (everything 0) or far (x100: kilometres). See `mmtp.conformance.batches.build_batch`.
+With `vary_shapes=True` (the model checks): W drawn apart from the configuration's, slot
+counts past the paper's with present slots at high indices, B equal to K, N, L or W, frames
+not centred on the target; `constructed_batch_specs` builds each of those rare shapes.
+
+Predictions (`PredictionSpec`): exact ties planted on demand (FDE, duplicates, probability,
+all, and at the top-K cut), best FDEs exactly at t - 2^-18, t or t + 2^-18 m for a drawn
+miss threshold t, probabilities a softmax, unnormalised confidences or with exact zeros,
+logit spreads up to 1000, and the loss's alpha and beta drawn with them.
 """
 
 from __future__ import annotations
@@ -33,7 +41,7 @@ from hypothesis import strategies as st
 from mmtp.spec import Config
 from mmtp.reference.layers import softmax
 
-from .batches import FRAMES, SCALES, SLOTS, build_batch  # noqa: F401  (FRAMES, SLOTS: documented choices)
+from .batches import SCALES, build_batch
 
 # The first entry of each sampled list is where hypothesis shrinks to.
 PADDINGS = (0.3, 0.0, 0.6, 1.0)

@@ -69,20 +69,30 @@ def present_where(key: str, batch: dict) -> np.ndarray | None:
 
 
 def compare_outputs(ctx: Context, kind: str, actual: dict, expected: dict, batch: dict, keys=None,
-                    suffix: str = "") -> list[Comparison]:
-    """Compare outputs by name; intermediates of padded slots are left out."""
+                    suffix: str = "", weights_seed: int = 0) -> list[Comparison]:
+    """Compare outputs by name; intermediates of padded slots are left out. On the scaled
+    weights (`base.SCALED_WEIGHTS`) the scores' absolute tolerance grows with their layer's
+    factor: a linear layer's rounding error scales with its weights, not with its output."""
+    from dataclasses import replace
+
+    from .base import SCALED_WEIGHTS, SCORE_LAYER_FACTOR
+
     keys = compared_keys(ctx, actual) if keys is None else keys
     out = []
     for key in keys:
         name = key + suffix
+        tol = ctx.tol(kind, key)
+        if weights_seed == SCALED_WEIGHTS and key == "scores":
+            tol = replace(tol, atol=tol.atol * SCORE_LAYER_FACTOR,
+                          reason=f"{tol.reason}; atol x{SCORE_LAYER_FACTOR:g}: the score layer's weights are scaled")
         if key not in actual:
-            out.append(missing(name, ctx.tol(kind, key)))
+            out.append(missing(name, tol))
             continue
         where = present_where(key, batch)
         a, e = np.asarray(actual[key]), np.asarray(expected[key])
         if where is not None and a.shape != e.shape:
             where = None  # the shape mismatch is reported
-        out.append(compare(name, a, e, ctx.tol(kind, key), where=where))
+        out.append(compare(name, a, e, tol, where=where))
     return out
 
 

@@ -46,14 +46,18 @@ Valid weights, on which a missing max-shift, a log of a softmax or a saturating 
 shows up (issue 15, gap 10)."""
 
 
+SCORE_LAYER_FACTOR = 300.0  # the score decoder's last layer, times this in the scaled weights
+ATTENTION_FACTOR = 3.0  # every attention's query and key projections, times this
+
+
 def scaled_weights(config: Config, seed: int = SCALED_WEIGHTS) -> dict[str, np.ndarray]:
     """Canonical weights with large attention logits and scores (see SCALED_WEIGHTS)."""
     weights = init_weights(config, seed)
     for name in weights:
         if name.endswith(("attention.query.weight", "attention.key.weight")):
-            weights[name] = weights[name] * 3.0
+            weights[name] = weights[name] * ATTENTION_FACTOR
         elif name.startswith("score_decoder.") and name.split(".")[2] == str(_last_layer(weights, "score_decoder")):
-            weights[name] = weights[name] * 300.0
+            weights[name] = weights[name] * SCORE_LAYER_FACTOR
     return weights
 
 
@@ -153,4 +157,5 @@ class Example:
         return f"Example({self.label!r})"
 
 
-__all__ = ["Check", "Context", "Example", "REGISTRY", "SCALED_WEIGHTS", "register", "scaled_weights"]
+__all__ = ["ATTENTION_FACTOR", "Check", "Context", "Example", "REGISTRY", "SCALED_WEIGHTS", "SCORE_LAYER_FACTOR",
+           "register", "scaled_weights"]

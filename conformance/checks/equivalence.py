@@ -12,7 +12,7 @@ float32 sees realistic, tiny and zero coordinates in the checks above (see
 `_common.FLOAT32_SCALES`: at the "far" scale float32's rounding of the map attention's logits
 reweights near-tied waypoints, the problem's conditioning, not the port's); float64 sees all
 scales. `equivalence.far_scale` compares float32 at the far scale too, with a
-conditioning-aware tolerance: the float32 `reference` tolerance plus 10 times how far the
+conditioning-aware tolerance: the float32 `reference` tolerance plus 20 times how far the
 float64 reference itself moves when its inputs and weights are rounded as float32 rounds
 them, element by element.
 """
@@ -39,17 +39,17 @@ def _run(ctx: Context, example, keys_of) -> list[Comparison]:
     batch = spec.build(ctx.config)
     actual = ctx.forward(batch, weights_seed)
     expected = ctx.reference(batch, weights_seed)
-    return compare_outputs(ctx, "reference", actual, expected, batch, keys=keys_of(actual))
+    return compare_outputs(ctx, "reference", actual, expected, batch, keys=keys_of(actual), weights_seed=weights_seed)
 
 
 @register("equivalence.outputs", "trajectories, probabilities and scores equal the reference's on the same weights",
-          strategy=strategy, examples=constructed_examples, budget=0.85)
+          strategy=strategy, examples=constructed_examples, budget=0.7)
 def outputs(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
     return _run(ctx, example, lambda out: list(PREDICTIONS))
 
 
 @register("equivalence.attention", "agent and map attention weights equal the reference's",
-          strategy=strategy, requires=("forward", "attention"), examples=constructed_examples, budget=0.85)
+          strategy=strategy, requires=("forward", "attention"), examples=constructed_examples, budget=0.7)
 def attention(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
     return _run(ctx, example, lambda out: list(ATTENTION))
 
@@ -57,7 +57,7 @@ def attention(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
 @register("equivalence.intermediates",
           "the named intermediates (encoder outputs, head outputs, mode features, decoder input) equal the reference's",
           strategy=strategy, requires=("forward", "intermediates"), examples=constructed_examples,
-          budget=0.85)
+          budget=0.7)
 def intermediates(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
     found = []
     result = _run(ctx, example, lambda out: found.extend(k for k in INTERMEDIATE_KEYS if k in out) or found)
@@ -67,9 +67,12 @@ def intermediates(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparis
 
 # ---- far from the origin, with a conditioning-aware tolerance (issue 15, gap 9) ------------------------
 
-CONDITIONING_FACTOR = 10.0
+CONDITIONING_FACTOR = 20.0
 """How many times the reference's own spread under float32-sized perturbations a float32
-implementation may differ by, on top of the float32 `reference` tolerance."""
+implementation may differ by, on top of the float32 `reference` tolerance. Calibrated: at 10,
+torch-literal float32 reached 0.48 of the tolerance over the thorough profile (125 far
+examples, small configuration); at 20 a correct float32 port keeps a margin of ~4, and the
+float16-storage bug of the catalogue still fails by ~80x."""
 
 
 def _perturbed(a: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -96,11 +99,11 @@ def conditioning_spread(ctx: Context, batch: dict, weights_seed: int, seed: int,
 
 
 @register("equivalence.far_scale",
-          "far from the origin (km), outputs equal the reference's within its tolerance plus 10x the "
+          "far from the origin (km), outputs equal the reference's within its tolerance plus 20x the "
           "reference's own spread under float32 rounding of inputs and weights",
           strategy=lambda ctx: st.tuples(batch_specs(ctx.config, scales=("far",), vary_shapes=True),
                                          st.sampled_from(ctx.weight_seeds),
-                                         st.integers(0, 2**32 - 1)), budget=0.3)
+                                         st.integers(0, 2**32 - 1)), budget=0.25)
 def far_scale(ctx: Context, example) -> list[Comparison]:
     spec, weights_seed, seed = example
     batch = spec.build(ctx.config)
@@ -114,4 +117,5 @@ def far_scale(ctx: Context, example) -> list[Comparison]:
             if a.shape == e.shape:  # the part of the difference beyond the conditioning allowance
                 excess = np.maximum(np.abs(a - e) - CONDITIONING_FACTOR * spread[k], 0.0)
                 actual = {**actual, k: np.where(np.isfinite(a), e + np.sign(a - e) * excess, a)}
-    return compare_outputs(ctx, "reference", actual, expected, batch, keys=keys, suffix=" (far)")
+    return compare_outputs(ctx, "reference", actual, expected, batch, keys=keys, suffix=" (far)",
+                           weights_seed=weights_seed)

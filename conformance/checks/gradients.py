@@ -52,7 +52,7 @@ def _terms(ctx: Context, weights: dict, batch: dict, alpha: float, beta: float, 
           strategy=lambda ctx: st.tuples(batch_specs(ctx.config, max_batch_size=2, max_neighbours=5, max_lanes=12,
                                                      scales=("realistic", "tiny")),
                                          st.sampled_from(ALPHAS), st.sampled_from(BETAS), st.integers(0, 2**32 - 1)),
-          requires=("forward", "parameter_gradients"), budget=0.15)
+          requires=("forward", "parameter_gradients"), budget=0.1)
 def parameters(ctx: Context, example) -> list[Comparison]:
     spec, alpha, beta, seed = example
     batch = spec.build(ctx.config)

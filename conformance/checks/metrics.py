@@ -266,7 +266,7 @@ def hand_worked_argoverse2() -> list[tuple]:
           strategy=lambda ctx: _metrics_strategy(ks=(6,), max_modes=6, ties=("none", "fde", "duplicate", "probability",
                                                                              "all"),
                                                  confidences=("softmax", "unnormalised", "zeros")),
-          requires=("metrics_argoverse2",), uses_model=False, examples=lambda ctx: hand_worked_argoverse2())
+          requires=("metrics_argoverse2",), uses_model=False, examples=lambda ctx: hand_worked_argoverse2(), budget=0.5)
 def argoverse2(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
     x = _as_the_reader_hands_them(inputs(ctx, spec), with_p)
