@@ -22,6 +22,7 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -105,12 +106,15 @@ def run_bench(args: argparse.Namespace, progress=None) -> dict[str, Any]:
                "platform": platform.platform(), "python": platform.python_version(), "load_before": _load()}
     parts: dict[str, Any] = {}
     start = time.perf_counter()
-    for name in plan(args):
-        parts[name] = run_part(name, options) if args.in_process else _run_isolated(name, options, args.part_timeout)
-        if args.in_process:
-            parts[name]["peak_rss_bytes"] = None  # the process's peak, shared by every part: not this part's
-        if progress:
-            progress(name, parts[name])
+    with tempfile.TemporaryDirectory(prefix="mmtp-bench-") as scratch:
+        options["onnx_model"] = str(Path(scratch) / "model.onnx")  # exported once, by the first ONNX part
+        for name in plan(args):
+            parts[name] = run_part(name, options) if args.in_process else _run_isolated(name, options, args.part_timeout)
+            if args.in_process:
+                parts[name]["peak_rss_bytes"] = None  # the process's peak, shared by every part: not this part's
+            if progress:
+                progress(name, parts[name])
+    del options["onnx_model"]
     machine["load_after"] = _load()
     busy = (machine["load_before"] or [0])[0] > 0.5 * machine["usable_cpus"]
     machine["note"] = ("other processes were running (1-min load average above half the CPUs before the run)"

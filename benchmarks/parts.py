@@ -160,18 +160,39 @@ def torch_compiled(options):
 
 
 def _port(options: dict[str, Any], name: str, batch_size: int | None = None) -> dict[str, Any]:
-    from mmtp.conformance.adapter import load_adapter
-
     config = config_of(options)
     try:
-        adapter = load_adapter(name, config)
+        adapter = _onnx_adapter(options, config) if name == "onnx" else _load_adapter(name, config)
+    except Unavailable:
+        raise
     except Exception as exc:  # the optional port, or what it needs (onnxruntime, keras), is not installed
         raise Unavailable(f"not built: {type(exc).__name__}: {exc}") from None
     adapter.load_weights(init_weights(config, seed=0))
     batch = {k: v for k, v in _batch(options, batch_size).items() if k in INPUT_KEYS}
     result = _timed(options, lambda: adapter.forward(batch))
     result["implementation"] = getattr(adapter, "name", name)
+    if name == "onnx":
+        result["onnxruntime_intra_op_threads"] = adapter.num_threads
+    else:
+        result["threads_note"] = "the Keras backend's own thread pools (not set by --threads)"
     return result
+
+
+def _load_adapter(name: str, config: Config):
+    from mmtp.conformance.adapter import load_adapter
+
+    return load_adapter(name, config)
+
+
+def _onnx_adapter(options: dict[str, Any], config: Config):
+    """The ONNX adapter with --threads intra-op threads, on the graph exported once per run
+    (`options["onnx_model"]`, written by the first ONNX part, read by the next)."""
+    from mmtp.conformance.adapters.onnx import OnnxAdapter, exported_model
+
+    path = options.get("onnx_model")
+    if path and not Path(path).is_file():
+        Path(path).write_bytes(exported_model(config))
+    return OnnxAdapter(config, model_path=path or None, num_threads=options["threads"])
 
 
 def onnx(options):
