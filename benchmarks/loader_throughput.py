@@ -1,7 +1,7 @@
 """Is the loader the bottleneck? Loader samples/s alone against a training step's samples/s.
 
     python benchmarks/loader_throughput.py [--files 400] [--log-cache DIR] [--batch-size 64]
-                                           [--workers 0 2] [--steps 4] [--json OUT]
+                                           [--workers 0 2] [--steps 4] [--threads N] [--json OUT]
 
 Parts, all at the paper's sizes (Config(): 11 agents x 20 steps, 40 lanes x 10 waypoints):
 
@@ -79,8 +79,11 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 2])
     ap.add_argument("--steps", type=int, default=4)
+    ap.add_argument("--threads", type=int, default=0, help="torch.set_num_threads for the step (0: torch's default)")
     ap.add_argument("--json")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     config = Config()
     results = {"machine": f"{platform.machine()} {torch.get_num_threads()} torch threads, {platform.platform()}",
                "batch_size": args.batch_size, "loader_samples_per_s": {}}

@@ -16,13 +16,15 @@ LOG_B=$DATA/sensor_logs/7fab2350-7eaf-3b7e-a39d-6937a4c1bede
 LOG_VAL=$DATA/sensor_logs/adcf7d18-0510-35b0-a2fa-b4cea13a6d76
 MMTP=${MMTP:-mmtp}  # the command line; with the venv active, `mmtp`
 START=$(date +%s)
-# every eligible target at every 10th step of the scenario and of each log
-$MMTP scenes encode "$SCENARIO" "$OUT/cache/scenario" --config $CONFIG --targets all --steps all --stride 10 --no-progress
-$MMTP scenes encode "$LOG_A" "$OUT/cache/log_a" --config $CONFIG --stride 10 --no-progress
-$MMTP scenes encode "$LOG_B" "$OUT/cache/log_b" --config $CONFIG --stride 10 --no-progress
-$MMTP scenes encode "$LOG_VAL" "$OUT/cache/log_val" --config $CONFIG --stride 10 --no-progress
+# --threads 1: one torch thread is deterministic from run to run, and on this shared 2-core machine it
+# trained 30 times faster than two threads (346 against 11 samples/s), which fought the other jobs.
+# every eligible target at every 2nd step of the scenario and of each log
+$MMTP scenes encode "$SCENARIO" "$OUT/cache/scenario" --config $CONFIG --targets all --steps all --stride 2 --no-progress
+$MMTP scenes encode "$LOG_A" "$OUT/cache/log_a" --config $CONFIG --stride 2 --no-progress
+$MMTP scenes encode "$LOG_B" "$OUT/cache/log_b" --config $CONFIG --stride 2 --no-progress
+$MMTP scenes encode "$LOG_VAL" "$OUT/cache/log_val" --config $CONFIG --stride 2 --no-progress
 $MMTP train --train "$OUT/cache/scenario" "$OUT/cache/log_a" "$OUT/cache/log_b" --val "$OUT/cache/log_val" \
-    --config $CONFIG --epochs 4 --batch-size 32 --lr 1e-3 --lr-halving-epochs 2 --threads 2 --no-progress \
+    --config $CONFIG --epochs 12 --batch-size 32 --lr 1e-3 --lr-halving-epochs 4 --threads 1 --no-progress \
     --out "$OUT/run" --plot
 $MMTP evaluate "$OUT/run/best.pt" "$OUT/cache/log_val" --train "$OUT/cache/scenario" "$OUT/cache/log_a" \
     "$OUT/cache/log_b" --convention both --no-progress | tee "$OUT/evaluate.txt"
