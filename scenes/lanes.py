@@ -35,6 +35,7 @@ import numpy as np
 TURN_THRESHOLD_DEG = 35.0
 MIN_TURN_LENGTH_M = 1.0
 BOUNDARY_SPACING_M = 2.0
+MAX_CENTRELINE_POINTS = 10_000  # 20 km at 2 m: memory per lane stays bounded whatever its length
 
 
 # The coordinates (metres, city frame) the geometry keeps finite: distances square their
@@ -107,13 +108,14 @@ def centreline_from_boundaries(left, right, num_points: int | None = None,
 
     Both boundaries are resampled to the same number of points, evenly spaced in arc length,
     and averaged pointwise. Default number of points: ceil(mean boundary length / spacing) + 1
-    with spacing 2 m (Argoverse 2's own density).
+    with spacing 2 m (Argoverse 2's own density), at most MAX_CENTRELINE_POINTS (a lane longer
+    than 20 km is resampled more coarsely rather than asking for a point per 2 m of 1e21 m).
     """
     lp = as_polyline(left, f"{name} left boundary")
     rp = as_polyline(right, f"{name} right boundary")
     if num_points is None:
         length = 0.5 * (polyline_length(lp) + polyline_length(rp))
-        num_points = max(int(math.ceil(length / spacing)) + 1, 2)
+        num_points = min(max(int(math.ceil(length / spacing)) + 1, 2), MAX_CENTRELINE_POINTS)
     if num_points < 2:
         raise ValueError(f"{name}: expected num_points >= 2, got {num_points}")
     return 0.5 * (_resample(lp, num_points) + _resample(rp, num_points))

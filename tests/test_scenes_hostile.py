@@ -297,3 +297,14 @@ def test_cache_items_of_one_run_are_unaffected_by_an_item_that_kills_its_worker(
                             progress=False)
     assert (report.encoded, report.failed) == (6, 2)
     assert dict(report.failures)["argoverse1-city-die"].startswith("worker process died")
+
+
+def test_a_lane_of_1e21_m_is_resampled_within_bounded_memory(tmp_path):
+    """Found by the long fuzz run: a boundary point at 2^70 m asked numpy for a point every 2 m
+    ("Maximum allowed size exceeded", no file named). The centreline now has at most 10,000 points."""
+    from mmtp.scenes.argoverse2 import load_av2_map
+
+    item = poison._scenario(tmp_path, "s")
+    poison._rewrite_map(item, lambda data: poison._first_lane(data)["left_lane_boundary"][-1].update(x=2**70))
+    lanes = load_av2_map(poison._map(item), centerline_source="boundaries")
+    assert max(len(c) for c in lanes.centerlines) == 10_000
