@@ -94,7 +94,7 @@ def batch_specs(draw, config: Config, *, min_batch_size: int = 1, max_batch_size
     frame, slots = "centred", "anywhere"
     if vary_shapes and waypoints is None:
         w = draw(st.sampled_from((w, w, 1, max(1, w - 1), w + 2)))
-    if vary_shapes and draw(st.integers(0, 3)) == 0:
+    if vary_shapes and draw(st.integers(0, 3)) == 3:  # 1 in 4; shrinks towards the paper's sizes
         neighbours, lanes, slots = draw(st.integers(11, 14)), draw(st.integers(41, 48)), "high"
     else:
         neighbours, lanes = draw(st.integers(min_neighbours, max_neighbours)), draw(st.integers(min_lanes, max_lanes))
