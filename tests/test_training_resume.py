@@ -56,13 +56,11 @@ def test_sigkill_mid_epoch_then_resume_is_bit_identical(tmp_path):
     assert resumed.returncode == 0, resumed.stderr.decode()[-2000:]
 
     # the same run, never interrupted, in this process
-    torch_threads = torch.get_num_threads()
-    try:
-        reference = train(config, TrainSettings(batch_size=BATCH, epochs=EPOCHS, learning_rate=1e-3,
-                                                lr_halving_epochs=3, threads=1),
-                          synthetic_samples(config, SAMPLES, 0), out_dir=tmp_path / "straight", progress=False)
-    finally:
-        torch.set_num_threads(torch_threads)
+    threads = torch.get_num_threads()
+    reference = train(config, TrainSettings(batch_size=BATCH, epochs=EPOCHS, learning_rate=1e-3, lr_halving_epochs=3,
+                                            threads=1),
+                      synthetic_samples(config, SAMPLES, 0), out_dir=tmp_path / "straight", progress=False)
+    assert torch.get_num_threads() == threads  # the run's thread count did not leak out of it
     final = load_checkpoint(killed / "last.pt")
     assert final.step == reference.step == EPOCHS * SAMPLES // BATCH
     straight = reference.model.state_dict()

@@ -101,7 +101,8 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
     `settings` default to the paper's recipe read from `config`. `out_dir` None keeps nothing on
     disk (no checkpoints, no resumption). Under torchrun (WORLD_SIZE in the environment) each
     process runs this same call: DDP, the rank's share of each global batch, validation,
-    logging and checkpoints on rank 0. Returns a TrainResult.
+    logging and checkpoints on rank 0. `settings.threads` sets torch's thread count for the run
+    and the previous count is restored at the end. Returns a TrainResult.
     """
     if not isinstance(config, Config):
         raise ValueError(f"config: expected a mmtp.spec.Config, got {type(config).__name__}")
@@ -110,6 +111,7 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
         raise ValueError("train_data: expected Samples or cache folder(s), got None")
     context = dist_.from_environment()
     device = dist_.resolve_device(settings.device, context)
+    threads = torch.get_num_threads()
     dist_.setup(context, device)
     try:
         return _train(config, settings, as_dataset(train_data, config),
@@ -117,6 +119,7 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
                       None if out_dir is None else Path(out_dir), progress, resume, plot, context, device)
     finally:
         dist_.teardown(context)
+        torch.set_num_threads(threads)  # `settings.threads` holds for this run only
 
 
 def _train(config, settings, data: TrainingData, val: TrainingData | None, out_dir, progress, resume, plot, context,
