@@ -379,3 +379,19 @@ def test_evaluate_on_a_shared_sensor_log_prints_the_model_and_both_baselines(run
     assert set(table) == {(p, k) for p in ("model", "constant_velocity", "physics") for k in ("6", "1")}
     assert all(np.isfinite(v).all() and v[3] <= 1 for v in table.values())
     assert rows[-1][0] == str(len(EncodedDataset(cache)))  # "N samples; ..."
+
+
+def test_bf16_autocast_trains_and_cuda_is_refused_where_there_is_none():
+    """The bf16 path runs (on the CPU here: CUDA was never available to this project)."""
+    from mmtp.torch_impl.training.settings import TrainSettings as S
+
+    data = synthetic_samples(SMALL, 8, 0)
+    result = train(SMALL, S(epochs=1, batch_size=4, amp="bf16", learning_rate=1e-3, threads=1), data, progress=False)
+    start = init_weights(SMALL, 0)
+    trained = result.model.canonical_weights()
+    assert all(np.isfinite(trained[n]).all() for n in trained)
+    assert max(float(np.abs(trained[n] - start[n]).max()) for n in trained) > 1e-4
+    assert S(amp="auto").uses_bf16(torch.device("cpu")) is False and S(amp="bf16").uses_bf16(torch.device("cpu"))
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            train(SMALL, S(epochs=1, device="cuda"), data, progress=False)
