@@ -4,6 +4,7 @@ What the reference, the production torch model, the conformance suite and every 
 share, and nothing else:
 
 - `config`    -- `Config`: every size, the loss and metric constants, the training recipe
+- `records`   -- `JsonRecord`: JSON round trips for settings dataclasses (Config, training settings)
 - `schema`    -- the names and axes of the inputs, outputs and named intermediates
 - `batch`     -- the one validator of a batch (`check_layout` for shapes, `validate_batch` for values)
 - `arguments` -- the argument checks of the loss and the metrics
@@ -19,13 +20,14 @@ from .batch import check_layout, validate_batch, validate_future
 from .config import LANE_ATTRIBUTES, PAPER, PAPER_PARAMETER_COUNT, TURN_DIRECTIONS, Config, small_config
 from .npz import read_npz
 from .params import count_by_layer, parameter_count
+from .records import JsonRecord
 from .schema import (FUTURE_KEY, INPUT_KEYS, INPUTS, INTERMEDIATE_KEYS, INTERMEDIATES, OUTPUT_KEYS, OUTPUTS,
                      SAMPLE_KEYS, shape_of)
 from .weights import (FORMAT, check_weights, describe_mismatch, init_weights, load_weights, parameter_shapes,
                       save_weights, subtree)
 
 __all__ = [
-    "CONVENTIONS", "Config", "FORMAT", "FUTURE_KEY", "INPUTS", "INPUT_KEYS", "INTERMEDIATES", "INTERMEDIATE_KEYS",
+    "CONVENTIONS", "Config", "FORMAT", "FUTURE_KEY", "INPUTS", "INPUT_KEYS", "INTERMEDIATES", "INTERMEDIATE_KEYS", "JsonRecord",
     "LANE_ATTRIBUTES", "OUTPUTS", "OUTPUT_KEYS", "PAPER", "PAPER_PARAMETER_COUNT", "SAMPLE_KEYS", "TURN_DIRECTIONS",
     "check_layout", "check_weights", "count_by_layer", "describe_mismatch", "init_weights", "load_weights",
     "parameter_count", "parameter_shapes", "read_npz", "save_weights", "shape_of", "small_config", "subtree",

@@ -28,13 +28,10 @@ and unknown or ill-typed fields are refused with a message naming them.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+
+from .records import JsonRecord
 
 # Lane attributes: each an integer category, one-hot encoded inside the model.
 # -1 means "unknown" and encodes as an all-zero one-hot group.
@@ -43,7 +40,9 @@ TURN_DIRECTIONS = ("none", "left", "right")
 
 
 @dataclass(frozen=True)
-class Config:
+class Config(JsonRecord):
+    FILE_KIND = "config file"
+
     # --- the task (paper, Sec. III-A) ---
     history_steps: int = 20  # T_h: 2 s at 10 Hz
     future_steps: int = 30  # T_f: 3 s at 10 Hz
@@ -145,58 +144,7 @@ class Config:
         """[target feature, interaction feature, mode map feature]: 3 * embed_dim."""
         return 3 * self.embed_dim
 
-    # ---- serialisation -------------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
-        for key, value in out.items():
-            if isinstance(value, tuple):
-                out[key] = list(value)
-        return out
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Config":
-        if not isinstance(data, dict):
-            raise ValueError(f"Config.from_dict: expected a JSON object (a dict), got {type(data).__name__}")
-        known = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise ValueError(f"Config.from_dict: unknown fields {unknown}; known fields are {sorted(known)}")
-        kwargs = {}
-        for key, value in data.items():
-            if isinstance(value, list):
-                value = tuple(value)
-            kwargs[key] = value
-        return cls(**kwargs)
-
-    @classmethod
-    def from_json(cls, text: str) -> "Config":
-        try:
-            data = json.loads(text)
-        except (json.JSONDecodeError, RecursionError) as exc:
-            raise ValueError(f"Config.from_json: not valid JSON ({exc})") from None
-        return cls.from_dict(data)
-
-    @classmethod
-    def from_file(cls, path: str | os.PathLike) -> "Config":
-        """A configuration read from a JSON file; any problem is a ValueError naming the file
-        (FileNotFoundError for a missing one)."""
-        where = repr(os.fspath(path))
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise
-        except (OSError, UnicodeDecodeError) as exc:  # a folder, no permission, a binary file
-            raise ValueError(f"config file {where}: cannot be read as JSON text ({type(exc).__name__}: {exc})") from None
-        try:
-            return cls.from_json(text)
-        except (ValueError, TypeError) as exc:
-            raise ValueError(f"config file {where}: {exc}") from None
-
-    def replace(self, **changes: Any) -> "Config":
-        return dataclasses.replace(self, **changes)
+    # serialisation (to_dict, to_json, from_dict, from_json, from_file, replace): JsonRecord
 
 
 def small_config() -> Config:

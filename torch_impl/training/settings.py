@@ -17,14 +17,11 @@ round-trip it; unknown or ill-typed fields are a ValueError naming them.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 from mmtp.spec import Config
+from mmtp.spec.records import JsonRecord
 
 RECIPE_FIELDS = ("learning_rate", "lr_halving_epochs", "gradient_clip_norm", "batch_size", "epochs", "loss_alpha",
                  "smooth_l1_beta")
@@ -34,7 +31,9 @@ DTYPES = ("float32", "float64")
 
 
 @dataclass(frozen=True)
-class TrainSettings:
+class TrainSettings(JsonRecord):
+    FILE_KIND = "settings file"
+
     # --- the recipe: None = the Config's value (the paper's by default) ---
     learning_rate: float | None = None  # NAdam's learning rate at epoch 0
     lr_halving_epochs: int | None = None  # the learning rate is halved every this many epochs
@@ -113,47 +112,7 @@ class TrainSettings:
         """lr(epoch) = learning_rate * 0.5 ** floor(epoch / lr_halving_epochs) (resolved settings)."""
         return float(self.learning_rate) * 0.5 ** (epoch // int(self.lr_halving_epochs))
 
-    # ---- serialisation -------------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "TrainSettings":
-        if not isinstance(data, dict):
-            raise ValueError(f"TrainSettings.from_dict: expected a JSON object, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"TrainSettings.from_dict: unknown fields {unknown}; known fields are {sorted(known)}")
-        return cls(**data)
-
-    @classmethod
-    def from_json(cls, text: str) -> "TrainSettings":
-        try:
-            data = json.loads(text)
-        except (json.JSONDecodeError, RecursionError) as exc:
-            raise ValueError(f"TrainSettings.from_json: not valid JSON ({exc})") from None
-        return cls.from_dict(data)
-
-    @classmethod
-    def from_file(cls, path: str | os.PathLike) -> "TrainSettings":
-        """Settings from a JSON file (a subset of the fields is fine); problems name the file."""
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f"settings file {os.fspath(path)!r}: cannot be read ({exc})") from None
-        try:
-            return cls.from_json(text)
-        except (ValueError, TypeError) as exc:
-            raise ValueError(f"settings file {os.fspath(path)!r}: {exc}") from None
-
-    def replace(self, **changes: Any) -> "TrainSettings":
-        return dataclasses.replace(self, **changes)
+    # serialisation (to_dict, to_json, from_dict, from_json, from_file, replace): mmtp.spec.JsonRecord
 
 
 __all__ = ["AMP", "RECIPE_FIELDS", "SHUFFLES", "TrainSettings"]
