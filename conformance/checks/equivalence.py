@@ -72,7 +72,7 @@ CONDITIONING_FACTOR = 20.0
 implementation may differ by, on top of the float32 `reference` tolerance. Calibrated: at 10,
 torch-literal float32 reached 0.48 of the tolerance over the thorough profile (125 far
 examples, small configuration); at 20 a correct float32 port keeps a margin of ~4, and the
-float16-storage bug of the catalogue still fails by ~80x."""
+float16-storage bug of the catalogue still fails (12.6x on its shrunk example's scores)."""
 
 
 def _perturbed(a: np.ndarray, rng: np.random.Generator) -> np.ndarray:
