@@ -139,6 +139,7 @@ METRIC_BUGS = {
     "k_ignored": "every submitted mode is scored, not the top K",
     "fde_second_last": "FDE measured at the second-to-last step",
     "best_mode_by_ade_metrics": "the metrics' best mode is the one with the smallest ADE",
+    "renormalised_only_when_pruned": "probabilities renormalised only when modes were pruned (M > K), assumed to sum to 1 otherwise",
     "av2_not_normalised": "Argoverse 2's brier-minFDE from the raw confidence, not normalised over the modes",
     "av2_softmax_confidences": "Argoverse 2's confidences normalised by a softmax instead of by their sum",
 }
@@ -171,6 +172,8 @@ def broken_metrics(trajectories, future, probabilities, k, miss_threshold, bug):
         pk = p[rows[:, None], order]
         if bug == "renormalised_over_all":
             pk = pk / p.sum(axis=1, keepdims=True)
+        elif bug == "renormalised_only_when_pruned":
+            pk = pk / pk.sum(axis=1, keepdims=True) if kept < m else pk
         elif bug != "no_renormalisation":
             pk = pk / pk.sum(axis=1, keepdims=True)
         best_p = pk[rows, pos]
@@ -334,6 +337,8 @@ def _bugs() -> list[Bug]:
     out = [Bug(name, cls, "forward", FORWARD_BUGS[name], primary) for name, cls, primary in forward]
     out += [Bug("softmax_no_shift", "precision", "forward", FORWARD_BUGS["softmax_no_shift"], "equivalence.outputs",
                 witness="scaled", dtype=f32),
+            Bug("probabilities_no_shift", "precision", "forward", FORWARD_BUGS["probabilities_no_shift"],
+                "equivalence.outputs", witness="scaled", dtype=f32),
             Bug("float16_inputs", "precision", "forward", FORWARD_BUGS["float16_inputs"], "equivalence.outputs",
                 witness="tolerance", dtype=f32),
             Bug("float64_in_float32", "precision", "forward", FORWARD_BUGS["float64_in_float32"],
@@ -350,6 +355,7 @@ def _bugs() -> list[Bug]:
                "renormalised_over_all": "metrics.brute_force", "brier_not_squared": "metrics.brute_force",
                "min_ade_independent": "metrics.brute_force", "k_ignored": "metrics.mode_count",
                "fde_second_last": "metrics.brute_force", "best_mode_by_ade_metrics": "metrics.brute_force",
+               "renormalised_only_when_pruned": "metrics.brute_force",
                "av2_not_normalised": "metrics.argoverse2", "av2_softmax_confidences": "metrics.argoverse2"}
     out += [Bug(name, "metrics", "metrics", METRIC_BUGS[name], primary) for name, primary in metrics.items()]
     gradients = {"soft_targets_with_gradient": "winner_take_all.soft_targets_no_gradient",

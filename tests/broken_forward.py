@@ -56,6 +56,7 @@ FORWARD_BUGS = {
     "recentred": "positions re-centred on the target's current position (the frame assumed, not given)",
     # precision
     "softmax_no_shift": "float32 softmax without the max-shift: overflows once a logit passes 88.7",
+    "probabilities_no_shift": "float32 probabilities exp(s) / sum exp(s) without the max-shift (attention's softmax right)",
     "float16_inputs": "float32 port that stores its input tensors in float16",
     "float64_in_float32": "declared float64, computes in float32",
 }
@@ -260,7 +261,7 @@ def broken_forward(weights, batch, config, bug: str | None = None, dtype=np.floa
     elif bug == "mode_axis_by_size":
         axis = [i for i, size in enumerate(scores.shape) if size == k][0]  # the first axis of size K
         probabilities = softmax(scores, axis=axis)
-    elif bug == "softmax_no_shift":
+    elif bug in ("softmax_no_shift", "probabilities_no_shift"):
         e_s = np.exp(scores)
         probabilities = e_s / e_s.sum(axis=-1, keepdims=True)
     else:
