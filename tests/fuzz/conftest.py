@@ -10,7 +10,7 @@ Profiles (hypothesis settings, chosen by MMTP_FUZZ):
     unset / "short"  the default test run: a few examples per test, derandomized (CI sees the
                      same inputs every run), the whole folder well under a minute
     "long"           MMTP_FUZZ_EXAMPLES examples per test (default: each test's own long
-                     count), random seeds
+                     count, times MMTP_FUZZ_SCALE), random seeds
 With MMTP_FUZZ_REPORT=path, the counts of outcomes by (entry point, outcome) are written there
 as JSON at the end of the session (docs/robustness.md reports a long run's).
 """
@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: poison, 
 
 LONG = os.environ.get("MMTP_FUZZ", "short") == "long"
 LONG_EXAMPLES = int(os.environ.get("MMTP_FUZZ_EXAMPLES", "0")) or None  # None: each test's own long count
+LONG_SCALE = float(os.environ.get("MMTP_FUZZ_SCALE", "1"))  # multiplies each test's own long count
 _SUPPRESS = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture,
              HealthCheck.filter_too_much]
 settings.register_profile("fuzz-short", max_examples=12, deadline=None, derandomize=True, database=None,
@@ -47,7 +48,7 @@ def examples(short: int, long: int = 3000):
     """Hypothesis settings for one test: `short` examples by default; in the long profile
     MMTP_FUZZ_EXAMPLES if set, else `long`."""
     if LONG:
-        return settings(settings.get_profile("fuzz-long"), max_examples=LONG_EXAMPLES or long)
+        return settings(settings.get_profile("fuzz-long"), max_examples=LONG_EXAMPLES or max(1, round(long * LONG_SCALE)))
     return settings(settings.get_profile("fuzz-short"), max_examples=short)
 
 
@@ -76,7 +77,7 @@ def pytest_sessionfinish(session, exitstatus):
         return
     rows = [{"entry": e, "outcome": o, "detail": d, "count": n} for (e, o, d), n in sorted(OUTCOMES.items())]
     Path(path).write_text(json.dumps({"profile": PROFILE, "seconds": round(time.time() - _START, 1),
-                                      "examples_per_test": (LONG_EXAMPLES or "per test") if LONG else "short",
+                                      "examples_per_test": (LONG_EXAMPLES or f"per test x {LONG_SCALE:g}") if LONG else "short",
                                       "exit_status": int(exitstatus), "probes": sum(OUTCOMES.values()),
                                       "outcomes": rows}, indent=1))
 
