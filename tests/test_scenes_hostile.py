@@ -178,7 +178,8 @@ def test_symlink_loops_under_an_input_folder_are_walked_once(tmp_path):
     (src / "dangling").symlink_to("nowhere")
     (src / "loop.csv").symlink_to("loop.csv")  # a looping "CSV": an item that fails by name
     keys = [item.key for item in discover(src)]
-    assert sorted(keys) == sorted([next(discover(p)).key for p in good] + ["argoverse1-loop.csv"])  # no file behind it: named by the link
+    # the looping "CSV" has no file behind it, so it is named by the link
+    assert sorted(keys) == sorted([next(discover(p)).key for p in good] + ["argoverse1-loop.csv"])
     proc = mmtp("scenes", "encode", str(src), str(tmp_path / "out"), "--no-progress", "--allow-empty-map",
                 *quick(tmp_path))
     assert proc.returncode == 1 and "Traceback" not in proc.stderr

@@ -48,7 +48,8 @@ def examples(short: int, long: int = 3000):
     """Hypothesis settings for one test: `short` examples by default; in the long profile
     MMTP_FUZZ_EXAMPLES if set, else `long`."""
     if LONG:
-        return settings(settings.get_profile("fuzz-long"), max_examples=LONG_EXAMPLES or max(1, round(long * LONG_SCALE)))
+        count = LONG_EXAMPLES or max(1, round(long * LONG_SCALE))
+        return settings(settings.get_profile("fuzz-long"), max_examples=count)
     return settings(settings.get_profile("fuzz-short"), max_examples=short)
 
 
@@ -77,7 +78,8 @@ def pytest_sessionfinish(session, exitstatus):
         return
     rows = [{"entry": e, "outcome": o, "detail": d, "count": n} for (e, o, d), n in sorted(OUTCOMES.items())]
     Path(path).write_text(json.dumps({"profile": PROFILE, "seconds": round(time.time() - _START, 1),
-                                      "examples_per_test": (LONG_EXAMPLES or f"per test x {LONG_SCALE:g}") if LONG else "short",
+                                      "examples_per_test": (LONG_EXAMPLES or f"per test x {LONG_SCALE:g}")
+                                      if LONG else "short",
                                       "exit_status": int(exitstatus), "probes": sum(OUTCOMES.values()),
                                       "outcomes": rows}, indent=1))
 

@@ -115,11 +115,13 @@ def _torch_forward(batch, dtype):
 def test_forward_and_batch_conversion_on_hostile_batches(case):
     batch, kind = case
     ok_r, ref = probe("reference.forward", _quiet(lambda: forward(weights(), batch, CONFIG)), NAMES)
-    ok_64, t64 = probe("torch float64 (batch_to_tensors + forward)", lambda: _torch_forward(batch, torch.float64), NAMES)
-    ok_32, t32 = probe("torch float32 (batch_to_tensors + forward)", lambda: _torch_forward(batch, torch.float32), NAMES)
+    ok_64, t64 = probe("torch float64 (batch_to_tensors + forward)", lambda: _torch_forward(batch, torch.float64),
+                       NAMES)
+    ok_32, t32 = probe("torch float32 (batch_to_tensors + forward)", lambda: _torch_forward(batch, torch.float32),
+                       NAMES)
     big = _present_max(batch)
     if kind != "extra":  # batch_to_tensors refuses unknown keys the reference ignores
-        assert ok_r == ok_64, f"{kind}: reference {'returned' if ok_r else ref}; torch float64 {t64 if not ok_64 else ''}"
+        assert ok_r == ok_64, f"{kind}: reference {'returned' if ok_r else ref}; torch float64 {'' if ok_64 else t64}"
     if not ok_r:
         assert not ok_32, f"{kind}: float32 accepted what the reference refused ({ref})"
         return
