@@ -111,7 +111,8 @@ def encode_item(item: SourceItem, out_dir: str, settings: EncodeSettings) -> Ite
         save_samples(Path(out_dir) / f"{item.key}.npz", encoder.iter_samples(pairs), settings.config, meta=meta,
                      dtype=settings.dtype, compress=settings.compress, count=len(pairs))
         result.samples = len(pairs)
-    except Exception as exc:  # noqa: BLE001 -- one item's failure of any kind is recorded, the run goes on
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 -- one item's failure of any kind (a user's
+        # --av1-map factory calling sys.exit included) is recorded, and the run goes on; Ctrl-C is not caught
         result.error = f"{type(exc).__name__}: {exc}"
         if isinstance(exc, OSError) and exc.errno in _OUTPUT_ERRORS:
             result.output_problem = _OUTPUT_ERRORS[exc.errno]

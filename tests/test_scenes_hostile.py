@@ -114,7 +114,8 @@ def test_a_dataset_with_one_poisoned_item_of_each_kind_writes_every_good_item_an
 
 
 @pytest.mark.parametrize("error", [MemoryError("no memory for this item"), RecursionError("too deep"),
-                                   RuntimeError("a library bug"), KeyError("missing"), SystemError("odd")])
+                                   RuntimeError("a library bug"), KeyError("missing"), SystemError("odd"),
+                                   SystemExit("a map factory called sys.exit")])
 def test_any_exception_from_one_item_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch, error):
     items = synthetic_items(4, seed=1)
     real = pipeline.load_item
