@@ -171,7 +171,7 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     assert not left, f"workers {left} outlived their killed parent"
 
 
-def test_symlink_loops_under_an_input_folder_are_walked_once(tmp_path):
+def test_symlink_loops_under_an_input_folder_are_walked_once(tmp_path, capsys):
     src = tmp_path / "src"
     good = poison.good_items(src / "deeper")
     (src / "deeper" / "up").symlink_to("..")  # back to src: a loop
@@ -181,9 +181,9 @@ def test_symlink_loops_under_an_input_folder_are_walked_once(tmp_path):
     keys = [item.key for item in discover(src)]
     # the looping "CSV" has no file behind it, so it is named by the link
     assert sorted(keys) == sorted([next(discover(p)).key for p in good] + ["argoverse1-loop.csv"])
-    proc = mmtp("scenes", "encode", str(src), str(tmp_path / "out"), "--no-progress", "--allow-empty-map",
-                *quick(tmp_path))
-    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert main(["scenes", "encode", str(src), str(tmp_path / "out"), "--no-progress", "--allow-empty-map",
+                 *quick(tmp_path)]) == 1
+    assert "Traceback" not in capsys.readouterr().err
     failure = json.loads((tmp_path / "out" / "failures.jsonl").read_text())
     assert failure["key"] == "argoverse1-loop.csv" and "loop.csv" in failure["error"]
 
