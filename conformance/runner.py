@@ -98,9 +98,19 @@ def unmatched(patterns: Iterable[str]) -> list[str]:
 
 
 def read_id_list(path) -> list[str]:
-    """A skip / xfail list: one check name or pattern a line; '#' starts a comment."""
-    with open(path, encoding="utf-8") as f:
-        return [line.split("#")[0].strip() for line in f if line.split("#")[0].strip()]
+    """A skip / xfail list: one check name or pattern a line; '#' starts a comment.
+
+    A missing file is FileNotFoundError; a folder, an unreadable or a binary file is a
+    ValueError naming it."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            lines = f.read().splitlines()
+    except FileNotFoundError:
+        raise
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"id list {str(path)!r}: cannot be read as a text file of check ids "
+                         f"({type(exc).__name__}: {exc})") from None
+    return [line.split("#")[0].strip() for line in lines if line.split("#")[0].strip()]
 
 
 # ---- running one check -------------------------------------------------------------------------

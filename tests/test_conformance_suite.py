@@ -173,6 +173,15 @@ def test_cli_xfail_and_skip_lists(capsys, tmp_path):
     assert code == 1 and "XPASS" in out
 
 
+def test_cli_id_lists_that_are_folders_or_binary_are_named_usage_errors(capsys, tmp_path):
+    binary = tmp_path / "skip.bin"
+    binary.write_bytes(b"\xff\xfe\x00\x81")
+    for path in (binary, tmp_path):
+        code, _, err = _cli(capsys, "--impl", "reference", "--skip", str(path), "--quiet")
+        assert code == 2 and f"id list '{path}': cannot be read as a text file of check ids" in err, err
+        assert "Traceback" not in err
+
+
 # ---- capabilities: never silently passed -----------------------------------------------------------
 
 class ForwardOnly(Adapter):
