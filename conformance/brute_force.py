@@ -140,13 +140,18 @@ def metrics(trajectories, future, probabilities=None, k: int = 6, miss_threshold
             best_p = float(p[b, mode]) / total
             out["best_probability"].append(best_p)
             out["brier_min_fde"].append(fde[pos] + (1.0 - best_p) ** 2)
+    return _summary(out, b_count)
+
+
+def _summary(out: dict[str, list], b_count: int) -> dict:
+    """Per-sample lists as arrays, and their means over the samples (the evaluators' output)."""
     result = {key: np.array(v) for key, v in out.items()}
     result["best_mode"] = result["best_mode"].astype(np.int64)
     result["miss"] = result["miss"].astype(bool)
     result["minADE"] = sum(out["min_ade"]) / b_count
     result["minFDE"] = sum(out["min_fde"]) / b_count
     result["MR"] = sum(out["miss"]) / b_count
-    if p is not None:
+    if "brier_min_fde" in out:
         result["brier-minFDE"] = sum(out["brier_min_fde"]) / b_count
     return result
 
@@ -176,15 +181,7 @@ def metrics_argoverse2(trajectories, future, probabilities=None, miss_threshold:
             best_p = float(p[b, mode]) / sum(float(v) for v in p[b])
             out["best_probability"].append(best_p)
             out["brier_min_fde"].append(fde[mode] + (1.0 - best_p) ** 2)
-    result = {key: np.array(v) for key, v in out.items()}
-    result["best_mode"] = result["best_mode"].astype(np.int64)
-    result["miss"] = result["miss"].astype(bool)
-    result["minADE"] = sum(out["min_ade"]) / b_count
-    result["minFDE"] = sum(out["min_fde"]) / b_count
-    result["MR"] = sum(out["miss"]) / b_count
-    if p is not None:
-        result["brier-minFDE"] = sum(out["brier_min_fde"]) / b_count
-    return result
+    return _summary(out, b_count)
 
 
 def reader_order(probabilities) -> np.ndarray:
