@@ -67,6 +67,11 @@ def _batch(config: Config, **kwargs) -> dict[str, np.ndarray]:
     return _clean(build_batch(config, **kwargs))
 
 
+def _grid(a) -> np.ndarray:
+    """`a` rounded to multiples of 2^-8: float32-exact values, so ties stay ties in any precision."""
+    return np.round(np.asarray(a) * 256.0) / 256.0
+
+
 def _tie_predictions(config: Config, future: np.ndarray, seed: int) -> dict[str, np.ndarray]:
     """Sample 0: modes 0 and 1 share the final point with different paths (an FDE tie: the
     first, mode 0, is best), and every score is equal (a probability tie: the stable order
@@ -75,19 +80,18 @@ def _tie_predictions(config: Config, future: np.ndarray, seed: int) -> dict[str,
     rng = np.random.default_rng(seed)
     b, t = future.shape[0], config.future_steps
     m = config.num_modes
-    grid = lambda a: np.round(np.asarray(a) * 256.0) / 256.0  # noqa: E731
-    y = grid(future[:, None] + rng.normal(0.0, 1.5, (b, m, t, 2)))  # [B, M, T, 2]
-    scores = grid(rng.normal(0.0, 1.0, (b, m)))
+    y = _grid(future[:, None] + rng.normal(0.0, 1.5, (b, m, t, 2)))  # [B, M, T, 2]
+    scores = _grid(rng.normal(0.0, 1.0, (b, m)))
     offset = np.array([0.75, -0.5])  # the tied modes' common final error
-    y[0, 0, -1] = y[0, 1, -1] = grid(future[0, -1] + offset)
+    y[0, 0, -1] = y[0, 1, -1] = _grid(future[0, -1] + offset)
     y[0, 1, :-1] += 0.5  # same end, another path
-    y[0, 2:, -1] = grid(future[0, -1] + 3.0)  # the other modes further away
+    y[0, 2:, -1] = _grid(future[0, -1] + 3.0)  # the other modes further away
     scores[0] = 0.25
     if b > 1 and m >= 3:
-        y[1, 1, -1] = y[1, 2, -1] = grid(future[1, -1] + offset)
+        y[1, 1, -1] = y[1, 2, -1] = _grid(future[1, -1] + offset)
         y[1, 2, :-1] -= 0.25
-        y[1, 0, -1] = grid(future[1, -1] + 2.5)
-        y[1, 3:, -1] = grid(future[1, -1] - 4.0)
+        y[1, 0, -1] = _grid(future[1, -1] + 2.5)
+        y[1, 3:, -1] = _grid(future[1, -1] - 4.0)
         scores[1, 0] = scores[1, 1] = 1.0
     return {"trajectories": y, "scores": scores}
 
