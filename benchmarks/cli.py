@@ -24,6 +24,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from pathlib import Path
 from typing import Any
 
@@ -188,7 +190,7 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="fewer repeats; skip torch.compile and the thorough suite")
     p.add_argument("--json", metavar="PATH", help="also write every figure as JSON")
-    p.add_argument("--config", default="paper", metavar="paper|small|FILE.json", help="model configuration (paper)")
+    p.add_argument("--config", default="paper", metavar=CONFIG_METAVAR, help=named_configs_help())
     p.add_argument("--batch", type=_positive, default=64, help="batch size of the forward and training parts (64)")
     p.add_argument("--repeats", type=_positive, help="timed runs per fast part (7; --quick 3)")
     p.add_argument("--slow-repeats", type=_positive, help="timed runs per slow part: reference, literal, data (3; --quick 1)")

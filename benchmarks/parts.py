@@ -35,12 +35,7 @@ class Unavailable(Exception):
 
 
 def config_of(options: dict[str, Any]) -> Config:
-    name = options["config"]
-    if name == "paper":
-        return Config()
-    if name == "small":
-        return small_config()
-    return Config.from_file(name)
+    return Config.resolve(options["config"])
 
 
 def _batch(options: dict[str, Any], batch_size: int | None = None) -> dict[str, np.ndarray]:

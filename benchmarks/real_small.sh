@@ -4,12 +4,13 @@
 #
 #   benchmarks/real_small.sh [OUT]          (default OUT=/tmp/mmtp-real-small; data from MMTP_ARGOVERSE2_DIR,
 #                                            else ../shared/data/argoverse2 relative to the repository)
-# Sizes: benchmarks/real_small_config.json (the paper's windows 20/30, K = 6, 20 lanes, a 67k-parameter model).
+# Sizes: the named configuration real_small (`mmtp params --config real_small`: the paper's windows 20/30,
+# K = 6, 20 lanes, a 67k-parameter model).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${MMTP_ARGOVERSE2_DIR:-../shared/data/argoverse2}
 OUT=${1:-/tmp/mmtp-real-small}
-CONFIG=benchmarks/real_small_config.json
+CONFIG=real_small
 SCENARIO=$DATA/scenarios/0a1e6f0a-1817-4a98-b02e-db8c9327d151
 LOG_A=$DATA/sensor_logs/3b3570b4-7b0b-3268-a571-b0889dbf40b6
 LOG_B=$DATA/sensor_logs/7fab2350-7eaf-3b7e-a39d-6937a4c1bede

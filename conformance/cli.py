@@ -20,20 +20,16 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from pathlib import Path
 
 
 def _config_arg(value: str):
-    from mmtp.spec import Config
+    """A named configuration stays a name (reports and reproduction commands name it); a file is read."""
+    from mmtp.spec import NAMED_CONFIGS, Config
 
-    from .runner import CONFIGS
-
-    if value in CONFIGS:
-        return value
-    path = Path(value)
-    if not path.is_file():
-        raise ValueError(f"--config {value!r}: expected one of {sorted(CONFIGS)} or a JSON file")
-    return Config.from_json(path.read_text())
+    return value if value in NAMED_CONFIGS else Config.resolve(value)
 
 
 def _conform(args: argparse.Namespace) -> int:
@@ -107,8 +103,8 @@ def register(subparsers) -> None:
                    help="BLAS / OpenMP threads per process during the run (default 1; 0 leaves them as they are)")
     p.add_argument("--check", action="append", metavar="NAME",
                    help="run only these checks (a name, a section such as 'masking', or a glob); repeatable")
-    p.add_argument("--config", action="append", metavar="small|paper|FILE.json",
-                   help="the configuration(s) to run on instead of the profile's; repeatable")
+    p.add_argument("--config", action="append", metavar=CONFIG_METAVAR,
+                   help="the configuration(s) to run on instead of the profile's, repeatable: " + named_configs_help(None))
     p.add_argument("--skip", action="append", default=[], metavar="FILE",
                    help="a file of check names or patterns to skip, one a line")
     p.add_argument("--xfail", action="append", default=[], metavar="FILE",

@@ -36,7 +36,7 @@ import hypothesis
 from hypothesis import HealthCheck, Phase, Verbosity, given, settings
 from hypothesis.errors import UnsatisfiedAssumption
 
-from mmtp.spec import Config, small_config
+from mmtp.spec import NAMED_CONFIGS, Config
 
 from .adapter import AdapterProtocol, NotSupported, load_adapter
 from .checks import Check, Context, all_checks
@@ -44,14 +44,12 @@ from .compare import CheckFailure, Worst
 from .report import FAILING, REPORT_FORMAT, STATUSES, CheckResult, Report
 from .tolerances import dtype_name
 
-CONFIGS = {"small": small_config, "paper": Config}
-
 
 @dataclass(frozen=True)
 class Profile:
     name: str
     examples: int  # per check, times the check's budget
-    configs: tuple[str, ...]  # names in CONFIGS
+    configs: tuple[str, ...]  # names in the contract's NAMED_CONFIGS
     paper_factor: float = 1.0  # examples on the paper's configuration (slower), times this
 
     def settings(self, max_examples: int, shrink: bool = True) -> settings:
@@ -223,12 +221,13 @@ def reproduce_command(impl: Any, profile: str, seed: int, check: str, config_nam
 
 
 def _config(name_or_config) -> tuple[str, Config]:
+    """(the name a report gives it, the Config): a named configuration keeps its name, others are "custom"."""
     if isinstance(name_or_config, Config):
-        return ("custom" if name_or_config not in (small_config(), Config()) else
-                ("small" if name_or_config == small_config() else "paper")), name_or_config
-    if name_or_config in CONFIGS:
-        return name_or_config, CONFIGS[name_or_config]()
-    raise ValueError(f"config: expected one of {sorted(CONFIGS)} or a Config, got {name_or_config!r}")
+        names = [name for name in NAMED_CONFIGS if Config.named(name) == name_or_config]
+        return (names[0] if names else "custom"), name_or_config
+    if isinstance(name_or_config, str) and name_or_config in NAMED_CONFIGS:
+        return name_or_config, Config.named(name_or_config)
+    raise ValueError(f"config: expected one of {', '.join(NAMED_CONFIGS)} or a Config, got {name_or_config!r}")
 
 
 def profile_named(name: str) -> Profile:
@@ -338,6 +337,6 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
     )
 
 
-__all__ = ["CONFIGS", "CheckResult", "FAILING", "PROFILES", "Profile", "REPORT_FORMAT", "Report", "STATUSES",
+__all__ = ["CheckResult", "FAILING", "PROFILES", "Profile", "REPORT_FORMAT", "Report", "STATUSES",
            "apply_xfail", "configurations", "implementation_label", "matches", "plan", "profile_named", "read_id_list",
            "reproduce_command", "run_check", "run_suite", "select", "unmatched"]

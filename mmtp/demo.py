@@ -40,16 +40,10 @@ import numpy as np
 
 from mmtp.spec import OUTPUT_KEYS, Config
 
-# A small configuration of the paper's model: the paper's windows (2 s history, 3 s future),
-# six modes, six agent-agent heads, fewer lanes and narrower layers (`mmtp params` counts them),
-# so that a minute of CPU training shows what the model learns. No dropout: the paper's 0.1
-# regularises 100 epochs on 200k scenarios; a one-minute run underfits with it (held-out minFDE
-# at K = 6, batch 32 at lr 2e-3: 1.93 m with 0.1, 1.30 m without; batch 16 at lr 1e-3 without:
-# 1.02 m; this project's 2-core CPU dev machine, `run_demo` with those settings).
-DEMO_CONFIG = Config(
-    max_neighbours=6, num_lanes=16, embed_dim=64, ffn_dim=128, num_heads=6, head_dim=16, conv_channels=32,
-    waypoint_hidden=32, lane_attribute_hidden=16, decoder_hidden=(128, 64, 32), dropout=0.0,
-)
+# The contract's named configuration "demo" (`mmtp params --config demo` counts it): the paper's
+# windows and six modes, narrow layers, no dropout, so that a minute of CPU training shows what
+# the model learns (spec/config.py says why).
+DEMO_CONFIG = Config.named("demo")
 
 
 @dataclass(frozen=True)

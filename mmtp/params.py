@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import argparse
 
-from mmtp.spec import PAPER_PARAMETER_COUNT, Config, count_by_layer, parameter_shapes
+from mmtp.spec import CONFIG_METAVAR, PAPER_PARAMETER_COUNT, Config, count_by_layer, named_configs_help, parameter_shapes
 
 
-def load_config(path: str | None) -> Config:
-    """The default (paper) configuration, or one read from a JSON file."""
-    return Config() if path is None else Config.from_file(path)
+def load_config(name_or_path: str | None) -> Config:
+    """The paper's configuration, a named one, or one read from a JSON file (`Config.resolve`)."""
+    return Config.resolve(name_or_path)
 
 
 def _params(args: argparse.Namespace) -> int:
@@ -39,5 +39,5 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("params", help="print the parameter count, layer by layer")
     p.add_argument("--impl", choices=("reference", "torch"), default="reference",
                    help="count the canonical weights (reference) or the torch model's parameters")
-    p.add_argument("--config", metavar="FILE.json", help="a configuration (default: the paper's)")
+    p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
     p.set_defaults(func=_params)

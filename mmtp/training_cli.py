@@ -25,6 +25,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from mmtp.spec import CONFIG_METAVAR, WINDOWS, named_configs_help, windows_help
+
 SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help)
     "--epochs": ("epochs", int, "epochs (Config.epochs: 100)"),
     "--batch-size": ("batch_size", int, "global batch (Config.batch_size: 64)"),
@@ -48,9 +50,9 @@ SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help)
 def _config(args):
     from mmtp.spec import Config
 
-    config = Config.from_file(args.config) if getattr(args, "config", None) else Config()
-    if getattr(args, "windows", None) == "av2":
-        config = config.replace(history_steps=50, future_steps=60)
+    config = Config.resolve(getattr(args, "config", None))
+    if getattr(args, "windows", None):
+        config = config.with_windows(args.windows)
     if getattr(args, "dropout", None) is not None:
         config = config.replace(dropout=args.dropout)
     return config
@@ -169,8 +171,8 @@ def register(subparsers) -> None:
     p.add_argument("--synthetic", type=int, metavar="N", help="train on N synthetic samples (seed 0)")
     p.add_argument("--val-synthetic", type=int, metavar="N", help="validate on N synthetic samples (seed 1)")
     p.add_argument("--out", required=True, help="run folder: settings.json, metrics.jsonl, last.pt, best.pt")
-    p.add_argument("--config", metavar="FILE.json", help="model configuration (default: the paper's)")
-    p.add_argument("--windows", choices=("paper", "av2"), help="av2: 50/60-step windows")
+    p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
+    p.add_argument("--windows", choices=tuple(WINDOWS), help=windows_help() + " (default: the configuration's)")
     p.add_argument("--dropout", type=float, help="Config.dropout (0.1)")
     p.add_argument("--settings", metavar="FILE.json", help="TrainSettings JSON (flags override it)")
     for flag, (_, kind, text) in SETTING_FLAGS.items():

@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import argparse
 import os
+
+from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from pathlib import Path
 
 
 def _config(value: str):
-    from mmtp.spec import Config, small_config
+    from mmtp.spec import Config
 
-    if value == "paper":
-        return Config()
-    if value == "small":
-        return small_config()
-    return Config.from_file(value)
+    return Config.resolve(value)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -57,8 +55,7 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n")[0])
     onnx.add_argument("output", metavar="OUT.onnx", help="the file to write")
     onnx.add_argument("--weights", metavar="FILE.npz", help="canonical weights (mmtp.spec.save_weights)")
-    onnx.add_argument("--config", metavar="small|paper|FILE.json",
-                      help="with random weights: the configuration (default paper)")
+    onnx.add_argument("--config", metavar=CONFIG_METAVAR, help="with random weights: " + named_configs_help())
     onnx.add_argument("--seed", type=int, help="with random weights: init_weights' seed (default 0)")
     onnx.set_defaults(func=_export)
 

@@ -18,9 +18,9 @@ import sys
 
 import numpy as np
 
-from mmtp.spec import Config, validate_batch
+from mmtp.spec import CONFIG_METAVAR, WINDOWS, Config, named_configs_help, validate_batch, windows_help
 
-from .encoding import EncodingOptions, SceneEncoder, stack_samples, windows_config
+from .encoding import EncodingOptions, SceneEncoder, stack_samples
 from .sources import detect, discover, load_item, parse_shard, synthetic_items
 
 
@@ -28,15 +28,8 @@ MAX_SYNTHETIC = 10_000_000  # their keys are listed up front: 10^7 is a few hund
 
 
 def _config(args: argparse.Namespace) -> Config:
-    base = Config()
-    if args.config:
-        try:
-            base = Config.from_file(args.config)
-        except FileNotFoundError:
-            raise ValueError(f"--config {args.config}: no such file") from None
-        except ValueError as exc:
-            raise ValueError(f"--config: {exc}") from None
-    return windows_config(args.windows, base) if args.windows else base
+    base = Config.resolve(args.config)
+    return base.with_windows(args.windows) if args.windows else base
 
 
 def _synthetic_seed(path: str, default: int) -> int:
@@ -177,8 +170,8 @@ def _encode(args: argparse.Namespace) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--windows", choices=("paper", "av2"), help="paper: 20/30 steps (default); av2: 50/60")
-    p.add_argument("--config", metavar="FILE.json", help="a model configuration (sizes), default the paper's")
+    p.add_argument("--windows", choices=tuple(WINDOWS), help=windows_help() + " (default: the configuration's)")
+    p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
     p.add_argument("--targets", choices=("default", "focal", "all"), default="default",
                    help="default: the focal track if the source has one, else every eligible track")
     p.add_argument("--steps", choices=("default", "all"), default="default",

@@ -35,23 +35,19 @@ from typing import Any
 
 import numpy as np
 
-from mmtp.spec import SAMPLE_KEYS, Config
+from mmtp.spec import SAMPLE_KEYS, WINDOWS, Config
 
 from .frame import Frame
 from .scene import DYNAMIC_TYPES, OBJECT_TYPES, Scene
 
-WINDOWS = {"paper": (20, 30), "av2": (50, 60)}  # (history, future) steps at 10 Hz
 TARGET_MODES = ("default", "focal", "all")
 STEP_MODES = ("default", "all")
 HISTORY_MODES = ("full", "current")
 
 
 def windows_config(name: str = "paper", base: Config | None = None) -> Config:
-    """The model Config with the named windows: "paper" (2 s / 3 s) or "av2" (5 s / 6 s)."""
-    if name not in WINDOWS:
-        raise ValueError(f"windows: expected one of {sorted(WINDOWS)}, got {name!r}")
-    history, future = WINDOWS[name]
-    return (base or Config()).replace(history_steps=history, future_steps=future)
+    """The model Config with the named windows of the contract's `WINDOWS` ("paper" 2 s / 3 s, "av2" 5 s / 6 s)."""
+    return (base or Config()).with_windows(name)
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Every `import` and `from ... import` in every module is read from the source (mo
 and inside functions alike, so a lazy import cannot hide an arrow), resolved to an absolute
 module name, and checked against the layers below (an equivalent of import-linter's layers
 and forbidden contracts, written out so that it needs no tool and reads the folder mapping
-of pyproject.toml directly).
+of pyproject.toml through `tests/source_tree.py`).
 """
 
 from __future__ import annotations
@@ -15,33 +15,9 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-# folder at the repository root -> the package it installs as (pyproject's package-dir)
-FOLDERS = {"mmtp": "mmtp", "reference": "mmtp.reference", "torch_impl": "mmtp.torch_impl",
-           "conformance": "mmtp.conformance", "scenes": "mmtp.scenes", "ports": "mmtp.ports", "viz": "mmtp.viz",
-           "benchmarks": "mmtp.benchmarks"}
+from source_tree import project_modules
+
 STDLIB = set(sys.stdlib_module_names) | {"__future__"}
-
-
-def module_name(path: Path) -> str:
-    folder = path.relative_to(ROOT).parts[0]
-    rel = path.relative_to(ROOT / folder).with_suffix("").parts
-    if rel[-1] == "__init__":
-        rel = rel[:-1]
-    return ".".join((FOLDERS[folder], *rel))
-
-
-def project_modules() -> dict[str, Path]:
-    out = {}
-    for folder, package in FOLDERS.items():
-        for path in (ROOT / folder).rglob("*.py"):
-            if "__pycache__" in path.parts:
-                continue
-            name = module_name(path)
-            if folder == "mmtp" and any(name.startswith(p + ".") or name == p for p in FOLDERS.values() if p != "mmtp"):
-                continue
-            out[name] = path
-    return out
 
 
 def imports_of(name: str, path: Path) -> set[str]:

@@ -17,7 +17,7 @@ import argparse
 import re
 from pathlib import Path
 
-from mmtp.spec import Config
+from mmtp.spec import CONFIG_METAVAR, Config, named_configs_help
 
 
 def _safe(text: str) -> str:
@@ -44,7 +44,7 @@ def plot_scene(scene: str, out: str | Path, *, weights=None, checkpoint=None, co
 
 
 def _plot(args: argparse.Namespace) -> int:
-    config = Config.from_file(args.config) if args.config else None
+    config = Config.resolve(args.config) if args.config else None
     for path in plot_scene(args.scene, args.out, weights=args.weights, checkpoint=args.checkpoint, config=config,
                            seed=args.seed, sample=args.sample, fmt="svg" if args.svg else "png", impl=args.impl):
         print(path)
@@ -59,7 +59,7 @@ def register(subparsers) -> None:
     which = p.add_mutually_exclusive_group()
     which.add_argument("--weights", metavar="W.npz", help="canonical weights (mmtp export-weights, save_weights)")
     which.add_argument("--checkpoint", metavar="CKPT", help="a training checkpoint (mmtp train)")
-    p.add_argument("--config", metavar="FILE.json", help="configuration for random weights (default: the paper's)")
+    p.add_argument("--config", metavar=CONFIG_METAVAR, help="configuration for random weights: " + named_configs_help())
     p.add_argument("--seed", type=int, default=0, help="seed of the random weights (default 0)")
     p.add_argument("--sample", type=int, default=0, help="which sample of the scene (default 0)")
     p.add_argument("--impl", choices=("torch", "reference"), default="torch",

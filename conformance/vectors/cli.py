@@ -13,17 +13,15 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from pathlib import Path
 
 
 def _config(value: str):
-    from mmtp.spec import Config, small_config
+    from mmtp.spec import Config
 
-    if value == "small":
-        return small_config()
-    if value == "paper":
-        return Config()
-    return Config.from_file(value)
+    return Config.resolve(value)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -61,8 +59,8 @@ def register(subparsers) -> None:
     sub = p.add_subparsers(dest="vectors_command", metavar="ACTION")
     e = sub.add_parser("export", help="write a vector set from the reference (float64)")
     e.add_argument("dir", metavar="DIR")
-    e.add_argument("--config", default="small", metavar="small|paper|FILE.json",
-                   help="the configuration (default small: a set of ~1 MB)")
+    e.add_argument("--config", default="small", metavar=CONFIG_METAVAR,
+                   help=named_configs_help(default="small: a set of about 1 MB"))
     e.add_argument("--seed", type=int, default=0, help="weights and cases seed (default 0)")
     e.add_argument("--real", type=int, default=1, metavar="N",
                    help="real Argoverse 2 scenarios to include from MMTP_ARGOVERSE2_DIR (default 1; 0 for none)")

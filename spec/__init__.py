@@ -3,7 +3,8 @@
 What the reference, the production torch model, the conformance suite and every port
 share, and nothing else:
 
-- `config`    -- `Config`: every size, the loss and metric constants, the training recipe
+- `config`    -- `Config`: every size, the loss and metric constants, the training recipe;
+                 the named configurations (`Config.named`) and window presets (`WINDOWS`)
 - `records`   -- `JsonRecord`: JSON round trips for settings dataclasses (Config, training settings)
 - `schema`    -- the names and axes of the inputs, outputs and named intermediates
 - `batch`     -- the one validator of a batch (`check_layout` for shapes, `validate_batch` for values)
@@ -17,7 +18,8 @@ Imports run one way: `spec` <- `reference`, `torch_impl`, ports; `spec` imports 
 
 from .arguments import CONVENTIONS
 from .batch import check_layout, validate_batch, validate_future
-from .config import LANE_ATTRIBUTES, PAPER, PAPER_PARAMETER_COUNT, TURN_DIRECTIONS, Config, small_config
+from .config import (CONFIG_METAVAR, LANE_ATTRIBUTES, NAMED_CONFIGS, PAPER, PAPER_PARAMETER_COUNT, TURN_DIRECTIONS, WINDOWS, Config,
+                     named_configs_help, small_config, windows_help)
 from .npz import read_npz
 from .params import count_by_layer, parameter_count
 from .records import JsonRecord
@@ -27,9 +29,9 @@ from .weights import (FORMAT, check_weights, describe_mismatch, init_weights, lo
                       save_weights, subtree)
 
 __all__ = [
-    "CONVENTIONS", "Config", "FORMAT", "FUTURE_KEY", "INPUTS", "INPUT_KEYS", "INTERMEDIATES", "INTERMEDIATE_KEYS", "JsonRecord",
-    "LANE_ATTRIBUTES", "OUTPUTS", "OUTPUT_KEYS", "PAPER", "PAPER_PARAMETER_COUNT", "SAMPLE_KEYS", "TURN_DIRECTIONS",
+    "CONFIG_METAVAR", "CONVENTIONS", "Config", "FORMAT", "FUTURE_KEY", "INPUTS", "INPUT_KEYS", "INTERMEDIATES", "INTERMEDIATE_KEYS", "JsonRecord",
+    "LANE_ATTRIBUTES", "NAMED_CONFIGS", "OUTPUTS", "OUTPUT_KEYS", "PAPER", "PAPER_PARAMETER_COUNT", "SAMPLE_KEYS", "TURN_DIRECTIONS", "WINDOWS",
     "check_layout", "check_weights", "count_by_layer", "describe_mismatch", "init_weights", "load_weights",
-    "parameter_count", "parameter_shapes", "read_npz", "save_weights", "shape_of", "small_config", "subtree",
-    "validate_batch", "validate_future",
+    "named_configs_help", "parameter_count", "parameter_shapes", "read_npz", "save_weights", "shape_of", "small_config", "subtree",
+    "validate_batch", "validate_future", "windows_help",
 ]
