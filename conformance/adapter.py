@@ -6,6 +6,11 @@ under pytest. The factory takes the model's configuration and returns an adapter
 
     factory(config: mmtp.reference.Config) -> Adapter
 
+A port in another language plugs in as a command instead, `--impl exec:COMMAND`: the suite
+runs it as a child process and talks to it over its standard input and output (the process
+protocol, `mmtp.conformance.process`, docs/protocol.md); `--isolate` serves any of the
+adapters above the same way, in a child process, so that every call has a timeout.
+
 An adapter is any object with these attributes (subclassing `Adapter` is a convenience,
 not a requirement):
 
@@ -174,11 +179,24 @@ def validate_adapter(adapter: Any) -> None:
         raise AdapterError(f"not a conformance adapter ({type(adapter).__name__}): " + "; ".join(problems))
 
 
-def resolve_factory(spec: str) -> tuple[str, Callable[[Config], Any]]:
-    """A built-in name or "package.module:callable" -> (the resolved "module:callable", the factory)."""
+EXEC_SCHEME = "exec:"
+"""`--impl exec:COMMAND`: a port in any language, run as a child process and driven through the
+process protocol (`mmtp.conformance.process`, docs/protocol.md); COMMAND is split as a POSIX
+shell would split it."""
+
+
+def resolve_factory(spec: str, *, timeout: float | None = None) -> tuple[str, Callable[[Config], Any]]:
+    """A built-in name, "package.module:callable" or "exec:COMMAND" -> (the resolved target, the factory).
+
+    `timeout` bounds every request to an `exec:` port (seconds; None: the protocol's default)."""
+    if spec.startswith(EXEC_SCHEME):
+        from .process import exec_factory
+
+        return spec, exec_factory(spec[len(EXEC_SCHEME):], timeout=timeout)
     target = BUILTINS.get(spec, spec)
     if ":" not in target:
-        raise ValueError(f"--impl {spec!r}: expected one of {sorted(BUILTINS)} or 'package.module:factory'")
+        raise ValueError(f"--impl {spec!r}: expected one of {sorted(BUILTINS)}, 'package.module:factory' or "
+                         f"'{EXEC_SCHEME}COMMAND'")
     module_name, _, attr = target.partition(":")
     try:
         module = importlib.import_module(module_name)
@@ -196,13 +214,25 @@ def resolve_factory(spec: str) -> tuple[str, Callable[[Config], Any]]:
     return target, factory
 
 
-def load_adapter(impl: Any, config: Config) -> Any:
-    """Build an adapter from a built-in name, a "module:callable" string, a factory, or pass one through."""
+def load_adapter(impl: Any, config: Config, *, isolate: bool = False, timeout: float | None = None) -> Any:
+    """Build an adapter from a built-in name, a "module:callable" or "exec:COMMAND" string, a factory,
+    or pass one through.
+
+    `isolate`: run a named in-process adapter in a child process instead, behind the process
+    protocol (`mmtp.conformance.process.server`), so that every call is bounded by `timeout`
+    and a crash or an exit of the adapter fails the call instead of ending the caller."""
+    if isolate and not (isinstance(impl, str) and impl.startswith(EXEC_SCHEME)):
+        if not isinstance(impl, str):
+            raise AdapterError(f"isolate: a child process builds the adapter from its name; expected a built-in "
+                               f"name or 'module:factory', got {impl!r}")
+        from .process import isolate_factory
+
+        impl = isolate_factory(impl, timeout=timeout)
     if isinstance(impl, AdapterProtocol) and not isinstance(impl, type):
         adapter = impl
     else:
         if isinstance(impl, str):
-            _, factory = resolve_factory(impl)
+            _, factory = resolve_factory(impl, timeout=timeout)
         elif callable(impl):
             factory = impl
         else:
@@ -211,6 +241,8 @@ def load_adapter(impl: Any, config: Config) -> Any:
             adapter = factory(config)
         except KeyboardInterrupt:
             raise
+        except AdapterError:  # already names what could not be loaded
+            raise
         except BaseException as exc:  # noqa: B036  SystemExit(0) from a factory is a load error, not exit 0
             label = f"--impl {impl!r}" if isinstance(impl, str) else f"impl {factory!r}"
             raise AdapterError(f"{label}: the factory raised {type(exc).__name__}: {exc}") from exc
@@ -218,5 +250,6 @@ def load_adapter(impl: Any, config: Config) -> Any:
     return adapter
 
 
-__all__ = ["Adapter", "AdapterError", "AdapterProtocol", "BUILTINS", "CAPABILITIES", "NotSupported", "load_adapter",
+__all__ = ["Adapter", "AdapterError", "AdapterProtocol", "BUILTINS", "CAPABILITIES", "EXEC_SCHEME", "NotSupported",
+           "load_adapter",
            "resolve_factory", "validate_adapter"]

@@ -3,6 +3,8 @@
     mmtp conform --impl torch                       the built-in torch model (float32)
     mmtp conform --impl reference                   the NumPy reference itself
     mmtp conform --impl mypkg.port:make_adapter     a third-party implementation
+    mmtp conform --impl "exec:./my-port --flag"     a port in any language, over the process protocol
+    mmtp conform --impl torch --isolate             an in-process adapter in a child process (timeouts)
     mmtp conform --impl torch64 --profile thorough --json report.json
     mmtp conform --list                             the checks, with what each needs
 
@@ -30,6 +32,23 @@ def _config_arg(value: str):
     from mmtp.spec import NAMED_CONFIGS, Config
 
     return value if value in NAMED_CONFIGS else Config.resolve(value)
+
+
+def _timeout_arg(text: str) -> float:
+    value = float(text)
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text}")
+    return value
+
+
+def add_process_options(parser) -> None:
+    """`--isolate` and `--timeout`, for `mmtp conform` and `mmtp vectors check`."""
+    parser.add_argument("--isolate", action="store_true",
+                        help="run the implementation (a name or module:factory) in a child process over the process "
+                             "protocol, so that a hang, a crash or an exit fails the check instead of the run")
+    parser.add_argument("--timeout", type=_timeout_arg, metavar="S",
+                        help="seconds each request to a port in a child process (exec: or --isolate) may take, "
+                             "its reply included (default 120)")
 
 
 def _conform(args: argparse.Namespace) -> int:
@@ -68,7 +87,7 @@ def _conform(args: argparse.Namespace) -> int:
                          f"{args.blas_threads}")
     report = run_suite(args.impl, profile=args.profile, seed=args.seed, checks=args.check or None,
                        configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress,
-                       blas_threads=args.blas_threads or None)
+                       blas_threads=args.blas_threads or None, isolate=args.isolate, timeout=args.timeout)
     print(report.table())
     if args.junit_xml:
         try:
@@ -92,8 +111,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "conform", help="run the conformance suite on an implementation (exit code = verdict)",
         description=__doc__.split("\n\n")[0])
-    p.add_argument("--impl", metavar="NAME|module:factory",
-                   help="reference, torch (float32), torch64, torch-literal, torch64-literal, or package.module:factory")
+    p.add_argument("--impl", metavar="NAME|module:factory|exec:COMMAND",
+                   help="reference, torch (float32), torch64, torch-literal, torch64-literal, onnx, keras, "
+                        "package.module:factory, or exec:COMMAND (a port in any language: docs/protocol.md)")
+    add_process_options(p)
     p.add_argument("--profile", choices=("ci", "thorough"), default="ci",
                    help="ci: few examples, small configuration (default); thorough: many, small and paper")
     p.add_argument("--seed", type=int, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")

@@ -26,6 +26,7 @@ The verdict fails on any failed, error or xpass.
 from __future__ import annotations
 
 import fnmatch
+import shlex
 import time
 import traceback
 from collections.abc import Iterable, Sequence
@@ -41,6 +42,7 @@ from mmtp.spec import NAMED_CONFIGS, Config
 from .adapter import AdapterProtocol, NotSupported, load_adapter
 from .checks import Check, Context, all_checks
 from .compare import CheckFailure, Worst
+from .process.errors import PortFailure
 from .report import FAILING, REPORT_FORMAT, STATUSES, CheckResult, Report
 from .tolerances import dtype_name
 
@@ -117,6 +119,16 @@ class _Unsupported(Exception):
     pass
 
 
+class _PortAbort(BaseException):
+    """A port broke the process protocol (`process.errors.PortFailure`): the check ends at once,
+    unshrunk (hypothesis lets a BaseException through), since every further example would
+    wait for the same timeout or a restart."""
+
+    def __init__(self, failure: PortFailure, example: Any):
+        super().__init__(str(failure))
+        self.failure, self.example = failure, example
+
+
 class CheckError(Exception):
     def __init__(self, original: BaseException, example: Any):
         self.original, self.example = original, example
@@ -160,6 +172,8 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
         except CheckFailure as exc:
             exc.example = example
             raise
+        except PortFailure as exc:
+            raise _PortAbort(exc, example) from exc
         except KeyboardInterrupt:
             raise
         except BaseException as exc:  # noqa: B036  the implementation (or the check) raised on a valid input:
@@ -192,6 +206,10 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
         result.status, result.message = "error", str(exc)
         result.falsifying_example = _example_repr(exc.example)
         result.reproduce = reproduce
+    except _PortAbort as exc:
+        result.status, result.message = "error", f"port {exc.failure.kind}: {exc.failure}"
+        result.falsifying_example = _example_repr(exc.example)
+        result.reproduce = reproduce
     except KeyboardInterrupt:
         raise
     except BaseException as exc:  # noqa: B036  hypothesis itself (flaky failures, unsatisfiable strategies), or
@@ -210,12 +228,14 @@ def implementation_label(impl: Any) -> str:
     return impl if isinstance(impl, str) else getattr(impl, "__qualname__", None) or type(impl).__name__
 
 
-def reproduce_command(impl: Any, profile: str, seed: int, check: str, config_name: str, name_config: bool) -> str:
+def reproduce_command(impl: Any, profile: str, seed: int, check: str, config_name: str, name_config: bool,
+                      isolate: bool = False, timeout: float | None = None) -> str:
     """The command (for a named implementation) or the call (for a factory or an adapter) that
     runs `check` again as it ran."""
     if isinstance(impl, str):
-        return (f"mmtp conform --impl {impl} --profile {profile} --seed {seed} --check {check}"
-                + (f" --config {config_name}" if name_config else ""))
+        return (f"mmtp conform --impl {shlex.quote(impl)} --profile {profile} --seed {seed} --check {check}"
+                + (f" --config {config_name}" if name_config else "") + (" --isolate" if isolate else "")
+                + (f" --timeout {timeout:g}" if timeout is not None else ""))
     return (f"run_suite({implementation_label(impl)}, profile={profile!r}, seed={seed}, checks=[{check!r}], "
             f"configs=[{config_name!r}])")
 
@@ -267,9 +287,17 @@ def apply_xfail(result: CheckResult, xfail: Iterable[str]) -> CheckResult:
 
 def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable[str] | None = None,
               configs: Sequence[Any] | None = None, skip: Iterable[str] = (), xfail: Iterable[str] = (),
-              shrink: bool = True, progress=None, blas_threads: int | None = 1) -> Report:
+              shrink: bool = True, progress=None, blas_threads: int | None = 1, isolate: bool = False,
+              timeout: float | None = None) -> Report:
     """Run the suite on `impl`: a built-in name ("reference", "torch", "torch64"), "package.module:factory",
-    a factory `f(config) -> adapter`, or an adapter (for one configuration).
+    "exec:COMMAND" (a port in a child process, docs/protocol.md), a factory `f(config) -> adapter`,
+    or an adapter (for one configuration).
+
+    `isolate` runs a named in-process adapter in a child process behind the same protocol;
+    `timeout` bounds every request to a port in a child process (seconds; default
+    `process.DEFAULT_TIMEOUT`). A port that breaks the protocol fails the check it was in (an
+    error naming the kind: timeout, exited, malformed, bad reply, abandoned) and is restarted
+    for the next one.
 
     `checks` selects by name, section or glob; `configs` overrides the profile's (names or
     Config objects); `skip` / `xfail` are lists of names or patterns; `progress(result)` is
@@ -285,7 +313,8 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
 
     with threadpool_limits(limits=blas_threads):
         return _run_suite(impl, profile, seed=seed, checks=checks, configs=configs, skip=skip, xfail=xfail,
-                          shrink=shrink, progress=progress, blas_threads=blas_threads)
+                          shrink=shrink, progress=progress, blas_threads=blas_threads, isolate=isolate,
+                          timeout=timeout)
 
 
 def _thread_pools() -> list[dict]:
@@ -295,7 +324,28 @@ def _thread_pools() -> list[dict]:
             for i in threadpool_info()]
 
 
-def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, progress, blas_threads) -> Report:
+def _close(adapter) -> None:
+    """Shut down an adapter that holds a resource (a port's child process)."""
+    close = getattr(adapter, "close", None)
+    if callable(close):
+        close()
+
+
+def _port_warnings(adapters) -> list[str]:
+    """What the ports in child processes went through: restarts, abandonment."""
+    out = []
+    for adapter in adapters:
+        failures = getattr(adapter, "failures", None)
+        if failures:
+            kinds = sorted({f.kind for f in failures})
+            out.append(f"the port {getattr(adapter, 'label', adapter.name)!r} failed {len(failures)} times "
+                       f"({', '.join(kinds)}) and was restarted {getattr(adapter, 'restarts', 0)} times"
+                       + ("; it was abandoned" if getattr(adapter, "_abandoned", None) else ""))
+    return out
+
+
+def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, progress, blas_threads, isolate=False,
+               timeout=None) -> Report:
     prof = profile_named(profile)
     skip, xfail = list(skip), list(xfail)
     warnings = [f"skip/xfail entry {p!r} matches no check" for p in unmatched(skip + xfail)]
@@ -312,21 +362,29 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
     results: list[CheckResult] = []
     contexts: dict[str, Context] = {}
     adapter = None
-    for check, config_name, config in cases:
-        if config_name not in contexts:
-            adapter = load_adapter(impl, config)
-            contexts[config_name] = Context(adapter, config)
-        if any(matches(p, check.name) for p in skip):
-            results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
-            continue
-        repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=name_config)
-        r = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink, config_name=config_name,
-                      reproduce=repro)
-        results.append(apply_xfail(r, xfail))
-        if progress is not None:
-            progress(r)
-    if adapter is None:  # every check skipped: still name the implementation
-        adapter = load_adapter(impl, config_list[0][1])
+    try:
+        for check, config_name, config in cases:
+            if config_name not in contexts:
+                adapter = load_adapter(impl, config, isolate=isolate, timeout=timeout)
+                contexts[config_name] = Context(adapter, config)
+            if any(matches(p, check.name) for p in skip):
+                results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
+                continue
+            repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=name_config,
+                                      isolate=isolate, timeout=timeout)
+            r = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink,
+                          config_name=config_name, reproduce=repro)
+            results.append(apply_xfail(r, xfail))
+            if progress is not None:
+                progress(r)
+        if adapter is None:  # every check skipped: still name the implementation
+            adapter = load_adapter(impl, config_list[0][1], isolate=isolate, timeout=timeout)
+            contexts[""] = Context(adapter, config_list[0][1])
+    finally:
+        if not is_instance:  # the runner built these adapters: it shuts their ports down
+            for ctx in contexts.values():
+                _close(ctx.adapter)
+    warnings += _port_warnings(ctx.adapter for ctx in contexts.values())
     return Report(
         implementation=str(impl_label), adapter_name=str(getattr(adapter, "name", impl_label)),
         version=str(getattr(adapter, "version", "unknown")), dtype=dtype_name(adapter.dtype),

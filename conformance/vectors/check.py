@@ -23,7 +23,7 @@ import numpy as np
 
 from mmtp.spec import INPUT_KEYS, Config, load_weights
 
-from ..adapter import CAPABILITIES, load_adapter
+from ..adapter import CAPABILITIES, NotSupported, load_adapter
 from .format import read_case_arrays, read_manifest, safe_path, verify_files
 
 SECTIONS = {  # output section -> the capability it needs
@@ -145,8 +145,11 @@ def _takes_convention(method) -> bool:
         return False
 
 
-def check_vectors(root, impl) -> VectorReport:
-    """Run `impl` (a built-in name, "module:factory", a factory or an adapter) through the set at `root`."""
+def check_vectors(root, impl, *, isolate: bool = False, timeout: float | None = None) -> VectorReport:
+    """Run `impl` (a built-in name, "module:factory", "exec:COMMAND", a factory or an adapter) through
+    the set at `root`. `isolate` and `timeout`: as `mmtp.conformance.load_adapter`'s. A call that
+    raises (an implementation's error, a port that times out, exits or breaks the protocol) fails
+    every output it was to give, with what it raised; the run goes on."""
     root = Path(root)
     manifest = read_manifest(root)
     verify_files(root, manifest)
@@ -155,18 +158,42 @@ def check_vectors(root, impl) -> VectorReport:
     for group_name, group in manifest["weights"].items():
         config = Config.from_dict(group["config"])
         weights, _ = load_weights(safe_path(root, group["npz"]), config)
-        adapter = load_adapter(impl, config)
-        label, dtype = adapter.name, np.dtype(adapter.dtype).name
-        caps = set(adapter.capabilities)
-        adapter.load_weights(weights)
-        for case in manifest["cases"]:
-            if case.get("weights") != group_name:
-                continue
-            rows += _run_case(root, manifest, case, adapter, caps, dtype)
+        adapter = load_adapter(impl, config, isolate=isolate, timeout=timeout)
+        try:
+            label, dtype = adapter.name, np.dtype(adapter.dtype).name
+            caps = set(adapter.capabilities)
+            try:
+                adapter.load_weights(weights)
+                refused = None
+            except Exception as exc:  # every case of the group fails, saying why
+                refused = f"load_weights raised {type(exc).__name__}: {exc}"
+            for case in manifest["cases"]:
+                if case.get("weights") != group_name:
+                    continue
+                rows += _run_case(root, manifest, case, adapter, caps, dtype, refused)
+        finally:
+            if adapter is not impl:
+                close = getattr(adapter, "close", None)
+                if callable(close):
+                    close()
     return VectorReport(str(impl) if isinstance(impl, str) else label, label, dtype, str(root), rows)
 
 
-def _run_case(root, manifest, case, adapter, caps, dtype) -> list[Row]:
+def _calling(failed: dict[str, str], unsupported: dict[str, str], sections: tuple[str, ...], call):
+    """`call()`, or None with each of `sections` failed by what it raised (not supported by NotSupported)."""
+    try:
+        return call()
+    except NotSupported as exc:
+        for section in sections:
+            unsupported[section] = f"the adapter raised NotSupported({exc})"
+        return None
+    except Exception as exc:
+        for section in sections:
+            failed[section] = f"raised {type(exc).__name__}: {exc}"[:500]
+        return None
+
+
+def _run_case(root, manifest, case, adapter, caps, dtype, refused: str | None = None) -> list[Row]:
     arrays = read_case_arrays(root, case)
     name = case["name"]
     overrides = case.get("tolerances", {})
@@ -177,25 +204,30 @@ def _run_case(root, manifest, case, adapter, caps, dtype) -> list[Row]:
 
     got: dict[str, object] = {}
     unsupported: dict[str, str] = {}
-    if "forward" in caps:
-        out = adapter.forward({k: arrays[f"input.{k}"] for k in INPUT_KEYS})
+    failed: dict[str, str] = dict.fromkeys(SECTIONS, refused) if refused else {}
+    if "forward" in caps and not refused:
+        out = _calling(failed, unsupported, ("forward", "intermediate"),
+                       lambda: adapter.forward({k: arrays[f"input.{k}"] for k in INPUT_KEYS})) or {}
         got.update({f"forward.{k}": v for k, v in out.items()})
         got.update({f"intermediate.{k}": v for k, v in out.items()})
     p = case["parameters"]
     traj, scores, probs, future = (arrays["prediction.trajectories"], arrays["prediction.scores"],
                                    arrays["prediction.probabilities"], arrays["input.future"])
     if "loss" in caps:
-        got.update({f"loss.{k}": v for k, v in adapter.loss(traj, scores, future, alpha=p["alpha"],
-                                                             beta=p["beta"]).items()})
+        out = _calling(failed, unsupported, ("loss",), lambda: adapter.loss(traj, scores, future, alpha=p["alpha"],
+                                                               beta=p["beta"])) or {}
+        got.update({f"loss.{k}": v for k, v in out.items()})
     if "metrics" in caps:
-        got.update({f"metrics.argoverse1.{k}": v for k, v in adapter.metrics(
-            traj, future, probs, k=p["k"], miss_threshold=p["miss_threshold"]).items()})
+        out = _calling(failed, unsupported, ("metrics.argoverse1",), lambda: adapter.metrics(
+            traj, future, probs, k=p["k"], miss_threshold=p["miss_threshold"])) or {}
+        got.update({f"metrics.argoverse1.{k}": v for k, v in out.items()})
         # Argoverse 2: the suite's capability where it defines one, else a `convention` argument
         av2 = ("metrics_argoverse2" in caps if "metrics_argoverse2" in CAPABILITIES
                else _takes_convention(adapter.metrics))
         if av2:
-            got.update({f"metrics.argoverse2.{k}": v for k, v in adapter.metrics(
-                traj, future, probs, k=p["k"], miss_threshold=p["miss_threshold"], convention="argoverse2").items()})
+            out = _calling(failed, unsupported, ("metrics.argoverse2",), lambda: adapter.metrics(
+                traj, future, probs, k=p["k"], miss_threshold=p["miss_threshold"], convention="argoverse2")) or {}
+            got.update({f"metrics.argoverse2.{k}": v for k, v in out.items()})
         else:
             unsupported["metrics.argoverse2"] = "its metrics() has no Argoverse 2 convention"
     rows = []
@@ -205,6 +237,9 @@ def _run_case(root, manifest, case, adapter, caps, dtype) -> list[Row]:
         if need not in caps or section in unsupported:
             why = unsupported.get(section, f"the adapter lacks {need!r}")
             rows.append(Row(name, output, "not supported", detail=why))
+            continue
+        if section in failed:
+            rows.append(Row(name, output, "FAILED", detail=failed[section]))
             continue
         if output not in got:
             if section == "intermediate":  # an adapter returns the intermediates it has

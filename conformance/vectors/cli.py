@@ -2,7 +2,8 @@
 
     mmtp vectors export DIR [--config small|paper|FILE.json] [--seed 0] [--overwrite]
         real Argoverse 2 scenes are added when MMTP_ARGOVERSE2_DIR is set (--real N of them)
-    mmtp vectors check DIR --impl reference|torch|torch64|onnx|keras|module:factory [--json FILE]
+    mmtp vectors check DIR --impl reference|torch|torch64|onnx|keras|module:factory|exec:COMMAND [--json FILE]
+        [--isolate] [--timeout S]
 
 `check` exits 0 when every supported output is within its tolerance, 1 when one is not,
 2 when the set is refused (a hash mismatch, a path leaving the folder, a bad manifest).
@@ -16,6 +17,8 @@ import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from pathlib import Path
+
+from ..cli import add_process_options
 
 
 def _config(value: str):
@@ -46,7 +49,7 @@ def _check(args: argparse.Namespace) -> int:
         target = Path(args.json)
         if target.is_dir() or not target.parent.is_dir():
             raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
-    report = check_vectors(args.dir, args.impl)
+    report = check_vectors(args.dir, args.impl, isolate=args.isolate, timeout=args.timeout)
     print(report.table())
     if args.json:
         report.write_json(args.json)
@@ -68,7 +71,10 @@ def register(subparsers) -> None:
     e.set_defaults(func=_export)
     c = sub.add_parser("check", help="run an implementation through a vector set (exit 1 on any failure)")
     c.add_argument("dir", metavar="DIR")
-    c.add_argument("--impl", required=True, help="reference, torch, torch64, onnx, keras, or package.module:factory")
+    c.add_argument("--impl", required=True,
+                   help="reference, torch, torch64, onnx, keras, package.module:factory, or exec:COMMAND (a port in "
+                        "any language: docs/protocol.md)")
+    add_process_options(c)
     c.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     c.set_defaults(func=_check)
 
