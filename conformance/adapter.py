@@ -88,6 +88,7 @@ BUILTINS = {
     "torch64-literal": "mmtp.conformance.adapters.pytorch:make_literal_float64",
     "onnx": "mmtp.conformance.adapters.onnx:make_adapter",
     "keras": "mmtp.conformance.adapters.keras:make_adapter",
+    "c": "mmtp.conformance.adapters.c_port:make_adapter",
 }
 
 

@@ -23,6 +23,11 @@ The weights are the graph's initializers, one per torch parameter, named `model.
 name>` (`ports.onnx_weights` maps canonical weights onto them without torch), so one
 exported graph serves any weights of the same configuration.
 
+The graph holds tensors only: no sequence type, so it runs on runtimes that have none
+(`remove_sequence_operators`: torch's exporter writes the LSTM's `chunk` of its gates as
+`SplitToSequence` + `SequenceAt`; each becomes a `Slice`). Every operator it uses is in
+`OPERATOR_SET` (ONNX's default domain, opset 18), which docs/ports.md lists.
+
 This module imports torch (and onnxscript, which the dynamo exporter needs).
 """
 
@@ -52,6 +57,19 @@ DYNAMIC_AXES = {
     "lanes_mask": {0: "B", 1: "L"},
 }
 _MAX_DIM = 1 << 20
+
+# Every operator the exported graph may contain (ONNX's default domain, opset 18): plain
+# tensor operations, no sequence, optional or control-flow operator. docs/ports.md lists them.
+OPERATOR_SET = frozenset({
+    "Add", "And", "Cast", "CastLike", "Concat", "Constant", "ConstantOfShape", "Conv", "Div", "Einsum", "Elu",
+    "Equal", "Exp", "Expand", "Gather", "Gemm", "Greater", "Identity", "IsInf", "IsNaN", "LayerNormalization",
+    "MatMul", "Mul", "Not", "Range", "ReduceMax", "ReduceSum", "Reshape", "Shape", "Sigmoid", "Slice", "Softmax",
+    "Squeeze", "Sub", "Tanh", "Transpose", "Unsqueeze", "Where",
+})
+SEQUENCE_OPERATORS = frozenset({
+    "SequenceAt", "SequenceConstruct", "SequenceEmpty", "SequenceErase", "SequenceInsert", "SequenceLength",
+    "SequenceMap", "SplitToSequence", "ConcatFromSequence",
+})
 
 
 def _module(weights: Mapping[str, np.ndarray], config: Config):
@@ -105,6 +123,7 @@ def export_onnx_bytes(weights: Mapping[str, np.ndarray], config: Config) -> byte
                                     input_names=list(INPUT_KEYS), output_names=list(ONNX_OUTPUTS),
                                     dynamic_shapes=dynamic, verbose=False, optimize=False)
     proto = program.model_proto
+    remove_sequence_operators(proto)
     for key, value in ((CONFIG_KEY, config.to_json()), (FORMAT_KEY, FORMAT)):
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
@@ -114,6 +133,79 @@ def export_onnx_bytes(weights: Mapping[str, np.ndarray], config: Config) -> byte
     return buffer.getvalue()
 
 
+def _constant_ints(model, name: str) -> list[int] | None:
+    """The integer values of `name` if a Constant node or an initializer holds them, else None."""
+    from onnx import numpy_helper
+
+    for node in model.graph.node:
+        if node.op_type == "Constant" and list(node.output) == [name]:
+            value = next((a for a in node.attribute if a.name == "value"), None)
+            return None if value is None else numpy_helper.to_array(value.t).astype(np.int64).reshape(-1).tolist()
+    for init in model.graph.initializer:
+        if init.name == name:
+            return numpy_helper.to_array(init).astype(np.int64).reshape(-1).tolist()
+    return None
+
+
+def remove_sequence_operators(model) -> None:
+    """Rewrite, in place, every `SplitToSequence(x, split)` whose every use is a `SequenceAt`
+    at a constant position k into one `Slice` per use: piece k of x along the axis, from
+    the sum of the sizes before it (split a scalar s: every piece s long, the last possibly
+    shorter, as Slice clips). The graph then holds no sequence-typed value. Anything else
+    that makes or takes a sequence is refused (ValueError), never exported silently."""
+    from onnx import helper
+
+    graph = model.graph
+    consumers: dict[str, list] = {}
+    for node in graph.node:
+        for name in node.input:
+            consumers.setdefault(name, []).append(node)
+    replaced, new_nodes, fed = set(), {}, set()
+    for node in graph.node:
+        if node.op_type != "SplitToSequence":
+            continue
+        attributes = {a.name: helper.get_attribute_value(a) for a in node.attribute}
+        axis, keepdims = int(attributes.get("axis", 0)), int(attributes.get("keepdims", 1))
+        sizes = _constant_ints(model, node.input[1]) if len(node.input) > 1 and node.input[1] else None
+        uses = consumers.get(node.output[0], [])
+        if sizes is None or not keepdims or not uses or any(u.op_type != "SequenceAt" for u in uses):
+            raise ValueError(f"ONNX export: cannot rewrite {node.name!r} ({node.op_type}) without sequences: "
+                             "expected a constant split, keepdims and only SequenceAt uses")
+        for use in uses:
+            position = _constant_ints(model, use.input[1])
+            if position is None or len(position) != 1 or position[0] < 0:
+                raise ValueError(f"ONNX export: {use.name!r} takes a sequence at a position that is not a constant "
+                                 ">= 0")
+            k = position[0]
+            start, end = (k * sizes[0], (k + 1) * sizes[0]) if len(sizes) == 1 else (sum(sizes[:k]), sum(sizes[:k + 1]))
+            names = [f"{use.name}_slice_{part}" for part in ("starts", "ends", "axes")]
+            constants = [helper.make_node("Constant", [], [n], name=n, value=helper.make_tensor(n, 7, [1], [v]))
+                         for n, v in zip(names, (start, end, axis))]
+            new_nodes[id(use)] = constants + [helper.make_node("Slice", [node.input[0], *names], list(use.output),
+                                                               name=f"{use.name}_slice")]
+            replaced.add(id(use))
+            fed.add(use.input[1])
+        replaced.add(id(node))
+        fed.add(node.input[1])
+    rewritten = []
+    for node in graph.node:
+        if id(node) in new_nodes:
+            rewritten.extend(new_nodes[id(node)])
+        elif id(node) not in replaced:
+            rewritten.append(node)
+    used = {name for node in rewritten for name in node.input} | {o.name for o in graph.output}
+    rewritten = [n for n in rewritten  # the constants that fed only the removed nodes go too
+                 if not (n.op_type == "Constant" and set(n.output) <= fed and not set(n.output) & used)]
+    left = sorted({n.op_type for n in rewritten} & SEQUENCE_OPERATORS)
+    if left:
+        raise ValueError(f"ONNX export: sequence operators left in the graph: {left}")
+    del graph.node[:]
+    graph.node.extend(rewritten)
+    kept = [v for v in graph.value_info if not v.type.HasField("sequence_type")]
+    del graph.value_info[:]
+    graph.value_info.extend(kept)
+
+
 def export_onnx(weights: Mapping[str, np.ndarray], config: Config, path: str | os.PathLike) -> None:
     """Write the ONNX model for these canonical weights to `path` (one file, weights inside)."""
     data = export_onnx_bytes(weights, config)
@@ -121,5 +213,5 @@ def export_onnx(weights: Mapping[str, np.ndarray], config: Config, path: str | o
         f.write(data)
 
 
-__all__ = ["CONFIG_KEY", "DYNAMIC_AXES", "FORMAT", "FORMAT_KEY", "ONNX_OUTPUTS", "OPSET", "export_onnx",
-           "export_onnx_bytes"]
+__all__ = ["CONFIG_KEY", "DYNAMIC_AXES", "FORMAT", "FORMAT_KEY", "ONNX_OUTPUTS", "OPERATOR_SET", "OPSET",
+           "SEQUENCE_OPERATORS", "export_onnx", "export_onnx_bytes", "remove_sequence_operators"]

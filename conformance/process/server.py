@@ -37,7 +37,7 @@ from .messages import PROTOCOL, REQUESTS, flatten_gradients, reply_spec
 _KIND_OF_DTYPE = {"f": "float", "i": "int", "u": "int", "b": "bool"}
 
 
-def _reader(fd: int):
+def exact_reader(fd: int):
     """read(n) on a descriptor: exactly n bytes, EOFError if it ends first."""
     def read(n: int) -> bytes:
         chunks, got = [], 0
@@ -52,7 +52,7 @@ def _reader(fd: int):
     return read
 
 
-def _write_all(fd: int, data: bytes) -> None:
+def write_all(fd: int, data: bytes) -> None:
     view = memoryview(data)
     while view:
         view = view[os.write(fd, view):]
@@ -116,48 +116,60 @@ def handle(adapter, config: Config, frame: Frame) -> tuple[dict[str, str], dict[
     return {}, wire_tensors(request, out, t, config, dtype, caps)
 
 
+class Session:
+    """One client's state: the adapter built at its hello, and its configuration."""
+
+    def __init__(self, spec: str):
+        self.spec, self.adapter, self.config = spec, None, None
+
+    def hello(self, frame: Frame) -> dict[str, str]:
+        if frame.get("protocol") != PROTOCOL:
+            raise ValueError(f"protocol {frame.get('protocol')!r}: this server speaks {PROTOCOL!r}")
+        self.config = Config.from_json(frame.get("config", ""))
+        self.adapter = load_adapter(self.spec, self.config)
+        a = self.adapter
+        return {"protocol": PROTOCOL, "name": str(a.name), "version": str(a.version), "dtype": np.dtype(a.dtype).name,
+                "capabilities": " ".join(sorted(a.capabilities))}
+
+    def answer(self, frame: Frame) -> tuple[dict[str, str], dict[str, np.ndarray]]:
+        """The reply to one request other than shutdown: its metadata (status included) and tensors.
+        What the adapter raises becomes the reply's status, never this process's exit."""
+        request = frame.get("request", "")
+        head = {"reply": request, "id": frame.get("id", "")}
+        try:
+            if request == "hello":
+                meta, tensors = self.hello(frame), {}
+            elif self.adapter is None:
+                raise ValueError(f"{request!r} before 'hello'")
+            else:
+                meta, tensors = handle(self.adapter, self.config, frame)
+            return {**head, "status": "ok", **meta}, tensors
+        except NotSupported as exc:
+            return {**head, "status": "not_supported", "message": str(exc)}, {}
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # noqa: B036  SystemExit(0) from an adapter is its error, not our exit
+            detail = traceback.format_exception_only(type(exc), exc)[-1].strip()
+            print(f"mmtp isolate server: {request}: {detail}", file=sys.stderr, flush=True)
+            return {**head, "status": "error", "error_type": type(exc).__name__, "message": str(exc) or detail}, {}
+
+
 def serve(spec: str, in_fd: int = 0, out_fd: int = 1) -> int:
     """Serve requests until a shutdown request or the end of the input; the exit status."""
     if out_fd == 1:  # frames go to a private copy of stdout; whatever else writes to fd 1 lands on stderr
         out_fd = os.dup(1)
         os.dup2(2, 1)
         sys.stdout = sys.stderr
-    read = _reader(in_fd)
-    adapter, config = None, None
+    read, session = exact_reader(in_fd), Session(spec)
     while True:
         try:
             frame = read_frame(read)
         except EOFError:
             return 0
-        request, message_id = frame.get("request", ""), frame.get("id", "")
-        head = {"reply": request, "id": message_id}
-        tensors: dict[str, np.ndarray] = {}
-        try:
-            if request == "hello":
-                if frame.get("protocol") != PROTOCOL:
-                    raise ValueError(f"protocol {frame.get('protocol')!r}: this server speaks {PROTOCOL!r}")
-                config = Config.from_json(frame.get("config", ""))
-                adapter = load_adapter(spec, config)
-                meta = {"protocol": PROTOCOL, "name": str(adapter.name), "version": str(adapter.version),
-                        "dtype": np.dtype(adapter.dtype).name, "capabilities": " ".join(sorted(adapter.capabilities))}
-            elif request == "shutdown":
-                _write_all(out_fd, encode_frame({**head, "status": "ok"}))
-                return 0
-            elif adapter is None:
-                raise ValueError(f"{request!r} before 'hello'")
-            else:
-                meta, tensors = handle(adapter, config, frame)
-            reply = {**head, "status": "ok", **meta}
-        except NotSupported as exc:
-            reply = {**head, "status": "not_supported", "message": str(exc)}
-        except KeyboardInterrupt:
-            raise
-        except BaseException as exc:  # noqa: B036  SystemExit(0) from an adapter is its error, not our exit
-            detail = traceback.format_exception_only(type(exc), exc)[-1].strip()
-            print(f"mmtp isolate server: {request}: {detail}", file=sys.stderr, flush=True)
-            reply = {**head, "status": "error", "error_type": type(exc).__name__, "message": str(exc) or detail}
-            tensors = {}
-        _write_all(out_fd, encode_frame(reply, tensors))
+        if frame.get("request") == "shutdown":
+            write_all(out_fd, encode_frame({"reply": "shutdown", "id": frame.get("id", ""), "status": "ok"}))
+            return 0
+        write_all(out_fd, encode_frame(*session.answer(frame)))
 
 
 def main(argv: list[str] | None = None) -> int:
