@@ -58,7 +58,9 @@ reported as "not supported" too, never as passed.
 
 from __future__ import annotations
 
+import functools
 import importlib
+import inspect
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -186,14 +188,17 @@ process protocol (`mmtp.conformance.process`, docs/protocol.md); COMMAND is spli
 shell would split it."""
 
 
-def resolve_factory(spec: str, *, timeout: float | None = None) -> tuple[str, Callable[[Config], Any]]:
+def resolve_factory(spec: str, *, timeout: float | None = None,
+                    start_timeout: float | None = None) -> tuple[str, Callable[[Config], Any]]:
     """A built-in name, "package.module:callable" or "exec:COMMAND" -> (the resolved target, the factory).
 
-    `timeout` bounds every request to an `exec:` port (seconds; None: the protocol's default)."""
+    `timeout` bounds every request to a port in a child process, `start_timeout` its hello
+    (seconds; None: the protocol's defaults): an `exec:` port, or a factory that takes them
+    (the built-in `c`)."""
     if spec.startswith(EXEC_SCHEME):
         from .process import exec_factory
 
-        return spec, exec_factory(spec[len(EXEC_SCHEME):], timeout=timeout)
+        return spec, exec_factory(spec[len(EXEC_SCHEME):], timeout=timeout, start_timeout=start_timeout)
     target = BUILTINS.get(spec, spec)
     if ":" not in target:
         raise ValueError(f"--impl {spec!r}: expected one of {sorted(BUILTINS)}, 'package.module:factory' or "
@@ -212,28 +217,39 @@ def resolve_factory(spec: str, *, timeout: float | None = None) -> tuple[str, Ca
         factory = getattr(factory, part)
     if not callable(factory):
         raise ValueError(f"--impl {spec!r}: {target} is not callable")
+    given = {k: v for k, v in (("timeout", timeout), ("start_timeout", start_timeout)) if v is not None}
+    if given:
+        try:
+            takes = set(inspect.signature(factory).parameters)
+        except (TypeError, ValueError):
+            takes = set()
+        given = {k: v for k, v in given.items() if k in takes}
+        if given:
+            factory = functools.partial(factory, **given)
     return target, factory
 
 
-def load_adapter(impl: Any, config: Config, *, isolate: bool = False, timeout: float | None = None) -> Any:
+def load_adapter(impl: Any, config: Config, *, isolate: bool = False, timeout: float | None = None,
+                 start_timeout: float | None = None) -> Any:
     """Build an adapter from a built-in name, a "module:callable" or "exec:COMMAND" string, a factory,
     or pass one through.
 
     `isolate`: run a named in-process adapter in a child process instead, behind the process
     protocol (`mmtp.conformance.process.server`), so that every call is bounded by `timeout`
-    and a crash or an exit of the adapter fails the call instead of ending the caller."""
+    (its start by `start_timeout`) and a crash or an exit of the adapter fails the call
+    instead of ending the caller."""
     if isolate and not (isinstance(impl, str) and impl.startswith(EXEC_SCHEME)):
         if not isinstance(impl, str):
             raise AdapterError(f"isolate: a child process builds the adapter from its name; expected a built-in "
                                f"name or 'module:factory', got {impl!r}")
         from .process import isolate_factory
 
-        impl = isolate_factory(impl, timeout=timeout)
+        impl = isolate_factory(impl, timeout=timeout, start_timeout=start_timeout)
     if isinstance(impl, AdapterProtocol) and not isinstance(impl, type):
         adapter = impl
     else:
         if isinstance(impl, str):
-            _, factory = resolve_factory(impl, timeout=timeout)
+            _, factory = resolve_factory(impl, timeout=timeout, start_timeout=start_timeout)
         elif callable(impl):
             factory = impl
         else:

@@ -42,13 +42,15 @@ def _timeout_arg(text: str) -> float:
 
 
 def add_process_options(parser) -> None:
-    """`--isolate` and `--timeout`, for `mmtp conform` and `mmtp vectors check`."""
+    """`--isolate`, `--timeout` and `--start-timeout`, for `mmtp conform` and `mmtp vectors check`."""
     parser.add_argument("--isolate", action="store_true",
                         help="run the implementation (a name or module:factory) in a child process over the process "
                              "protocol, so that a hang, a crash or an exit fails the check instead of the run")
     parser.add_argument("--timeout", type=_timeout_arg, metavar="S",
-                        help="seconds each request to a port in a child process (exec: or --isolate) may take, "
-                             "its reply included (default 120)")
+                        help="seconds each request to a port in a child process (exec:, c or --isolate) may take, "
+                             "its reply included (default 60)")
+    parser.add_argument("--start-timeout", type=_timeout_arg, metavar="S",
+                        help="seconds such a port may take to start and say hello (default 120)")
 
 
 def _conform(args: argparse.Namespace) -> int:
@@ -87,7 +89,8 @@ def _conform(args: argparse.Namespace) -> int:
                          f"{args.blas_threads}")
     report = run_suite(args.impl, profile=args.profile, seed=args.seed, checks=args.check or None,
                        configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress,
-                       blas_threads=args.blas_threads or None, isolate=args.isolate, timeout=args.timeout)
+                       blas_threads=args.blas_threads or None, isolate=args.isolate, timeout=args.timeout,
+                       start_timeout=args.start_timeout)
     print(report.table())
     if args.junit_xml:
         try:

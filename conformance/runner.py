@@ -229,13 +229,14 @@ def implementation_label(impl: Any) -> str:
 
 
 def reproduce_command(impl: Any, profile: str, seed: int, check: str, config_name: str, name_config: bool,
-                      isolate: bool = False, timeout: float | None = None) -> str:
+                      isolate: bool = False, timeout: float | None = None, start_timeout: float | None = None) -> str:
     """The command (for a named implementation) or the call (for a factory or an adapter) that
     runs `check` again as it ran."""
     if isinstance(impl, str):
         return (f"mmtp conform --impl {shlex.quote(impl)} --profile {profile} --seed {seed} --check {check}"
                 + (f" --config {config_name}" if name_config else "") + (" --isolate" if isolate else "")
-                + (f" --timeout {timeout:g}" if timeout is not None else ""))
+                + (f" --timeout {timeout:g}" if timeout is not None else "")
+                + (f" --start-timeout {start_timeout:g}" if start_timeout is not None else ""))
     return (f"run_suite({implementation_label(impl)}, profile={profile!r}, seed={seed}, checks=[{check!r}], "
             f"configs=[{config_name!r}])")
 
@@ -288,14 +289,14 @@ def apply_xfail(result: CheckResult, xfail: Iterable[str]) -> CheckResult:
 def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable[str] | None = None,
               configs: Sequence[Any] | None = None, skip: Iterable[str] = (), xfail: Iterable[str] = (),
               shrink: bool = True, progress=None, blas_threads: int | None = 1, isolate: bool = False,
-              timeout: float | None = None) -> Report:
+              timeout: float | None = None, start_timeout: float | None = None) -> Report:
     """Run the suite on `impl`: a built-in name ("reference", "torch", "torch64"), "package.module:factory",
     "exec:COMMAND" (a port in a child process, docs/protocol.md), a factory `f(config) -> adapter`,
     or an adapter (for one configuration).
 
     `isolate` runs a named in-process adapter in a child process behind the same protocol;
-    `timeout` bounds every request to a port in a child process (seconds; default
-    `process.DEFAULT_TIMEOUT`). A port that breaks the protocol fails the check it was in (an
+    `timeout` bounds every request to a port in a child process, `start_timeout` its hello
+    (seconds; defaults `process.DEFAULT_TIMEOUT`, `process.DEFAULT_START_TIMEOUT`). A port that breaks the protocol fails the check it was in (an
     error naming the kind: timeout, exited, malformed, bad reply, abandoned) and is restarted
     for the next one.
 
@@ -314,7 +315,7 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
     with threadpool_limits(limits=blas_threads):
         return _run_suite(impl, profile, seed=seed, checks=checks, configs=configs, skip=skip, xfail=xfail,
                           shrink=shrink, progress=progress, blas_threads=blas_threads, isolate=isolate,
-                          timeout=timeout)
+                          timeout=timeout, start_timeout=start_timeout)
 
 
 def _thread_pools() -> list[dict]:
@@ -345,7 +346,7 @@ def _port_warnings(adapters) -> list[str]:
 
 
 def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, progress, blas_threads, isolate=False,
-               timeout=None) -> Report:
+               timeout=None, start_timeout=None) -> Report:
     prof = profile_named(profile)
     skip, xfail = list(skip), list(xfail)
     warnings = [f"skip/xfail entry {p!r} matches no check" for p in unmatched(skip + xfail)]
@@ -365,20 +366,21 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
     try:
         for check, config_name, config in cases:
             if config_name not in contexts:
-                adapter = load_adapter(impl, config, isolate=isolate, timeout=timeout)
+                adapter = load_adapter(impl, config, isolate=isolate, timeout=timeout, start_timeout=start_timeout)
                 contexts[config_name] = Context(adapter, config)
             if any(matches(p, check.name) for p in skip):
                 results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
                 continue
             repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=name_config,
-                                      isolate=isolate, timeout=timeout)
+                                      isolate=isolate, timeout=timeout, start_timeout=start_timeout)
             r = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink,
                           config_name=config_name, reproduce=repro)
             results.append(apply_xfail(r, xfail))
             if progress is not None:
                 progress(r)
         if adapter is None:  # every check skipped: still name the implementation
-            adapter = load_adapter(impl, config_list[0][1], isolate=isolate, timeout=timeout)
+            adapter = load_adapter(impl, config_list[0][1], isolate=isolate, timeout=timeout,
+                                   start_timeout=start_timeout)
             contexts[""] = Context(adapter, config_list[0][1])
     finally:
         if not is_instance:  # the runner built these adapters: it shuts their ports down

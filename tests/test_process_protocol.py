@@ -151,7 +151,8 @@ def test_every_broken_port_has_a_verdict():
 def test_each_broken_port_gets_its_verdict_and_never_exit_0(mode):
     statuses, says = VERDICTS[mode]
     statuses = (statuses,) * len(CHECKS) if isinstance(statuses, str) else statuses
-    report = run_suite(broken(mode), checks=CHECKS, timeout=TIMEOUT)
+    start_timeout = TIMEOUT if mode == "hang_hello" else 60.0  # a slow start on a loaded machine is no hang
+    report = run_suite(broken(mode), checks=CHECKS, timeout=TIMEOUT, start_timeout=start_timeout)
     assert [r.name for r in report.results] == CHECKS  # the run went on to a verdict on every check
     for r, status in zip(report.results, statuses):
         assert r.status == status, (mode, r.name, r.status, r.message)
@@ -172,7 +173,7 @@ def test_the_command_line_exits_1_on_a_broken_port_and_0_on_a_slow_one(capsys):
 
 def test_a_port_that_sleeps_forever_ends_the_whole_run_within_the_timeout():
     start = time.monotonic()
-    report = run_suite(broken("hang_hello"), timeout=1.0)  # the whole CI profile
+    report = run_suite(broken("hang_hello"), start_timeout=1.0)  # the whole CI profile
     elapsed = time.monotonic() - start
     assert elapsed < 1.0 + 15.0, elapsed  # one timeout (the hello), then every check at once
     assert report.exit_code == 1
@@ -182,12 +183,12 @@ def test_a_port_that_sleeps_forever_ends_the_whole_run_within_the_timeout():
 
 def test_a_port_that_hangs_on_every_forward_costs_at_most_its_restarts_in_timeouts():
     start = time.monotonic()
-    report = run_suite(broken("hang", 1), timeout=1.0)
+    report = run_suite(broken("hang", 1), timeout=0.5)
     elapsed = time.monotonic() - start
     errors = [r for r in report.results if r.status == "error"]
     timeouts = [r for r in errors if "port timeout" in r.message]
     assert len(timeouts) == 6 and all("abandoned" in r.message for r in errors if r not in timeouts)  # 1 + 5 restarts
-    assert elapsed < 6 * 1.0 + 30.0, elapsed
+    assert elapsed < 6 * 0.5 + 30.0, elapsed
     assert report.exit_code == 1
 
 
@@ -303,7 +304,8 @@ def test_isolate_keeps_load_errors_load_errors(isolated_module, capsys):
 
 
 def test_isolate_gives_the_in_process_verdicts_on_loss_metrics_and_gradients():
-    checks = ["equivalence.outputs", "loss", "metrics", "winner_take_all"]
+    checks = ["equivalence.outputs", "loss.brute_force", "metrics.brute_force", "metrics.argoverse2",
+              "winner_take_all.loss_gradients", "winner_take_all.model_gradients"]
     inside = run_suite("reference", checks=checks)
     isolated = run_suite("reference", checks=checks, isolate=True, timeout=60)
     assert [(r.name, r.status) for r in isolated.results] == [(r.name, r.status) for r in inside.results]

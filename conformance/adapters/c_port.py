@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from mmtp.spec import Config
 
-from ..process import DEFAULT_TIMEOUT, ProcessAdapter
+from ..process import DEFAULT_START_TIMEOUT, DEFAULT_TIMEOUT, ProcessAdapter
 
 
-def make_adapter(config: Config, timeout: float = DEFAULT_TIMEOUT) -> ProcessAdapter:
+def make_adapter(config: Config, timeout: float = DEFAULT_TIMEOUT,
+                 start_timeout: float = DEFAULT_START_TIMEOUT) -> ProcessAdapter:
+    """The built C port as a process adapter (`--timeout` and `--start-timeout` reach it)."""
     from mmtp.ports.c.build import build
 
-    return ProcessAdapter([str(build())], config, timeout=timeout, label="c")
+    return ProcessAdapter([str(build())], config, timeout=timeout, start_timeout=start_timeout, label="c")

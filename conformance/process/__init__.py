@@ -11,9 +11,9 @@ and output (docs/protocol.md).
 Imports neither torch nor hypothesis.
 """
 
-from .client import DEFAULT_TIMEOUT, ProcessAdapter, exec_factory, isolate_factory
+from .client import DEFAULT_START_TIMEOUT, DEFAULT_TIMEOUT, ProcessAdapter, exec_factory, isolate_factory
 from .errors import PortAbandoned, PortBadReply, PortExited, PortFailure, PortMalformed, PortTimeout, RemoteError
 from .messages import PROTOCOL
 
-__all__ = ["DEFAULT_TIMEOUT", "PROTOCOL", "PortAbandoned", "PortBadReply", "PortExited", "PortFailure",
+__all__ = ["DEFAULT_START_TIMEOUT", "DEFAULT_TIMEOUT", "PROTOCOL", "PortAbandoned", "PortBadReply", "PortExited", "PortFailure",
            "PortMalformed", "PortTimeout", "ProcessAdapter", "RemoteError", "exec_factory", "isolate_factory"]

@@ -7,7 +7,8 @@
 port's name, version, dtype and capabilities out) and then offers the adapter protocol of
 `mmtp.conformance.adapter`: each method is one request and one reply (docs/protocol.md).
 Every request has a deadline (`timeout`, seconds, from the moment it is sent to the end of
-its reply); reading and writing never block past it.
+its reply; the hello has `start_timeout`, which covers the port's start: loading a runtime,
+a JIT); reading and writing never block past it.
 
 When the port breaks the protocol (`errors.PortFailure`: no reply in time, an exit, bytes
 that are no frame, a reply of the wrong names, shapes or dtypes) the method raises it and,
@@ -49,7 +50,8 @@ from .frames import Frame, MalformedFrame, encode_frame, read_frame
 from .messages import (ERROR_TYPES, MEAN_METRICS, PROTOCOL, STATUSES, WIRE_DTYPES, check_reply, input_kind,
                        nest_gradients, reply_spec)
 
-DEFAULT_TIMEOUT = 120.0  # seconds per request: a cold start (imports, a JIT, an export) fits; a hang does not
+DEFAULT_TIMEOUT = 60.0  # seconds per request: an export or a first compilation fits; a hang does not
+DEFAULT_START_TIMEOUT = 120.0  # seconds for the hello: a process start, its imports, loading a runtime
 MAX_RESTARTS = 5
 STDERR_LINES = 20  # the end of the port's standard error quoted in a failure
 SHUTDOWN_TIMEOUT = 5.0
@@ -178,17 +180,17 @@ class ProcessAdapter:
     """A port running as a child process, driven through the process protocol (see the module docstring)."""
 
     def __init__(self, argv: Sequence[str], config: Config, *, timeout: float = DEFAULT_TIMEOUT,
-                 label: str | None = None, max_restarts: int = MAX_RESTARTS, outputs: Sequence[str] | None = None,
+                 start_timeout: float = DEFAULT_START_TIMEOUT, label: str | None = None, max_restarts: int = MAX_RESTARTS, outputs: Sequence[str] | None = None,
                  cwd=None, env=None):
         if not isinstance(config, Config):
             raise ValueError(f"config: expected a mmtp.spec.Config, got {type(config).__name__}")
-        if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not math.isfinite(timeout) \
-                or timeout <= 0:
-            raise ValueError(f"timeout: expected a number of seconds > 0, got {timeout!r}")
+        for name, value in (("timeout", timeout), ("start_timeout", start_timeout)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a number of seconds > 0, got {value!r}")
         argv = [str(a) for a in argv]
         if not argv:
             raise ValueError("argv: expected a command, got an empty one")
-        self.argv, self.config, self.timeout = argv, config, float(timeout)
+        self.argv, self.config, self.timeout, self.start_timeout = argv, config, float(timeout), float(start_timeout)
         self.label = label or shlex.join(argv)
         self.max_restarts, self.outputs = max_restarts, None if outputs is None else tuple(outputs)
         self._cwd, self._env = cwd, env
@@ -217,7 +219,8 @@ class ProcessAdapter:
                     from None
             raise PortExited(f"the port could not be restarted ({exc})", request="hello") from None
         try:
-            reply = self._exchange("hello", {"protocol": PROTOCOL, "config": self.config.to_json()}, {})
+            reply = self._exchange("hello", {"protocol": PROTOCOL, "config": self.config.to_json()}, {},
+                                   timeout=self.start_timeout)
         except (ValueError, TypeError, RuntimeError, MemoryError, NotSupported) as exc:  # it refused the hello
             self._kill()
             if self._hello is None:
@@ -265,17 +268,19 @@ class ProcessAdapter:
         self._kill()
         self._abandoned = reason
 
-    def _exchange(self, request: str, metadata: Mapping[str, str], tensors: Mapping[str, np.ndarray]) -> Frame:
+    def _exchange(self, request: str, metadata: Mapping[str, str], tensors: Mapping[str, np.ndarray],
+                  timeout: float | None = None) -> Frame:
         """Send one request and return its reply (status ok), or raise: PortFailure (the process is
         killed unless the reply was merely wrong), the error it replied with, NotSupported."""
         message_id = str(self._next_id)
         self._next_id += 1
         data = encode_frame({"request": request, "id": message_id, **metadata}, tensors)
-        deadline = time.monotonic() + self.timeout
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
         channel = self._channel
         try:
-            channel.send(data, deadline, request, self.timeout)
-            reply = channel.receive(deadline, request, self.timeout)
+            channel.send(data, deadline, request, timeout)
+            reply = channel.receive(deadline, request, timeout)
             if reply.get("reply") != request or reply.get("id") != message_id:
                 channel.kill()
                 raise PortMalformed(f"the port answered {request!r} (id {message_id}) with a reply to "
@@ -422,7 +427,12 @@ class ProcessAdapter:
         return self._model_request("parameter_gradients", batch, alpha, beta)
 
 
-def exec_factory(command: str | Sequence[str], timeout: float | None = None):
+def _timeouts(timeout: float | None, start_timeout: float | None) -> dict[str, float]:
+    return {"timeout": DEFAULT_TIMEOUT if timeout is None else timeout,
+            "start_timeout": DEFAULT_START_TIMEOUT if start_timeout is None else start_timeout}
+
+
+def exec_factory(command: str | Sequence[str], timeout: float | None = None, start_timeout: float | None = None):
     """The factory of `--impl exec:COMMAND`: the command (split as a POSIX shell would, `shlex`)
     run as a port for each configuration."""
     argv = shlex.split(command) if isinstance(command, str) else list(command)
@@ -431,19 +441,18 @@ def exec_factory(command: str | Sequence[str], timeout: float | None = None):
     label = "exec:" + (command if isinstance(command, str) else shlex.join(argv))
 
     def factory(config: Config) -> ProcessAdapter:
-        return ProcessAdapter(argv, config, timeout=DEFAULT_TIMEOUT if timeout is None else timeout, label=label)
+        return ProcessAdapter(argv, config, label=label, **_timeouts(timeout, start_timeout))
 
     return factory
 
 
-def isolate_factory(spec: str, timeout: float | None = None):
+def isolate_factory(spec: str, timeout: float | None = None, start_timeout: float | None = None):
     """The factory of `--impl SPEC --isolate`: the in-process adapter SPEC (a built-in name or
     "module:factory") served by `mmtp.conformance.process.server` in a child process."""
     argv = [sys.executable, "-m", "mmtp.conformance.process.server", spec]
 
     def factory(config: Config) -> ProcessAdapter:
-        adapter = ProcessAdapter(argv, config, timeout=DEFAULT_TIMEOUT if timeout is None else timeout,
-                                 label=f"{spec} (isolated)")
+        adapter = ProcessAdapter(argv, config, label=f"{spec} (isolated)", **_timeouts(timeout, start_timeout))
         if adapter._hello is not None:
             adapter.name = f"{adapter.name} [isolated]"
         return adapter
@@ -451,4 +460,4 @@ def isolate_factory(spec: str, timeout: float | None = None):
     return factory
 
 
-__all__ = ["Channel", "DEFAULT_TIMEOUT", "MAX_RESTARTS", "ProcessAdapter", "exec_factory", "isolate_factory"]
+__all__ = ["Channel", "DEFAULT_START_TIMEOUT", "DEFAULT_TIMEOUT", "MAX_RESTARTS", "ProcessAdapter", "exec_factory", "isolate_factory"]

@@ -145,9 +145,10 @@ def _takes_convention(method) -> bool:
         return False
 
 
-def check_vectors(root, impl, *, isolate: bool = False, timeout: float | None = None) -> VectorReport:
+def check_vectors(root, impl, *, isolate: bool = False, timeout: float | None = None,
+                  start_timeout: float | None = None) -> VectorReport:
     """Run `impl` (a built-in name, "module:factory", "exec:COMMAND", a factory or an adapter) through
-    the set at `root`. `isolate` and `timeout`: as `mmtp.conformance.load_adapter`'s. A call that
+    the set at `root`. `isolate`, `timeout`, `start_timeout`: as `mmtp.conformance.load_adapter`'s. A call that
     raises (an implementation's error, a port that times out, exits or breaks the protocol) fails
     every output it was to give, with what it raised; the run goes on."""
     root = Path(root)
@@ -158,7 +159,7 @@ def check_vectors(root, impl, *, isolate: bool = False, timeout: float | None = 
     for group_name, group in manifest["weights"].items():
         config = Config.from_dict(group["config"])
         weights, _ = load_weights(safe_path(root, group["npz"]), config)
-        adapter = load_adapter(impl, config, isolate=isolate, timeout=timeout)
+        adapter = load_adapter(impl, config, isolate=isolate, timeout=timeout, start_timeout=start_timeout)
         try:
             label, dtype = adapter.name, np.dtype(adapter.dtype).name
             caps = set(adapter.capabilities)

@@ -3,7 +3,7 @@
     mmtp vectors export DIR [--config small|paper|FILE.json] [--seed 0] [--overwrite]
         real Argoverse 2 scenes are added when MMTP_ARGOVERSE2_DIR is set (--real N of them)
     mmtp vectors check DIR --impl reference|torch|torch64|onnx|keras|module:factory|exec:COMMAND [--json FILE]
-        [--isolate] [--timeout S]
+        [--isolate] [--timeout S] [--start-timeout S]
 
 `check` exits 0 when every supported output is within its tolerance, 1 when one is not,
 2 when the set is refused (a hash mismatch, a path leaving the folder, a bad manifest).
@@ -49,7 +49,8 @@ def _check(args: argparse.Namespace) -> int:
         target = Path(args.json)
         if target.is_dir() or not target.parent.is_dir():
             raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
-    report = check_vectors(args.dir, args.impl, isolate=args.isolate, timeout=args.timeout)
+    report = check_vectors(args.dir, args.impl, isolate=args.isolate, timeout=args.timeout,
+                           start_timeout=args.start_timeout)
     print(report.table())
     if args.json:
         report.write_json(args.json)
