@@ -124,12 +124,17 @@ static int read_weights(const st_frame *frame, const mmtp_config *config, mmtp_w
             }
         }
         continue;
-    wrong_shape:
-        snprintf(message, sizeof message, "weights: '%s' has %d dimensions of sizes (%lld, %lld, %lld), expected "
-                 "(%d, %d, %d) with %d", p->name, t->ndim, t->ndim > 0 ? (long long)t->shape[0] : 0LL,
-                 t->ndim > 1 ? (long long)t->shape[1] : 0LL, t->ndim > 2 ? (long long)t->shape[2] : 0LL,
-                 p->shape[0], p->ndim > 1 ? p->shape[1] : 0, p->ndim > 2 ? p->shape[2] : 0, p->ndim);
-        goto fail;
+    wrong_shape: {
+            char got[256], want[64];
+            size_t at_got = 0, at_want = 0;
+            for (d = 0; d < t->ndim && at_got < sizeof got - 32; d++)
+                at_got += (size_t)sprintf(got + at_got, d ? ", %lld" : "%lld", (long long)t->shape[d]);
+            got[at_got] = '\0';
+            for (d = 0; d < p->ndim; d++) at_want += (size_t)sprintf(want + at_want, d ? ", %d" : "%d", p->shape[d]);
+            want[at_want] = '\0';
+            snprintf(message, sizeof message, "weights: '%s' has shape (%s), expected (%s)", p->name, got, want);
+            goto fail;
+        }
     }
     for (k = 0; k < frame->count; k++) {
         int known = 0;
