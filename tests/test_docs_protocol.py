@@ -1,0 +1,153 @@
+"""docs/protocol.md says what the code does: its tables are the contract's names, axes and
+dtypes and the canonical weights' shapes; its example frame is the bytes the client writes;
+its commands run; its skeleton port, standard Python only, is driven by the suite."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import shlex
+import sys
+from pathlib import Path
+
+import pytest
+
+from mmtp.cli import main as mmtp_main
+from mmtp.conformance import CAPABILITIES
+from mmtp.conformance.process.frames import encode_frame
+from mmtp.conformance.runner import run_suite
+from mmtp.spec import (INPUTS, INTERMEDIATES, LOSS_DIAGNOSTICS, LOSS_TERMS, METRICS, OUTPUTS, SAMPLE_METRICS, Config,
+                       parameter_shapes)
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = (ROOT / "docs" / "protocol.md").read_text()
+WIRE = {"float": "F64", "int": "I64", "bool": "BOOL"}
+REPLY = {"float": "the port's", "int": "I64", "bool": "BOOL"}
+
+
+def section(title: str) -> str:
+    start = DOC.index(title)
+    end = DOC.find("\n#", start + len(title))
+    return DOC[start:end if end >= 0 else len(DOC)]
+
+
+def tables(text: str) -> list[list[list[str]]]:
+    """Every markdown table in `text`: rows of cells (the header row first, the rule dropped)."""
+    found, current = [], []
+    for line in text.splitlines() + [""]:
+        if line.startswith("|"):
+            cells = [c.strip() for c in re.split(r"(?<!\\)\|", line.strip())[1:-1]]
+            if not all(set(c) <= set("-: ") for c in cells):
+                current.append(cells)
+        elif current:
+            found.append(current)
+            current = []
+    return found
+
+
+def names(cell: str) -> list[str]:
+    return re.findall(r"`([^`]+)`", cell)
+
+
+def axes(cell: str) -> tuple[str, ...]:
+    inner = cell.strip("()").replace(" ", "")
+    return tuple(inner.split(",")) if inner else ()
+
+
+def code_block(language: str, start: str = "") -> str:
+    for match in re.finditer(rf"```{language}\n(.*?)```", DOC, re.S):
+        if match.group(1).startswith(start):
+            return match.group(1)
+    raise AssertionError(f"no ```{language} block starting {start!r}")
+
+
+def test_the_forward_tables_are_the_contracts_inputs_and_outputs():
+    inputs, outputs = tables(section("### `forward`"))[:2]
+    assert {names(r[0])[0]: (axes(r[1]), r[2]) for r in inputs[1:]} == {
+        name: (axes_, WIRE[kind]) for name, (axes_, kind) in INPUTS.items()}
+    assert {names(r[0])[0]: axes(r[1]) for r in outputs[1:]} == {
+        name: tuple(a.replace(" ", "") for a in axes_) for name, (axes_, _) in {**OUTPUTS, **INTERMEDIATES}.items()}
+
+
+@pytest.mark.parametrize("title, contract", [("### `loss`", {**LOSS_TERMS, **LOSS_DIAGNOSTICS}),
+                                             ("### `metrics`", {**SAMPLE_METRICS, **METRICS})])
+def test_the_loss_and_metrics_tables_are_the_contracts(title, contract):
+    (table,) = tables(section(title))
+    documented = {name: (axes(row[1]), row[2]) for row in table[1:] for name in names(row[0])}
+    assert documented == {name: (tuple(a for a in axes_), REPLY[kind]) for name, (axes_, kind) in contract.items()}
+
+
+def test_the_capability_table_is_the_suites():
+    table = tables(section("### `hello`"))[1]
+    assert [names(r[0])[0] for r in table[1:]] == list(CAPABILITIES)
+
+
+def test_the_configuration_fields_are_every_field_of_config():
+    text = section("### `hello`")
+    table = next(t for t in tables(text) if t[0][0] == "field")
+    read = [names(r[0])[0] for r in table[1:]]
+    paragraph = text[text.index("and fields a forward pass does not read"):]
+    unread = names(paragraph[:paragraph.index("\n\n")])
+    assert sorted(read + unread) == sorted(f.name for f in dataclasses.fields(Config))
+
+
+def _shape(expression: str, config: Config, i: int, widths: tuple[int, ...]) -> tuple[int, ...]:
+    c = config
+    symbols = {"k": c.conv_kernel, "S": c.agent_state_dim, "C": c.conv_channels, "E": c.embed_dim, "D": c.waypoint_dim,
+               "P": c.waypoint_hidden, "Q": c.lane_attribute_hidden, "H": c.num_heads, "d": c.head_dim,
+               "M": c.num_modes, "F": c.ffn_dim, "T_f": c.future_steps, "lane_attribute_classes": c.lane_attribute_classes,
+               "sum": sum, "w": widths, "i": i}
+    python = expression.strip("()").replace("w_{i+1}", "w[i+1]").replace("w_i", "w[i]")
+    python = re.sub(r"(?<=[\w)\]])\s+(?=[\w(])", "*", python)  # "4 E" -> "4*E", "2 P + Q" -> "2*P + Q"
+    return tuple(eval(part, {}, symbols) for part in python.split(","))  # noqa: S307  (the doc's own formulas)
+
+
+@pytest.mark.parametrize("name", ["small", "paper", "demo"])
+def test_the_weights_table_gives_every_canonical_name_and_shape(name):
+    config = Config.named(name)
+    table = tables(section("### `load_weights`"))[0]
+    rows = []
+    for cells in table[1:]:
+        for pattern in names(cells[0]):
+            regex = re.escape(pattern).replace(r"\{block\}", "(agent_agent|agent_map)")
+            regex = regex.replace(r"\{decoder\}", "(trajectory_decoder|score_decoder)").replace(r"\{i\}", r"(\d+)")
+            rows.append((re.compile(regex + "$"), cells[1]))
+    for weight, shape in parameter_shapes(config).items():
+        matching = [(regex, expression) for regex, expression in rows if regex.match(weight)]
+        assert len(matching) == 1, (weight, [r.pattern for r, _ in matching])
+        regex, expression = matching[0]
+        i = int(weight.split(".")[2]) if ".layers." in weight else 0
+        out = 2 * config.future_steps if weight.startswith("trajectory") else 1
+        widths = (3 * config.embed_dim, *config.decoder_hidden, out)
+        assert _shape(expression, config, i, widths) == shape, (weight, expression)
+
+
+def test_the_example_frame_is_the_bytes_the_client_writes():
+    import numpy as np
+
+    dump = code_block("text", "0000")
+    data = bytes(int(h, 16) for line in dump.splitlines() for h in line[6:54].split())
+    assert data == encode_frame({"reply": "forward", "id": "7", "status": "ok"},
+                                {"scores": np.array([[0.5, -1.0]], dtype=np.float32)})
+
+
+def test_the_commands_run_as_written(monkeypatch):
+    from mmtp.ports.c.build import build
+
+    monkeypatch.chdir(ROOT)
+    for line in code_block("bash", "python -m mmtp.ports.c.build").splitlines():
+        words = shlex.split(line.split("  #")[0])
+        if words[:3] == ["python", "-m", "mmtp.ports.c.build"]:
+            assert build().resolve() == (ROOT / "ports" / "c" / "build" / "mmtp-c-port").resolve()
+        else:
+            assert words[0] == "mmtp" and mmtp_main(words[1:]) == 0, line
+
+
+def test_the_skeleton_is_driven_by_the_suite(tmp_path):
+    skeleton = tmp_path / "skeleton.py"
+    skeleton.write_text(code_block("python", "#!/usr/bin/env python3"))
+    report = run_suite(f"exec:{sys.executable} {skeleton}", checks=["interface.outputs", "equivalence.outputs"],
+                       timeout=60)
+    assert [(r.name, r.status) for r in report.results] == [("interface.outputs", "passed"),
+                                                            ("equivalence.outputs", "failed")], report.table()
+    assert report.adapter_name == "zeros (skeleton)" and report.exit_code == 1
