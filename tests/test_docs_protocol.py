@@ -87,7 +87,7 @@ def test_the_configuration_fields_are_every_field_of_config():
     table = next(t for t in tables(text) if t[0][0] == "field")
     read = [names(r[0])[0] for r in table[1:]]
     paragraph = text[text.index("and fields a forward pass does not read"):]
-    unread = names(paragraph[:paragraph.index("\n\n")])
+    unread = names(paragraph.split("\n\n")[0])
     assert sorted(read + unread) == sorted(f.name for f in dataclasses.fields(Config))
 
 
