@@ -199,46 +199,53 @@ void mmtp_weights_free(mmtp_weights *w) {
 
 /* ---- layers -------------------------------------------------------------------------------- */
 
-#define TILE_ROWS 4
-#define TILE_COLS 16
+#define TILE_ROWS 8
+#define TILE_COLS 8
+
+/* The rows [r0, r1) and columns [c0, c1) of out = inp W + b, one row at a time: for each
+ * input i, the row's outputs += inp[r, i] W[i, c0:c1] (contiguous, so it vectorises). */
+static void matmul_rows(float *out, const float *inp, const float *weight, const float *bias, int r0, int r1,
+                        int c0, int c1, int d_in, int d_out, size_t in_stride) {
+    int r, c, i;
+    for (r = r0; r < r1; r++) {
+        const float *x = inp + (size_t)r * in_stride;
+        float *y = out + (size_t)r * d_out;
+        for (c = c0; c < c1; c++) y[c] = bias ? bias[c] : 0.0f;
+        for (i = 0; i < d_in; i++) {
+            const float a = x[i], *w_row = weight + (size_t)i * d_out;
+            for (c = c0; c < c1; c++) y[c] += a * w_row[c];
+        }
+    }
+}
 
 /* Dense layer: out = inp W + b.
  * inp (rows, d_in), row r at inp + r * in_stride; weight (d_in, d_out), input-major as the
  * canonical layout; bias (d_out,) or NULL; out (rows, d_out).
- * Each output is bias + sum_i inp[r, i] W[i, c] in the order of i, so tiles (4 rows by 16
- * columns held in registers, each weight row read once per 4 input rows) and the edges give
- * the same bits. */
+ * Every output is bias + sum_i inp[r, i] W[i, c] summed in the order of i, in tiles of 8 rows
+ * by 8 columns held in registers (each weight read once per 8 input rows) and, at the edges,
+ * row by row: the same operations in the same order, so the same bits wherever a row falls. */
 static void matmul_forward(float *out, const float *inp, const float *weight, const float *bias,
                            int rows, int d_in, int d_out, size_t in_stride) {
-    int r0, c0, r, c, i;
-    for (r0 = 0; r0 < rows; r0 += TILE_ROWS) {
-        int nr = rows - r0 < TILE_ROWS ? rows - r0 : TILE_ROWS;
-        for (c0 = 0; c0 < d_out; c0 += TILE_COLS) {
-            int nc = d_out - c0 < TILE_COLS ? d_out - c0 : TILE_COLS;
-            if (nr == TILE_ROWS && nc == TILE_COLS) {
-                float acc[TILE_ROWS][TILE_COLS];
-                for (r = 0; r < TILE_ROWS; r++)
-                    for (c = 0; c < TILE_COLS; c++) acc[r][c] = bias ? bias[c0 + c] : 0.0f;
-                for (i = 0; i < d_in; i++) {
-                    const float *w_row = weight + (size_t)i * d_out + c0;
-                    for (r = 0; r < TILE_ROWS; r++) {
-                        const float a = inp[(size_t)(r0 + r) * in_stride + i];
-                        for (c = 0; c < TILE_COLS; c++) acc[r][c] += a * w_row[c];
-                    }
+    int r0, c0, r, c, i, full_cols = d_out - d_out % TILE_COLS;
+    for (r0 = 0; r0 + TILE_ROWS <= rows; r0 += TILE_ROWS) {
+        for (c0 = 0; c0 < full_cols; c0 += TILE_COLS) {
+            float acc[TILE_ROWS][TILE_COLS];
+            for (r = 0; r < TILE_ROWS; r++)
+                for (c = 0; c < TILE_COLS; c++) acc[r][c] = bias ? bias[c0 + c] : 0.0f;
+            for (i = 0; i < d_in; i++) {
+                const float *w_row = weight + (size_t)i * d_out + c0;
+                for (r = 0; r < TILE_ROWS; r++) {
+                    const float a = inp[(size_t)(r0 + r) * in_stride + i];
+                    for (c = 0; c < TILE_COLS; c++) acc[r][c] += a * w_row[c];
                 }
-                for (r = 0; r < TILE_ROWS; r++)
-                    for (c = 0; c < TILE_COLS; c++) out[(size_t)(r0 + r) * d_out + c0 + c] = acc[r][c];
-            } else {
-                for (r = 0; r < nr; r++)
-                    for (c = 0; c < nc; c++) {
-                        const float *x = inp + (size_t)(r0 + r) * in_stride;
-                        float acc = bias ? bias[c0 + c] : 0.0f;
-                        for (i = 0; i < d_in; i++) acc += x[i] * weight[(size_t)i * d_out + c0 + c];
-                        out[(size_t)(r0 + r) * d_out + c0 + c] = acc;
-                    }
             }
+            for (r = 0; r < TILE_ROWS; r++)
+                for (c = 0; c < TILE_COLS; c++) out[(size_t)(r0 + r) * d_out + c0 + c] = acc[r][c];
         }
+        if (full_cols < d_out)
+            matmul_rows(out, inp, weight, bias, r0, r0 + TILE_ROWS, full_cols, d_out, d_in, d_out, in_stride);
     }
+    matmul_rows(out, inp, weight, bias, r0, rows, 0, d_out, d_in, d_out, in_stride);
 }
 
 /* ELU(x) = x if x > 0 else exp(x) - 1   (Clevert et al., 2016), in place over n values. */
