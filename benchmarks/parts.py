@@ -200,6 +200,48 @@ def keras(options):
     return _port(options, "keras")
 
 
+def _c_port(options: dict[str, Any], batch_size: int | None = None) -> dict[str, Any]:
+    """The C port (ports/c), built here with cc, driven through the process protocol as `mmtp conform
+    --impl c` drives it: NumPy in and out over its pipes, the five outputs asked for (`outputs`),
+    one thread (plain C99). `port_cpu_s` is the port's own CPU time per forward (its replies'
+    `cpu_seconds`), the part of the wall time that is not the pipes."""
+    import statistics
+
+    from mmtp.conformance.process import ProcessAdapter
+    from mmtp.ports.c.build import BuildError, build
+    from mmtp.spec import OUTPUT_KEYS
+
+    try:
+        binary = build()
+    except BuildError as exc:
+        raise Unavailable(f"not built: {exc}") from None
+    config = config_of(options)
+    batch = {k: v for k, v in _batch(options, batch_size).items() if k in INPUT_KEYS}
+    cpu: list[float] = []
+    with ProcessAdapter([str(binary)], config, outputs=OUTPUT_KEYS) as port:
+        port.load_weights(init_weights(config, seed=0))
+
+        def run():
+            port.forward(batch)
+            cpu.append(float(port.last_reply.get("cpu_seconds", "nan")))
+
+        result = _timed(options, run)
+    timed = cpu[-result["repeats"]:]
+    result.update(implementation=port.name, port_cpu_s=statistics.median(timed), port_cpu_min_s=min(timed),
+                  threads_note="one thread: plain C99 (--threads does not apply)")
+    return result
+
+
+def c_port(options):
+    """The C port (ports/c, C99, one thread) through the process protocol."""
+    return _c_port(options)
+
+
+def latency_c(options):
+    """Batch 1, the C port through the process protocol."""
+    return _c_port({**options, "repeats": options["latency_repeats"]}, batch_size=1)
+
+
 # ---- one sample ------------------------------------------------------------------------------
 
 def latency_fast(options):
@@ -378,8 +420,9 @@ PARTS: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
     "forward.reference64": reference64, "forward.reference32": reference32,
     "forward.torch_literal64": torch_literal64, "forward.torch_literal": torch_literal,
     "forward.torch_fast": torch_fast, "forward.torch_compiled": torch_compiled,
-    "forward.onnx": onnx, "forward.keras": keras,
+    "forward.onnx": onnx, "forward.keras": keras, "forward.c": c_port,
     "latency.torch_fast": latency_fast, "latency.torch_compiled": latency_compiled, "latency.onnx": latency_onnx,
+    "latency.c": latency_c,
     "train_step": train_step, "loader": loader,
     "encode.logs_1": encode_logs_1, "encode.logs_workers": encode_logs_workers, "encode.scenario": encode_scenario,
     **{f"suite.{impl}.ci": _suite_part(impl, "ci") for impl in SUITE_IMPLS},

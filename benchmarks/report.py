@@ -28,9 +28,11 @@ FORWARD_ROWS = (  # part, label, FLOPs formulation
     ("forward.torch_compiled", "torch production, torch.compile, float32", "fast"),
     ("forward.onnx", "ONNX port, onnxruntime, float32", "fast"),
     ("forward.keras", "Keras port", "literal"),
+    ("forward.c", "C port (ports/c), 1 thread, over pipes", "fast"),
 )
 LATENCY_ROWS = (("latency.torch_fast", "production, eager"), ("latency.torch_compiled", "production, torch.compile"),
                 ("latency.onnx", "ONNX port"))
+PORT_LATENCY_ROWS = (("latency.c", "C port, 1 thread, over pipes"),)  # shown; not part of the latency target
 
 
 def _ok(parts: dict[str, Any], name: str) -> dict[str, Any] | None:
@@ -137,7 +139,7 @@ def table(result: dict[str, Any]) -> str:
         tail += f"  (compile {compile_s:.0f} s)" if compile_s else ""
         lines.append(f"  {label:<44} {_seconds(parts.get(name))}{tail}")
     lines.append("\nlatency, batch 1")
-    for name, label in LATENCY_ROWS:
+    for name, label in LATENCY_ROWS + PORT_LATENCY_ROWS:
         lines.append(f"  {label:<44} {_seconds(parts.get(name))}")
     lines.append("\ntraining and data")
     for name, label, key, unit in (("train_step", f"train step (fwd+bwd+NAdam), batch {batch}", "samples_per_s", "samples/s"),

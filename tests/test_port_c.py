@@ -188,3 +188,40 @@ def test_a_configuration_it_cannot_read_is_a_load_error(binary):
     paper_like = Config.named("paper").replace(decoder_hidden=tuple(range(1, 40)))  # more hidden layers than it keeps
     with pytest.raises(ValueError, match="decoder_hidden"):
         load_adapter(f"exec:{binary}", paper_like)
+
+
+def test_the_docs_commands_run_as_written(binary, tmp_path, monkeypatch, capsys):
+    """docs/ports.md's C port block, line by line, from the repository root (the JSON to a temporary folder)."""
+    import shlex
+
+    from mmtp.ports.c.build import build
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "ports.md").read_text()
+    block = text[text.index("```bash\npython -m mmtp.ports.c.build"):].split("```")[1]
+    monkeypatch.chdir(root)
+    for line in block.splitlines()[1:]:
+        words = shlex.split(line.split("  #")[0])
+        if not words:
+            continue
+        if words[:3] == ["python", "-m", "mmtp.ports.c.build"]:
+            assert build() == binary
+        elif words[0] == "ports/c/build/mmtp-c-port":
+            assert subprocess.run(words, capture_output=True).returncode == 0
+        else:
+            words = [str(tmp_path / w) if w.endswith(".json") else w for w in words]
+            assert words[0] == "mmtp" and mmtp_main(words[1:]) == 0, line
+    assert "verdict: PASSED" in capsys.readouterr().out
+
+
+def test_the_bench_parts_time_the_port(binary, tmp_path):
+    import json
+
+    out = tmp_path / "bench.json"
+    assert mmtp_main(["bench", "--config", "small", "--batch", "4", "--quick", "--in-process", "--quiet",
+                      "--part", "forward.c", "--part", "latency.c", "--json", str(out)]) == 0
+    parts = json.loads(out.read_text())["parts"]
+    for name in ("forward.c", "latency.c"):
+        part = parts[name]
+        assert part["status"] == "ok", part
+        assert 0 < part["port_cpu_s"] <= part["max_s"] and part["implementation"].startswith("mmtp C port")

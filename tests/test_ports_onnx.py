@@ -119,3 +119,70 @@ def test_exported_vector_set_passes_on_onnxruntime(exported, tmp_path):
     assert {"forward.agent_attention", "forward.map_attention", "intermediate.decoder_input"} <= passed
     assert {r.case for r in report.rows if r.output == "forward.map_attention" and r.status == "passed"} >= {
         "no_lanes", "single_mode", "full_padding_junk"}
+
+
+# ---- no sequence operators ------------------------------------------------------------------------
+
+def test_the_graph_holds_tensors_only_and_the_documented_operators(exported):
+    """No sequence operator and no sequence-typed value (runtimes without sequence types run it),
+    and exactly the operator set docs/ports.md lists."""
+    from pathlib import Path
+
+    from mmtp.ports.onnx_export import OPERATOR_SET, SEQUENCE_OPERATORS
+
+    for path in exported.values():
+        model = onnx.load(path)
+        used = {node.op_type for node in model.graph.node}
+        assert not used & SEQUENCE_OPERATORS and used <= OPERATOR_SET, sorted(used - OPERATOR_SET)
+        assert {node.domain for node in model.graph.node} <= {""}  # ONNX's default domain only
+        inferred = onnx.shape_inference.infer_shapes(model)
+        kinds = {v.type.WhichOneof("value") for v in [*inferred.graph.value_info, *model.graph.input,
+                                                      *model.graph.output]}
+        assert kinds == {"tensor_type"}
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "ports.md").read_text()
+    listed = docs[docs.index("Operators (ONNX opset 18"):].split("\n\n")[0]
+    import re
+
+    assert set(re.findall(r"`(\w+)`", listed)) == set(OPERATOR_SET)
+
+
+def _split_graph(position_from_input: bool = False):
+    """x (2, 6) -> SplitToSequence by 2 along axis 1 -> SequenceAt 0, 2 -> their sum; the position
+    of the second either a constant or (refused) a graph input."""
+    from onnx import TensorProto, helper
+
+    nodes = [helper.make_node("Constant", [], ["two"], value=helper.make_tensor("two", TensorProto.INT64, [], [2])),
+             helper.make_node("SplitToSequence", ["x", "two"], ["seq"], axis=1),
+             helper.make_node("Constant", [], ["p0"], value=helper.make_tensor("p0", TensorProto.INT64, [], [0])),
+             helper.make_node("SequenceAt", ["seq", "p0"], ["a"])]
+    inputs = [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2, 6])]
+    if position_from_input:
+        inputs.append(helper.make_tensor_value_info("p2", TensorProto.INT64, []))
+    else:
+        nodes.append(helper.make_node("Constant", [], ["p2"], value=helper.make_tensor("p2", TensorProto.INT64, [],
+                                                                                       [2])))
+    nodes += [helper.make_node("SequenceAt", ["seq", "p2"], ["b"]), helper.make_node("Add", ["a", "b"], ["y"])]
+    graph = helper.make_graph(nodes, "split", inputs, [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, 2])])
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+
+
+def test_remove_sequence_operators_keeps_the_function():
+    from onnx.reference import ReferenceEvaluator
+
+    from mmtp.ports.onnx_export import remove_sequence_operators
+
+    model = _split_graph()
+    x = np.arange(12, dtype=np.float32).reshape(2, 6)
+    before = ReferenceEvaluator(model).run(None, {"x": x})[0]
+    remove_sequence_operators(model)
+    onnx.checker.check_model(model)
+    assert {n.op_type for n in model.graph.node} == {"Constant", "Slice", "Add"}
+    after = ReferenceEvaluator(model).run(None, {"x": x})[0]
+    assert np.array_equal(after, before) and np.array_equal(after, x[:, 0:2] + x[:, 4:6])
+
+
+def test_remove_sequence_operators_refuses_what_it_cannot_rewrite():
+    from mmtp.ports.onnx_export import remove_sequence_operators
+
+    with pytest.raises(ValueError, match="not a constant"):
+        remove_sequence_operators(_split_graph(position_from_input=True))
