@@ -18,7 +18,7 @@ default configuration has exactly the 6,328,125 parameters the paper reports:
 
 `mmtp params` prints the count layer by layer. Several other plausible choices also reach
 6,328,125 (for example conv 192 x 3, head_dim 128, waypoint 64, lane attributes 128,
-decoders (768, 768, 256); the README lists it and a test counts it); this one keeps
+decoders (768, 768, 256); docs/model.md lists it and a test counts it); this one keeps
 the per-head width equal in both encoders (the multi-modal attention needs 256 anyway:
 each head's output is a 256-wide mode feature that is added to the 256-wide query).
 

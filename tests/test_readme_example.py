@@ -6,11 +6,13 @@ from pathlib import Path
 
 from mmtp.conformance import run_suite
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = (ROOT / "README.md", ROOT / "docs" / "model.md")
 
 
 def _readme_block(first_line: str) -> str:
-    text = README.read_text()
+    """The code block starting with first_line, in the README or the model's page."""
+    text = next(t for t in (p.read_text() for p in PAGES) if first_line in t)
     start = text.index(first_line)
     return text[start : text.index("```", start)]
 

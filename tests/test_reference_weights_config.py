@@ -178,7 +178,7 @@ def test_every_single_byte_corruption_is_a_value_error_or_loads_cleanly(tmp_path
 
 
 def test_the_readmes_alternative_sizes_also_give_the_papers_count():
-    """README: conv 192 x 3, head width 128, waypoint 64, lane 128, decoders (768, 768, 256)."""
+    """docs/model.md: conv 192 x 3, head width 128, waypoint 64, lane 128, decoders (768, 768, 256)."""
     alternative = Config(conv_channels=192, conv_kernel=3, head_dim=128, waypoint_hidden=64,
                          lane_attribute_hidden=128, decoder_hidden=(768, 768, 256))
     assert paper_count_from_the_architecture(alternative) == PAPER_PARAMETER_COUNT
