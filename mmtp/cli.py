@@ -39,6 +39,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def extra_providing(module: str) -> str | None:
+    """The smallest of mmtp's extras (pyproject.toml's optional dependencies, read from the
+    installed package's metadata) that installs the top-level module `module`; None when no
+    extra does (then the missing module is not one of mmtp's optional dependencies)."""
+    import importlib.metadata
+    import re
+
+    try:
+        requirements = importlib.metadata.metadata("mmtp").get_all("Requires-Dist") or []
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    wanted = module.split(".")[0].lower().replace("-", "_")
+    extras: dict[str, list[str]] = {}
+    for requirement in requirements:
+        found = re.match(r"\s*([A-Za-z0-9_.-]+)[^;]*;\s*extra\s*==\s*['\"]([^'\"]+)['\"]", requirement)
+        if found:
+            extras.setdefault(found.group(2), []).append(found.group(1).lower().replace("-", "_"))
+    providing = [name for name, dists in extras.items() if wanted in dists]
+    return min(providing, key=lambda name: (name == "dev", len(extras[name]), name), default=None)
+
+
+def missing_extra_hint(exc: BaseException) -> str | None:
+    """"install mmtp[EXTRA] ..." when exc, or what caused it, is a missing module that one of
+    mmtp's extras installs; None otherwise."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, ModuleNotFoundError) and exc.name:
+            extra = extra_providing(exc.name)
+            if extra:
+                return f"install mmtp[{extra}] (pip install 'mmtp[{extra}]'), which brings {exc.name.split('.')[0]}"
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -53,8 +88,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # the user sees one line; --debug shows where it came from
         if args.debug:
             traceback.print_exc()
-        kind = "" if isinstance(exc, (ValueError, FileNotFoundError)) else f"{type(exc).__name__}: "
-        print(f"mmtp {args.command}: error: {kind}{exc}", file=sys.stderr)
+        hint = missing_extra_hint(exc)
+        kind = "" if isinstance(exc, (ValueError, FileNotFoundError)) or hint else f"{type(exc).__name__}: "
+        print(f"mmtp {args.command}: error: {kind}{exc}{': ' + hint if hint else ''}", file=sys.stderr)
         return 2
 
 
