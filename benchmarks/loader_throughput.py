@@ -34,6 +34,8 @@ from pathlib import Path
 
 import torch
 
+from mmtp.spec.schema import LOSS
+
 
 def loader_rate(data, order, batch_size, workers) -> float:
     from mmtp.torch_impl.training.data import batch_loader, step_batches
@@ -60,7 +62,7 @@ def step_rate(config, batch_size, steps) -> float:
         out = model.forward_batch(x)
         terms = loss(out["trajectories"], out["scores"], x["future"])
         opt.zero_grad()
-        terms["loss"].backward()
+        terms[LOSS].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
         opt.step()
         if k:

@@ -25,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from mmtp.conformance.adapters import ADAPTERS
 from mmtp.spec import INPUT_KEYS, Config, init_weights, small_config
+from mmtp.spec.schema import LOSS
 
 from .timing import peak_rss_bytes, repeat, thread_limits
 
@@ -236,7 +238,7 @@ def train_step(options):
     def step():
         optimizer.zero_grad(set_to_none=True)
         out = model(*args)
-        loss(out["trajectories"], out["scores"], future, config.loss_alpha, config.smooth_l1_beta)["loss"].backward()
+        loss(out["trajectories"], out["scores"], future, config.loss_alpha, config.smooth_l1_beta)[LOSS].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.gradient_clip_norm)
         optimizer.step()
         sync()
@@ -361,7 +363,7 @@ def _suite(options: dict[str, Any], impl: str, profile: str) -> dict[str, Any]:
             "not_passing": failed}
 
 
-SUITE_IMPLS = ("reference", "torch", "torch64", "torch-literal", "torch64-literal", "onnx", "keras")  # CI profile
+SUITE_IMPLS = tuple(name for name, entry in ADAPTERS.items() if entry.fast)  # CI profile: every built-in adapter
 THOROUGH_IMPLS = ("reference", "torch")
 
 

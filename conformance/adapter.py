@@ -4,7 +4,7 @@ An implementation plugs in through a factory, named `module:callable` on the com
 (`mmtp conform --impl mypkg.port:make_adapter`) or by the `MMTP_IMPL` environment variable
 under pytest. The factory takes the model's configuration and returns an adapter:
 
-    factory(config: mmtp.reference.Config) -> Adapter
+    factory(config: mmtp.spec.Config) -> Adapter
 
 An adapter is any object with these attributes (subclassing `Adapter` is a convenience,
 not a requirement):
@@ -20,7 +20,7 @@ not a requirement):
                                   (`mmtp.spec.batch`): "trajectories", "probabilities",
                                   "scores"; with "attention" also "agent_attention" and
                                   "map_attention"; with "intermediates" any of
-                                  mmtp.reference.INTERMEDIATE_KEYS it has. NumPy arrays out.
+                                  mmtp.spec.INTERMEDIATE_KEYS it has. NumPy arrays out.
                                   Padded slots may hold NaN or inf: handling that is the
                                   implementation's job, and a check.
     loss(trajectories, scores, future, alpha, beta) -> dict          ("loss")
@@ -61,10 +61,12 @@ import numpy as np
 
 from mmtp.spec import Config
 
+from .adapters import ADAPTERS
+
 CAPABILITIES = {
     "forward": "inference on a NumPy batch: trajectories, probabilities, scores",
     "attention": "forward also returns agent_attention (B, H, N) and map_attention (B, M, L, W)",
-    "intermediates": "forward also returns named intermediates (mmtp.reference.INTERMEDIATE_KEYS)",
+    "intermediates": "forward also returns named intermediates (mmtp.spec.INTERMEDIATE_KEYS)",
     "loss": "the training loss and its parts on given predictions",
     "metrics": "minADE, minFDE, miss rate and brier-minFDE (Argoverse 1)",
     "metrics_argoverse2": "metrics(..., convention='argoverse2') scores Argoverse 2's way",
@@ -73,17 +75,8 @@ CAPABILITIES = {
     "parameter_gradients": "gradients of the loss terms w.r.t. every canonical weight, through the model",
 }
 
-# Built-in implementations: name -> "module:factory".
-BUILTINS = {
-    "reference": "mmtp.conformance.adapters.reference:make_adapter",
-    "torch": "mmtp.conformance.adapters.pytorch:make_float32",
-    "torch32": "mmtp.conformance.adapters.pytorch:make_float32",
-    "torch64": "mmtp.conformance.adapters.pytorch:make_float64",
-    "torch-literal": "mmtp.conformance.adapters.pytorch:make_literal_float32",
-    "torch64-literal": "mmtp.conformance.adapters.pytorch:make_literal_float64",
-    "onnx": "mmtp.conformance.adapters.onnx:make_adapter",
-    "keras": "mmtp.conformance.adapters.keras:make_adapter",
-}
+# Built-in implementations: the table `mmtp.conformance.adapters.ADAPTERS`; name -> "module:factory".
+BUILTINS = {name: entry.factory for name, entry in ADAPTERS.items()}
 
 
 class NotSupported(Exception):

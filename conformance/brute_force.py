@@ -19,6 +19,10 @@ import math
 
 import numpy as np
 
+from mmtp.spec.schema import (BEST_MODE, BEST_PROBABILITY, BRIER_MIN_FDE, FINAL_DISPLACEMENT_ERRORS, LOSS,
+                             MIN_ADE, MIN_FDE, MISS_RATE, SAMPLE_BRIER_MIN_FDE, SAMPLE_MIN_ADE, SAMPLE_MIN_FDE,
+                             SAMPLE_MISS, SCORE_LOSS, SOFT_TARGETS, TRAJECTORY_LOSS)
+
 
 def smooth_l1(x: float, beta: float) -> float:
     """0.5 x^2 / beta where |x| < beta, |x| - 0.5 beta elsewhere."""
@@ -70,9 +74,9 @@ def loss(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0) ->
         soft.append(p_gt)
         fdes.append(fde)
     trajectory_loss, score_loss = traj_sum / b_count, score_sum / b_count
-    return {"loss": score_loss + alpha * trajectory_loss, "score_loss": score_loss,
-            "trajectory_loss": trajectory_loss, "best_mode": np.array(best, dtype=np.int64),
-            "soft_targets": np.array(soft), "final_displacement_errors": np.array(fdes)}
+    return {LOSS: score_loss + alpha * trajectory_loss, SCORE_LOSS: score_loss,
+            TRAJECTORY_LOSS: trajectory_loss, BEST_MODE: np.array(best, dtype=np.int64),
+            SOFT_TARGETS: np.array(soft), FINAL_DISPLACEMENT_ERRORS: np.array(fdes)}
 
 
 def loss_gradients(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0) -> dict:
@@ -101,9 +105,9 @@ def loss_gradients(trajectories, scores, future, alpha: float = 0.5, beta: float
             d_score_s[b, m] = (p[m] - p_gt[m]) / b_count
     zeros_y, zeros_s = np.zeros(y.shape), np.zeros(s.shape)
     return {
-        "trajectory_loss": {"trajectories": d_traj_y, "scores": zeros_s},
-        "score_loss": {"trajectories": zeros_y, "scores": d_score_s},
-        "loss": {"trajectories": alpha * d_traj_y, "scores": d_score_s},
+        TRAJECTORY_LOSS: {"trajectories": d_traj_y, "scores": zeros_s},
+        SCORE_LOSS: {"trajectories": zeros_y, "scores": d_score_s},
+        LOSS: {"trajectories": alpha * d_traj_y, "scores": d_score_s},
     }
 
 
@@ -119,9 +123,9 @@ def metrics(trajectories, future, probabilities=None, k: int = 6, miss_threshold
     y, g = np.asarray(trajectories, float), np.asarray(future, float)
     b_count, m_count, t_count, _ = y.shape
     p = None if probabilities is None else np.asarray(probabilities, float)
-    out = {"min_ade": [], "min_fde": [], "miss": [], "best_mode": []}
+    out = {SAMPLE_MIN_ADE: [], SAMPLE_MIN_FDE: [], SAMPLE_MISS: [], BEST_MODE: []}
     if p is not None:
-        out["brier_min_fde"], out["best_probability"] = [], []
+        out[SAMPLE_BRIER_MIN_FDE], out[BEST_PROBABILITY] = [], []
     for b in range(b_count):
         if p is None:
             kept = list(range(min(k, m_count)))
@@ -131,28 +135,28 @@ def metrics(trajectories, future, probabilities=None, k: int = 6, miss_threshold
         pos = _first_argmin(fde)
         mode = kept[pos]
         ade = sum(_dist(y[b, mode], g[b], t) for t in range(t_count)) / t_count
-        out["min_fde"].append(fde[pos])
-        out["min_ade"].append(ade)
-        out["miss"].append(fde[pos] > miss_threshold)
-        out["best_mode"].append(mode)
+        out[SAMPLE_MIN_FDE].append(fde[pos])
+        out[SAMPLE_MIN_ADE].append(ade)
+        out[SAMPLE_MISS].append(fde[pos] > miss_threshold)
+        out[BEST_MODE].append(mode)
         if p is not None:
             total = sum(float(p[b, m]) for m in kept)
             best_p = float(p[b, mode]) / total
-            out["best_probability"].append(best_p)
-            out["brier_min_fde"].append(fde[pos] + (1.0 - best_p) ** 2)
+            out[BEST_PROBABILITY].append(best_p)
+            out[SAMPLE_BRIER_MIN_FDE].append(fde[pos] + (1.0 - best_p) ** 2)
     return _summary(out, b_count)
 
 
 def _summary(out: dict[str, list], b_count: int) -> dict:
     """Per-sample lists as arrays, and their means over the samples (the evaluators' output)."""
     result = {key: np.array(v) for key, v in out.items()}
-    result["best_mode"] = result["best_mode"].astype(np.int64)
-    result["miss"] = result["miss"].astype(bool)
-    result["minADE"] = sum(out["min_ade"]) / b_count
-    result["minFDE"] = sum(out["min_fde"]) / b_count
-    result["MR"] = sum(out["miss"]) / b_count
-    if "brier_min_fde" in out:
-        result["brier-minFDE"] = sum(out["brier_min_fde"]) / b_count
+    result[BEST_MODE] = result[BEST_MODE].astype(np.int64)
+    result[SAMPLE_MISS] = result[SAMPLE_MISS].astype(bool)
+    result[MIN_ADE] = sum(out[SAMPLE_MIN_ADE]) / b_count
+    result[MIN_FDE] = sum(out[SAMPLE_MIN_FDE]) / b_count
+    result[MISS_RATE] = sum(out[SAMPLE_MISS]) / b_count
+    if SAMPLE_BRIER_MIN_FDE in out:
+        result[BRIER_MIN_FDE] = sum(out[SAMPLE_BRIER_MIN_FDE]) / b_count
     return result
 
 
@@ -167,20 +171,20 @@ def metrics_argoverse2(trajectories, future, probabilities=None, miss_threshold:
     y, g = np.asarray(trajectories, float), np.asarray(future, float)
     b_count, m_count, t_count, _ = y.shape
     p = None if probabilities is None else np.asarray(probabilities, float)
-    out = {"min_ade": [], "min_fde": [], "miss": [], "best_mode": []}
+    out = {SAMPLE_MIN_ADE: [], SAMPLE_MIN_FDE: [], SAMPLE_MISS: [], BEST_MODE: []}
     if p is not None:
-        out["brier_min_fde"], out["best_probability"] = [], []
+        out[SAMPLE_BRIER_MIN_FDE], out[BEST_PROBABILITY] = [], []
     for b in range(b_count):
         fde = [_dist(y[b, m], g[b], t_count - 1) for m in range(m_count)]
         mode = _first_argmin(fde)
-        out["min_fde"].append(fde[mode])
-        out["min_ade"].append(sum(_dist(y[b, mode], g[b], t) for t in range(t_count)) / t_count)
-        out["miss"].append(fde[mode] > miss_threshold)
-        out["best_mode"].append(mode)
+        out[SAMPLE_MIN_FDE].append(fde[mode])
+        out[SAMPLE_MIN_ADE].append(sum(_dist(y[b, mode], g[b], t) for t in range(t_count)) / t_count)
+        out[SAMPLE_MISS].append(fde[mode] > miss_threshold)
+        out[BEST_MODE].append(mode)
         if p is not None:
             best_p = float(p[b, mode]) / sum(float(v) for v in p[b])
-            out["best_probability"].append(best_p)
-            out["brier_min_fde"].append(fde[mode] + (1.0 - best_p) ** 2)
+            out[BEST_PROBABILITY].append(best_p)
+            out[SAMPLE_BRIER_MIN_FDE].append(fde[mode] + (1.0 - best_p) ** 2)
     return _summary(out, b_count)
 
 

@@ -22,6 +22,8 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+
+from .adapters import ADAPTERS, adapters_help
 from pathlib import Path
 
 
@@ -43,7 +45,7 @@ def _conform(args: argparse.Namespace) -> int:
     if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
         sys.path.insert(0, os.getcwd())
     if not args.impl:
-        print("mmtp conform: error: --impl is required (reference, torch, torch64, or package.module:factory)",
+        print(f"mmtp conform: error: --impl is required ({', '.join(ADAPTERS)}, or package.module:factory)",
               file=sys.stderr)
         return 2
     if args.json:  # refused before the run, not after minutes of checks
@@ -93,7 +95,7 @@ def register(subparsers) -> None:
         "conform", help="run the conformance suite on an implementation (exit code = verdict)",
         description=__doc__.split("\n\n")[0])
     p.add_argument("--impl", metavar="NAME|module:factory",
-                   help="reference, torch (float32), torch64, torch-literal, torch64-literal, or package.module:factory")
+                   help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
     p.add_argument("--profile", choices=("ci", "thorough"), default="ci",
                    help="ci: few examples, small configuration (default); thorough: many, small and paper")
     p.add_argument("--seed", type=int, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")

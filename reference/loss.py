@@ -6,6 +6,7 @@ import numpy as np
 
 from mmtp.spec import PAPER
 from mmtp.spec.arguments import loss_arguments, prediction_arrays
+from mmtp.spec.schema import BEST_MODE, FINAL_DISPLACEMENT_ERRORS, LOSS, SCORE_LOSS, SOFT_TARGETS, TRAJECTORY_LOSS
 
 from .layers import softmax
 
@@ -71,10 +72,10 @@ def loss(trajectories: np.ndarray, scores: np.ndarray, future: np.ndarray, alpha
     soft_targets = softmax(-fde, axis=1)  # [B, M]
     score_loss = np.mean(-np.sum(soft_targets * log_softmax(scores, axis=1), axis=1))
     return {
-        "loss": score_loss + alpha * trajectory_loss,
-        "score_loss": score_loss,
-        "trajectory_loss": trajectory_loss,
-        "best_mode": j,
-        "soft_targets": soft_targets,
-        "final_displacement_errors": fde,
+        LOSS: score_loss + alpha * trajectory_loss,
+        SCORE_LOSS: score_loss,
+        TRAJECTORY_LOSS: trajectory_loss,
+        BEST_MODE: j,
+        SOFT_TARGETS: soft_targets,
+        FINAL_DISPLACEMENT_ERRORS: fde,
     }

@@ -30,6 +30,8 @@ import numpy as np
 from mmtp.spec import PAPER
 from mmtp.spec.arguments import (check_probabilities, check_renormalisable, metric_arguments,
                                  prediction_arrays)
+from mmtp.spec.schema import (BEST_MODE, BEST_PROBABILITY, BRIER_MIN_FDE, MIN_ADE, MIN_FDE, MISS_RATE,
+                             SAMPLE_BRIER_MIN_FDE, SAMPLE_MIN_ADE, SAMPLE_MIN_FDE, SAMPLE_MISS)
 
 
 def displacement_errors(trajectories: np.ndarray, future: np.ndarray) -> np.ndarray:
@@ -78,9 +80,9 @@ def evaluate(trajectories: np.ndarray, future: np.ndarray, probabilities: np.nda
     min_ade = np.mean(errors, axis=2)[np.arange(b), position]  # [B, K', T] -> [B, K'] -> [B]
     miss = min_fde > miss_threshold  # [B] bool, strictly greater
     out = {
-        "min_ade": min_ade, "min_fde": min_fde, "miss": miss,
-        "best_mode": order[np.arange(b), position],
-        "minADE": float(np.mean(min_ade)), "minFDE": float(np.mean(min_fde)), "MR": float(np.mean(miss)),
+        SAMPLE_MIN_ADE: min_ade, SAMPLE_MIN_FDE: min_fde, SAMPLE_MISS: miss,
+        BEST_MODE: order[np.arange(b), position],
+        MIN_ADE: float(np.mean(min_ade)), MIN_FDE: float(np.mean(min_fde)), MISS_RATE: float(np.mean(miss)),
     }
     if probabilities is not None:
         p = probabilities[rows, order]  # [B, K'] in candidate order
@@ -89,7 +91,7 @@ def evaluate(trajectories: np.ndarray, future: np.ndarray, probabilities: np.nda
         check_renormalisable(total)
         p = p / total  # [B, K'] renormalised over the kept modes
         best_p = p[np.arange(b), position]  # [B]
-        out["best_probability"] = best_p
-        out["brier_min_fde"] = min_fde + (1.0 - best_p) ** 2
-        out["brier-minFDE"] = float(np.mean(out["brier_min_fde"]))
+        out[BEST_PROBABILITY] = best_p
+        out[SAMPLE_BRIER_MIN_FDE] = min_fde + (1.0 - best_p) ** 2
+        out[BRIER_MIN_FDE] = float(np.mean(out[SAMPLE_BRIER_MIN_FDE]))
     return out

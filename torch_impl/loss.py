@@ -8,6 +8,7 @@ from torch import Tensor
 
 from mmtp.spec import PAPER
 from mmtp.spec.arguments import loss_arguments, prediction_shapes
+from mmtp.spec.schema import BEST_MODE, FINAL_DISPLACEMENT_ERRORS, LOSS, SCORE_LOSS, SOFT_TARGETS, TRAJECTORY_LOSS
 
 from ._checks import as_float_tensor, check_finite_tensor, decision_dtype, hypot_norm
 
@@ -66,13 +67,13 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = PA
     log_p = torch.log_softmax(scores, dim=1)  # [B, M]
     score_loss = (-(soft_targets.to(log_p.dtype) * log_p).sum(dim=1)).mean()
     return {
-        "loss": score_loss + alpha * trajectory_loss,
-        "score_loss": score_loss,
-        "trajectory_loss": trajectory_loss,
-        "best_mode": j,
-        "soft_targets": soft_targets.to(log_p.dtype),
-        "final_displacement_errors": fde.to(trajectories.dtype),
+        LOSS: score_loss + alpha * trajectory_loss,
+        SCORE_LOSS: score_loss,
+        TRAJECTORY_LOSS: trajectory_loss,
+        BEST_MODE: j,
+        SOFT_TARGETS: soft_targets.to(log_p.dtype),
+        FINAL_DISPLACEMENT_ERRORS: fde.to(trajectories.dtype),
     }
 
 
-__all__ = ["final_displacement_errors", "loss"]
+__all__ = [FINAL_DISPLACEMENT_ERRORS, "loss"]

@@ -16,6 +16,8 @@ from torch import Tensor
 from mmtp.spec import PAPER
 from mmtp.spec.arguments import (check_probabilities, check_renormalisable, metric_arguments,
                                  prediction_shapes)
+from mmtp.spec.schema import (BEST_MODE, BEST_PROBABILITY, BRIER_MIN_FDE, MIN_ADE, MIN_FDE, MISS_RATE,
+                             SAMPLE_BRIER_MIN_FDE, SAMPLE_MIN_ADE, SAMPLE_MIN_FDE, SAMPLE_MISS)
 
 from ._checks import as_float_tensor, as_numpy, check_finite_tensor, decision_dtype, hypot_norm
 
@@ -82,8 +84,8 @@ def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None 
     min_ade = errors.mean(dim=2)[rows, position]
     miss = min_fde > miss_threshold
     out = {
-        "min_ade": min_ade, "min_fde": min_fde, "miss": miss, "best_mode": order[rows, position],
-        "minADE": float(min_ade.mean()), "minFDE": float(min_fde.mean()), "MR": float(miss.double().mean()),
+        SAMPLE_MIN_ADE: min_ade, SAMPLE_MIN_FDE: min_fde, SAMPLE_MISS: miss, BEST_MODE: order[rows, position],
+        MIN_ADE: float(min_ade.mean()), MIN_FDE: float(min_fde.mean()), MISS_RATE: float(miss.double().mean()),
     }
     if probabilities is not None:
         p = probabilities[rows[:, None], order]  # [B, K']
@@ -91,9 +93,9 @@ def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None 
         check_renormalisable(as_numpy(total))
         p = p / total  # renormalised over the kept modes
         best_p = p[rows, position]
-        out["best_probability"] = best_p
-        out["brier_min_fde"] = min_fde + (1.0 - best_p) ** 2
-        out["brier-minFDE"] = float(out["brier_min_fde"].mean())
+        out[BEST_PROBABILITY] = best_p
+        out[SAMPLE_BRIER_MIN_FDE] = min_fde + (1.0 - best_p) ** 2
+        out[BRIER_MIN_FDE] = float(out[SAMPLE_BRIER_MIN_FDE].mean())
     return out
 
 

@@ -29,10 +29,11 @@ import torch
 
 import mmtp
 from mmtp.spec import Config
+from mmtp.spec.schema import LOSS_TERM_KEYS
 
 from ..adapter import Adapter
 
-_TERMS = ("loss", "score_loss", "trajectory_loss")
+_TERMS = LOSS_TERM_KEYS
 _NUMPY_DTYPE = {torch.float32: np.float32, torch.float64: np.float64}
 
 

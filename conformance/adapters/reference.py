@@ -18,6 +18,7 @@ from mmtp.reference import forward, loss, evaluate
 from mmtp.spec import Config
 from mmtp.reference.layers import softmax
 from mmtp.spec.weights import check_weights
+from mmtp.spec.schema import BEST_MODE, LOSS, SCORE_LOSS, SOFT_TARGETS, TRAJECTORY_LOSS
 
 from ..adapter import Adapter
 
@@ -59,15 +60,15 @@ class ReferenceAdapter(Adapter):
         parts = self.loss(y, s, future, alpha=alpha, beta=beta)  # its best mode and soft targets
         b, m, t, _ = y.shape
         rows = np.arange(b)
-        diff = y[rows, parts["best_mode"]] - np.asarray(future, dtype=np.float64)  # [B, T, 2]
+        diff = y[rows, parts[BEST_MODE]] - np.asarray(future, dtype=np.float64)  # [B, T, 2]
         derivative = np.where(np.abs(diff) < beta, diff / beta, np.sign(diff))
         d_traj = np.zeros_like(y)
-        d_traj[rows, parts["best_mode"]] = derivative / (b * 2 * t)
-        d_score = (softmax(s, axis=1) - parts["soft_targets"]) / b
+        d_traj[rows, parts[BEST_MODE]] = derivative / (b * 2 * t)
+        d_score = (softmax(s, axis=1) - parts[SOFT_TARGETS]) / b
         return {
-            "trajectory_loss": {"trajectories": d_traj, "scores": np.zeros_like(s)},
-            "score_loss": {"trajectories": np.zeros_like(y), "scores": d_score},
-            "loss": {"trajectories": alpha * d_traj, "scores": d_score},
+            TRAJECTORY_LOSS: {"trajectories": d_traj, "scores": np.zeros_like(s)},
+            SCORE_LOSS: {"trajectories": np.zeros_like(y), "scores": d_score},
+            LOSS: {"trajectories": alpha * d_traj, "scores": d_score},
         }
 
 

@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 
+from mmtp.spec.schema import SAMPLE_MIN_FDE
+
 from .. import brute_force
 from ..compare import Comparison, compare_exact
 from .base import Context, Example
@@ -22,7 +24,7 @@ def best_mode_comparison(ctx: Context, name: str, actual, expected, fdes: np.nda
     actual, expected = np.asarray(actual).astype(np.int64), np.asarray(expected).astype(np.int64)
     if actual.shape != expected.shape:
         return compare_exact(name, actual, expected)
-    tol = ctx.tol(kind, "min_fde")
+    tol = ctx.tol(kind, SAMPLE_MIN_FDE)
     ok = actual == expected
     for b in np.flatnonzero(~ok):
         a, e = int(actual[b]), int(expected[b])

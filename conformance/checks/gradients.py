@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 from mmtp.reference import forward as reference_forward
 from mmtp.reference import loss as reference_loss
+from mmtp.spec.schema import LOSS, LOSS_TERM_KEYS, SCORE_LOSS, SOFT_TARGETS, TRAJECTORY_LOSS
 
 from .. import brute_force
 from ..compare import Comparison, compare
@@ -30,7 +31,7 @@ from ..strategies import ALPHAS, BETAS, batch_specs
 from .base import Context, register
 
 GROUPS = ("agent_encoder", "map_encoder", "agent_agent", "agent_map", "trajectory_decoder", "score_decoder")
-TERMS = ("loss", "score_loss", "trajectory_loss")
+TERMS = LOSS_TERM_KEYS
 STEP = 1e-5
 
 
@@ -43,8 +44,8 @@ def _terms(ctx: Context, weights: dict, batch: dict, alpha: float, beta: float, 
     top = s.max(axis=1, keepdims=True)
     log_p = s - top - np.log(np.exp(s - top).sum(axis=1, keepdims=True))  # [B, M]
     score_loss = float(np.mean(-np.sum(soft_targets * log_p, axis=1)))
-    trajectory_loss = float(parts["trajectory_loss"])
-    return {"loss": score_loss + alpha * trajectory_loss, "score_loss": score_loss, "trajectory_loss": trajectory_loss}
+    trajectory_loss = float(parts[TRAJECTORY_LOSS])
+    return {LOSS: score_loss + alpha * trajectory_loss, SCORE_LOSS: score_loss, TRAJECTORY_LOSS: trajectory_loss}
 
 
 @register("gradients.parameters",
@@ -58,7 +59,7 @@ def parameters(ctx: Context, example) -> list[Comparison]:
     batch = spec.build(ctx.config)
     weights = ctx.use_weights(0)
     out = reference_forward(weights, batch, ctx.config)
-    soft = reference_loss(out["trajectories"], out["scores"], batch["future"], alpha=alpha, beta=beta)["soft_targets"]
+    soft = reference_loss(out["trajectories"], out["scores"], batch["future"], alpha=alpha, beta=beta)[SOFT_TARGETS]
     fdes = np.sort(brute_force.all_fdes(out["trajectories"], batch["future"]), axis=1)
     assume(fdes.shape[1] < 2 or np.all(fdes[:, 1] - fdes[:, 0] > 1e-3 * (1.0 + fdes[:, 0])))
     got = ctx.call("parameter_gradients", {k: np.array(v, copy=True) for k, v in batch.items()}, alpha=alpha, beta=beta)

@@ -23,6 +23,9 @@ import numpy as np
 from hypothesis import assume
 from hypothesis import strategies as st
 
+from mmtp.spec.schema import (BEST_MODE, FINAL_DISPLACEMENT_ERRORS, LOSS, LOSS_KEYS, SCORE_LOSS, SOFT_TARGETS,
+                             TRAJECTORY_LOSS)
+
 from .. import brute_force
 from ..compare import Comparison, compare
 from ..strategies import ALPHAS, BETAS, LOGIT_SCALES, PredictionSpec, prediction_specs
@@ -30,15 +33,14 @@ from ._predictions import best_mode_comparison, hand_worked_losses, inputs, rota
 from .base import Context, register
 
 
-LOSS_TERMS = ("loss", "score_loss", "trajectory_loss")
 
 def _loss_comparisons(ctx: Context, x: dict, alpha: float = 0.5, beta: float = 1.0) -> list[Comparison]:
     got = ctx.call("loss", x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     want = brute_force.loss(x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     out = [compare(k, np.asarray(got[k], float), want[k], ctx.tol("brute_force", k))
-           for k in LOSS_TERMS + ("soft_targets", "final_displacement_errors")]
-    out.append(best_mode_comparison(ctx, "best_mode", got["best_mode"], want["best_mode"],
-                                    want["final_displacement_errors"]))
+           for k in LOSS_KEYS if k != BEST_MODE]
+    out.append(best_mode_comparison(ctx, BEST_MODE, got[BEST_MODE], want[BEST_MODE],
+                                    want[FINAL_DISPLACEMENT_ERRORS]))
     return out
 
 
@@ -72,25 +74,25 @@ def loss_properties(ctx: Context, example) -> list[Comparison]:
     assume(unique_best(x["trajectories"], x["future"]))
     shift = np.random.default_rng(seed).uniform(-100.0, 100.0, 2)
     got = ctx.call("loss", x["trajectories"], x["scores"], x["future"])
-    p_gt = brute_force.loss(x["trajectories"], x["scores"], x["future"])["soft_targets"]
+    p_gt = brute_force.loss(x["trajectories"], x["scores"], x["future"])[SOFT_TARGETS]
     entropy = -np.sum(np.where(p_gt > 0, p_gt * np.log(np.where(p_gt > 0, p_gt, 1.0)), 0.0), axis=1).mean()
-    score_tol = ctx.tol("brute_force", "score_loss")
+    score_tol = ctx.tol("brute_force", SCORE_LOSS)
     out = [
-        compare("trajectory_loss >= 0", min(float(got["trajectory_loss"]), 0.0), 0.0, ctx.tol("exact", "loss")),
-        compare("H(p_gt) - score_loss <= 0", max(entropy - float(got["score_loss"]), 0.0), 0.0, score_tol),
+        compare("trajectory_loss >= 0", min(float(got[TRAJECTORY_LOSS]), 0.0), 0.0, ctx.tol("exact", LOSS)),
+        compare("H(p_gt) - score_loss <= 0", max(entropy - float(got[SCORE_LOSS]), 0.0), 0.0, score_tol),
     ]
     fdes = brute_force.all_fdes(x["trajectories"], x["future"])
     for label, transform in (("translated", lambda a: a + shift), ("rotated", lambda a: rotate(a, angle, shift))):
         y2, g2 = ctx.cast(transform(x["trajectories"])), ctx.cast(transform(x["future"]))
         moved = ctx.call("loss", y2, x["scores"], g2)
-        keys = LOSS_TERMS + ("soft_targets", "final_displacement_errors") if label == "translated" else (
-            "score_loss", "soft_targets", "final_displacement_errors")
+        keys = tuple(k for k in LOSS_KEYS if k != BEST_MODE) if label == "translated" else (
+            SCORE_LOSS, SOFT_TARGETS, FINAL_DISPLACEMENT_ERRORS)
         for k in keys:
             out.append(compare(f"{k} ({label})", np.asarray(moved[k], float), np.asarray(got[k], float),
                                ctx.tol("invariance", k)))
-        out.append(best_mode_comparison(ctx, f"best_mode ({label})", moved["best_mode"], got["best_mode"], fdes,
+        out.append(best_mode_comparison(ctx, f"best_mode ({label})", moved[BEST_MODE], got[BEST_MODE], fdes,
                                         kind="invariance"))
     return out
 
 
-__all__ = ["LOSS_TERMS"]
+__all__: list[str] = []

@@ -33,6 +33,9 @@ import numpy as np
 from hypothesis import assume
 from hypothesis import strategies as st
 
+from mmtp.spec.schema import (BEST_MODE, BEST_PROBABILITY, BRIER_MIN_FDE, MIN_ADE, MIN_FDE, MISS_RATE,
+                             SAMPLE_BRIER_MIN_FDE, SAMPLE_MIN_ADE, SAMPLE_MIN_FDE, SAMPLE_MISS)
+
 from .. import brute_force
 from ..compare import Comparison, compare, compare_exact, condition
 from ..strategies import CONFIDENCES, MISS_THRESHOLDS, PredictionSpec, prediction_specs
@@ -64,8 +67,8 @@ def threshold_of(spec) -> float:
     return float(getattr(spec, "miss_threshold", THRESHOLD))
 
 
-METRIC_SAMPLES = ("min_ade", "min_fde", "brier_min_fde", "best_probability")
-METRIC_MEANS = ("minADE", "minFDE", "MR", "brier-minFDE")
+METRIC_SAMPLES = (SAMPLE_MIN_ADE, SAMPLE_MIN_FDE, SAMPLE_BRIER_MIN_FDE, BEST_PROBABILITY)
+METRIC_MEANS = (MIN_ADE, MIN_FDE, MISS_RATE, BRIER_MIN_FDE)
 
 
 def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int, suffix: str = "",
@@ -84,17 +87,17 @@ def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int,
         if key not in got:
             out.append(condition(key + suffix, np.array([False]), "not returned"))
             continue
-        if key in ("MR",):
+        if key in (MISS_RATE,):
             continue  # the mean of the misses, compared below through the misses
         out.append(compare(key + suffix, np.asarray(got[key], float), want[key], ctx.tol("brute_force", key)))
     fdes = brute_force.all_fdes(x["trajectories"], x["future"])
-    out.append(best_mode_comparison(ctx, "best_mode" + suffix, got.get("best_mode", np.array([])), want["best_mode"], fdes))
-    out.append(miss_comparison(ctx, "miss" + suffix, got.get("miss", np.array([])), want["miss"], want["min_fde"],
+    out.append(best_mode_comparison(ctx, BEST_MODE + suffix, got.get(BEST_MODE, np.array([])), want[BEST_MODE], fdes))
+    out.append(miss_comparison(ctx, SAMPLE_MISS + suffix, got.get(SAMPLE_MISS, np.array([])), want[SAMPLE_MISS], want[SAMPLE_MIN_FDE],
                                threshold=threshold))
-    if "MR" in got:
-        near = (np.abs(want["min_fde"] - threshold) <= _miss_margin(ctx, threshold)) & (want["min_fde"] != threshold)
+    if MISS_RATE in got:
+        near = (np.abs(want[SAMPLE_MIN_FDE] - threshold) <= _miss_margin(ctx, threshold)) & (want[SAMPLE_MIN_FDE] != threshold)
         if not near.any():
-            out.append(compare("MR" + suffix, float(got["MR"]), want["MR"], ctx.tol("brute_force", "MR")))
+            out.append(compare(MISS_RATE + suffix, float(got[MISS_RATE]), want[MISS_RATE], ctx.tol("brute_force", MISS_RATE)))
     return out
 
 
@@ -144,13 +147,13 @@ def min_fde_bound(ctx: Context, example) -> list[Comparison]:
     for i in range(b):  # the scored modes: the first k by probability (stable), or the first k
         order = sorted(range(m), key=lambda j: -float(p[i, j])) if p is not None else list(range(m))
         scored[i, order[:k]] = True
-    min_fde = np.asarray(got["min_fde"], float)
+    min_fde = np.asarray(got[SAMPLE_MIN_FDE], float)
     capped = np.maximum(min_fde[:, None], fdes)  # equals the mode's FDE wherever minFDE <= it
-    tol = ctx.tol("brute_force", "min_fde")
+    tol = ctx.tol("brute_force", SAMPLE_MIN_FDE)
     return [
         compare("max(minFDE, FDE_m) vs FDE_m, scored modes", capped, fdes, tol, where=scored),
-        compare("minFDE >= 0", np.minimum(min_fde, 0.0), np.zeros(b), ctx.tol("exact", "min_fde")),
-        compare("minADE >= 0", np.minimum(np.asarray(got["min_ade"], float), 0.0), np.zeros(b), ctx.tol("exact", "min_ade")),
+        compare("minFDE >= 0", np.minimum(min_fde, 0.0), np.zeros(b), ctx.tol("exact", SAMPLE_MIN_FDE)),
+        compare("minADE >= 0", np.minimum(np.asarray(got[SAMPLE_MIN_ADE], float), 0.0), np.zeros(b), ctx.tol("exact", SAMPLE_MIN_ADE)),
     ]
 
 
@@ -170,14 +173,14 @@ def rigid_invariance(ctx: Context, example) -> list[Comparison]:
     y2, g2 = ctx.cast(rotate(x["trajectories"], angle, shift)), ctx.cast(rotate(x["future"], angle, shift))
     after = ctx.call("metrics", y2, g2, p, k=6, miss_threshold=THRESHOLD)
     out = [compare(f"{k} (moved)", np.asarray(after[k], float), np.asarray(before[k], float), ctx.tol("invariance", k))
-           for k in ("min_ade", "min_fde", "brier_min_fde") if k in before]
+           for k in (SAMPLE_MIN_ADE, SAMPLE_MIN_FDE, SAMPLE_BRIER_MIN_FDE) if k in before]
     fdes = brute_force.all_fdes(x["trajectories"], x["future"])
-    out.append(best_mode_comparison(ctx, "best_mode (moved)", after["best_mode"], before["best_mode"], fdes, kind="invariance"))
-    tol = ctx.tol("invariance", "min_fde")
+    out.append(best_mode_comparison(ctx, "best_mode (moved)", after[BEST_MODE], before[BEST_MODE], fdes, kind="invariance"))
+    tol = ctx.tol("invariance", SAMPLE_MIN_FDE)
     margin = tol.atol + tol.rtol * THRESHOLD
-    min_fde = np.asarray(before["min_fde"], float)
+    min_fde = np.asarray(before[SAMPLE_MIN_FDE], float)
     near = np.abs(min_fde - THRESHOLD) <= margin  # on or near the threshold, rotation may move it across
-    out.append(compare_exact("miss (moved)", np.where(near, before["miss"], after["miss"]), before["miss"],
+    out.append(compare_exact("miss (moved)", np.where(near, before[SAMPLE_MISS], after[SAMPLE_MISS]), before[SAMPLE_MISS],
                              "the same misses (FDEs within rounding of 2.0 m excused)"))
     return out
 
@@ -210,9 +213,9 @@ def miss_threshold(ctx: Context, example) -> list[Comparison]:
     t = threshold_of(spec)
     got = ctx.call("metrics", x["trajectories"], x["future"], p, k=k, miss_threshold=t)
     want = brute_force.metrics(x["trajectories"], x["future"], p, k=k, miss_threshold=t)
-    return [miss_comparison(ctx, "miss", got["miss"], want["miss"], want["min_fde"], threshold=t),
-            compare("min_fde", np.asarray(got["min_fde"], float), want["min_fde"], ctx.tol("brute_force", "min_fde")),
-            compare("MR", float(got["MR"]), want["MR"], ctx.tol("brute_force", "MR"))]
+    return [miss_comparison(ctx, SAMPLE_MISS, got[SAMPLE_MISS], want[SAMPLE_MISS], want[SAMPLE_MIN_FDE], threshold=t),
+            compare(SAMPLE_MIN_FDE, np.asarray(got[SAMPLE_MIN_FDE], float), want[SAMPLE_MIN_FDE], ctx.tol("brute_force", SAMPLE_MIN_FDE)),
+            compare(MISS_RATE, float(got[MISS_RATE]), want[MISS_RATE], ctx.tol("brute_force", MISS_RATE))]
 
 
 @register("metrics.ties", "exact ties in FDE and in probability go to the first mode (stable ranking)",

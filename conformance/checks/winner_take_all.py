@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import assume
 
+from mmtp.spec.schema import LOSS, SAMPLE_MIN_FDE, SCORE_LOSS, TRAJECTORY_LOSS
+
 from .. import brute_force
 from ..compare import Comparison, compare, condition
 from ..strategies import ALPHAS, BETAS, LOGIT_SCALES, batch_specs, prediction_specs
@@ -35,7 +37,7 @@ def _no_near_tie(ctx: Context, fdes: np.ndarray, allow_exact: bool = True) -> No
     allowed only where they are planted in the inputs, not where a model produced them)."""
     if fdes.shape[1] < 2:
         return
-    tol = ctx.tol("brute_force", "min_fde")
+    tol = ctx.tol("brute_force", SAMPLE_MIN_FDE)
     s = np.sort(fdes, axis=1)
     gap = s[:, 1] - s[:, 0]
     near = ((gap > 0) | (not allow_exact)) & (gap <= tol.atol + tol.rtol * s[:, 0])
@@ -70,14 +72,14 @@ def _grad(got: dict, term: str, wrt: str) -> np.ndarray:
           uses_model=False)
 def loss_gradients(ctx: Context, spec) -> list[Comparison]:
     x, fdes, got, want = _prepared(ctx, spec)
-    g = _grad(got, "trajectory_loss", "trajectories")
+    g = _grad(got, TRAJECTORY_LOSS, "trajectories")
     best = _best_mask(fdes, g.shape)
     exact = ctx.tol("exact", "gradient")
     return [
-        compare("d trajectory_loss / d trajectories [best mode]", g, want["trajectory_loss"]["trajectories"],
+        compare("d trajectory_loss / d trajectories [best mode]", g, want[TRAJECTORY_LOSS]["trajectories"],
                 ctx.tol("brute_force", "d trajectory_loss / d trajectories"), where=best),
         compare("d trajectory_loss / d trajectories [other modes]", g, np.zeros_like(g), exact, where=~best),
-        compare("d trajectory_loss / d scores", _grad(got, "trajectory_loss", "scores"),
+        compare("d trajectory_loss / d scores", _grad(got, TRAJECTORY_LOSS, "scores"),
                 np.zeros_like(x["scores"]), exact),
     ]
 
@@ -91,13 +93,13 @@ def soft_targets(ctx: Context, spec) -> list[Comparison]:
     x, fdes, got, want = _prepared(ctx, spec)
     exact = ctx.tol("exact", "gradient")
     return [
-        compare("d score_loss / d trajectories", _grad(got, "score_loss", "trajectories"),
+        compare("d score_loss / d trajectories", _grad(got, SCORE_LOSS, "trajectories"),
                 np.zeros_like(x["trajectories"]), exact),
-        compare("d score_loss / d scores", _grad(got, "score_loss", "scores"), want["score_loss"]["scores"],
+        compare("d score_loss / d scores", _grad(got, SCORE_LOSS, "scores"), want[SCORE_LOSS]["scores"],
                 ctx.tol("brute_force", "d score_loss / d scores")),
-        compare("d loss / d trajectories", _grad(got, "loss", "trajectories"), want["loss"]["trajectories"],
+        compare("d loss / d trajectories", _grad(got, LOSS, "trajectories"), want[LOSS]["trajectories"],
                 ctx.tol("brute_force", "d loss / d trajectories")),
-        compare("d loss / d scores", _grad(got, "loss", "scores"), want["loss"]["scores"],
+        compare("d loss / d scores", _grad(got, LOSS, "scores"), want[LOSS]["scores"],
                 ctx.tol("brute_force", "d loss / d scores")),
     ]
 
@@ -118,23 +120,23 @@ def model_gradients(ctx: Context, spec) -> list[Comparison]:
     ctx.use_weights(0)
     got = ctx.call("model_gradients", {k: np.array(v, copy=True) for k, v in batch.items()}, alpha=ALPHA, beta=BETA)
     exact = ctx.tol("exact", "gradient")
-    absent = [(term, wrt) for term, wrt in (("trajectory_loss", "map_heads"), ("trajectory_loss", "decoder_input"),
-                                            ("trajectory_loss", "trajectories"), ("score_loss", "trajectories"))
+    absent = [(term, wrt) for term, wrt in ((TRAJECTORY_LOSS, "map_heads"), (TRAJECTORY_LOSS, "decoder_input"),
+                                            (TRAJECTORY_LOSS, "trajectories"), (SCORE_LOSS, "trajectories"))
               if wrt not in got[term]]
     result = [condition(f"d {term} / d {wrt}", np.array([False]), "not returned") for term, wrt in absent]
     if absent:  # the protocol asks for every one of them: a comparison left out is a failure, not a pass
         return result
     for wrt in ("map_heads", "decoder_input"):
-        g = _grad(got, "trajectory_loss", wrt)  # [B, M, E] / [B, M, 3E]
+        g = _grad(got, TRAJECTORY_LOSS, wrt)  # [B, M, E] / [B, M, 3E]
         best = _best_mask(fdes, g.shape)
         result.append(compare(f"d trajectory_loss / d {wrt} [other modes]", g, np.zeros_like(g), exact, where=~best))
         norm = np.sqrt(np.sum(np.where(best, g, 0.0) ** 2, axis=(1, 2)))
         result.append(condition(f"d trajectory_loss / d {wrt} [best mode] is nonzero", norm > 0,
                                 "the best mode gets no gradient", reason="the winner takes the gradient"))
-    g = _grad(got, "score_loss", "trajectories")
+    g = _grad(got, SCORE_LOSS, "trajectories")
     result.append(compare("d score_loss / d trajectories (model)", g, np.zeros_like(g), exact))
     want = brute_force.loss_gradients(y, out["scores"], batch["future"], alpha=ALPHA, beta=BETA)
-    result.append(compare("d trajectory_loss / d trajectories (model)", _grad(got, "trajectory_loss", "trajectories"),
-                          want["trajectory_loss"]["trajectories"],
+    result.append(compare("d trajectory_loss / d trajectories (model)", _grad(got, TRAJECTORY_LOSS, "trajectories"),
+                          want[TRAJECTORY_LOSS]["trajectories"],
                           ctx.tol("brute_force", "d trajectory_loss / d trajectories")))
     return result

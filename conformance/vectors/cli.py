@@ -15,6 +15,8 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+
+from ..adapters import adapters_help
 from pathlib import Path
 
 
@@ -68,7 +70,8 @@ def register(subparsers) -> None:
     e.set_defaults(func=_export)
     c = sub.add_parser("check", help="run an implementation through a vector set (exit 1 on any failure)")
     c.add_argument("dir", metavar="DIR")
-    c.add_argument("--impl", required=True, help="reference, torch, torch64, onnx, keras, or package.module:factory")
+    c.add_argument("--impl", required=True, metavar="NAME|module:factory",
+                   help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
     c.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     c.set_defaults(func=_check)
 

@@ -29,12 +29,13 @@ from mmtp.conformance.tolerances import tolerance
 from mmtp.reference import evaluate, forward, loss
 from mmtp.reference.layers import softmax
 from mmtp.spec import CONVENTIONS, INPUT_KEYS, INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, init_weights, save_weights
+from mmtp.spec.schema import BEST_MODE, SAMPLE_MISS
 
 from .cases import Case, build_cases, float32_exact, real_cases
 from .format import FORMAT, array_listing, sha256_of, write_manifest, write_safetensors
 
 DTYPES = ("float32", "float64")
-DISCRETE = ("best_mode", "miss")
+DISCRETE = (BEST_MODE, SAMPLE_MISS)
 # where an intermediate is compared: on present slots only (padded slots' features are free)
 PRESENT_ONLY = {"intermediate.agent_features": "input.agents_mask", "intermediate.waypoint_features": "input.lanes_mask"}
 _NEAR_TIE = 1e-4  # metres: FDE gaps and distances to the threshold closer than this are refused unless exactly 0
