@@ -16,9 +16,10 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
-from pathlib import Path
 
+from ..adapters import adapters_help
 from ..cli import add_process_options
+from pathlib import Path
 
 
 def _config(value: str):
@@ -72,9 +73,9 @@ def register(subparsers) -> None:
     e.set_defaults(func=_export)
     c = sub.add_parser("check", help="run an implementation through a vector set (exit 1 on any failure)")
     c.add_argument("dir", metavar="DIR")
-    c.add_argument("--impl", required=True,
-                   help="reference, torch, torch64, onnx, keras, package.module:factory, or exec:COMMAND (a port in "
-                        "any language: docs/protocol.md)")
+    c.add_argument("--impl", required=True, metavar="NAME|module:factory|exec:COMMAND",
+                   help=f"a built-in adapter ({adapters_help()}), package.module:factory, or exec:COMMAND (a port "
+                        "in any language, run as a child process: docs/protocol.md)")
     add_process_options(c)
     c.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     c.set_defaults(func=_check)
