@@ -16,8 +16,7 @@ from mmtp.cli import main as mmtp_main
 from mmtp.conformance import CAPABILITIES
 from mmtp.conformance.process.frames import encode_frame
 from mmtp.conformance.runner import run_suite
-from mmtp.spec import (INPUTS, INTERMEDIATES, LOSS_DIAGNOSTICS, LOSS_TERMS, METRICS, OUTPUTS, SAMPLE_METRICS, Config,
-                       parameter_shapes)
+from mmtp.spec import INPUTS, INTERMEDIATES, LOSS_DIAGNOSTICS, LOSS_TERMS, METRICS, OUTPUTS, SAMPLE_METRICS, Config
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = (ROOT / "docs" / "protocol.md").read_text()
@@ -91,35 +90,13 @@ def test_the_configuration_fields_are_every_field_of_config():
     assert sorted(read + unread) == sorted(f.name for f in dataclasses.fields(Config))
 
 
-def _shape(expression: str, config: Config, i: int, widths: tuple[int, ...]) -> tuple[int, ...]:
-    c = config
-    symbols = {"k": c.conv_kernel, "S": c.agent_state_dim, "C": c.conv_channels, "E": c.embed_dim, "D": c.waypoint_dim,
-               "P": c.waypoint_hidden, "Q": c.lane_attribute_hidden, "H": c.num_heads, "d": c.head_dim,
-               "M": c.num_modes, "F": c.ffn_dim, "T_f": c.future_steps, "lane_attribute_classes": c.lane_attribute_classes,
-               "sum": sum, "w": widths, "i": i}
-    python = expression.strip("()").replace("w_{i+1}", "w[i+1]").replace("w_i", "w[i]")
-    python = re.sub(r"(?<=[\w)\]])\s+(?=[\w(])", "*", python)  # "4 E" -> "4*E", "2 P + Q" -> "2*P + Q"
-    return tuple(eval(part, {}, symbols) for part in python.split(","))  # noqa: S307  (the doc's own formulas)
+def test_the_weights_table_is_the_contracts_rendered():
+    """The canonical weights' table, as `mmtp.contract_tables` renders it from `parameter_shapes`
+    (whose own test checks the symbolic shapes for several configurations)."""
+    from mmtp.contract_tables import render
 
-
-@pytest.mark.parametrize("name", ["small", "paper", "demo"])
-def test_the_weights_table_gives_every_canonical_name_and_shape(name):
-    config = Config.named(name)
-    table = tables(section("### `load_weights`"))[0]
-    rows = []
-    for cells in table[1:]:
-        for pattern in names(cells[0]):
-            regex = re.escape(pattern).replace(r"\{block\}", "(agent_agent|agent_map)")
-            regex = regex.replace(r"\{decoder\}", "(trajectory_decoder|score_decoder)").replace(r"\{i\}", r"(\d+)")
-            rows.append((re.compile(regex + "$"), cells[1]))
-    for weight, shape in parameter_shapes(config).items():
-        matching = [(regex, expression) for regex, expression in rows if regex.match(weight)]
-        assert len(matching) == 1, (weight, [r.pattern for r, _ in matching])
-        regex, expression = matching[0]
-        i = int(weight.split(".")[2]) if ".layers." in weight else 0
-        out = 2 * config.future_steps if weight.startswith("trajectory") else 1
-        widths = (3 * config.embed_dim, *config.decoder_hidden, out)
-        assert _shape(expression, config, i, widths) == shape, (weight, expression)
+    block = DOC[DOC.index("<!-- generated: weights -->\n"):DOC.index("<!-- end generated -->")]
+    assert block.split("\n", 1)[1] == render("weights")
 
 
 def test_the_example_frame_is_the_bytes_the_client_writes():
