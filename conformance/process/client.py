@@ -70,17 +70,18 @@ def _describe_status(code: int | None) -> str:
 
 
 def _kill_group(process: subprocess.Popen) -> None:
-    """SIGKILL the port's process group (a shell and what it started), then reap the port."""
-    if process.poll() is None:
-        try:
-            os.killpg(process.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
+    """SIGKILL the port's process group (a shell and what it started, even after the shell has
+    exited), then reap the port."""
+    try:
+        os.killpg(process.pid, signal.SIGKILL)  # the group outlives its leader while members remain
+    except (ProcessLookupError, PermissionError):
+        if process.poll() is None:
             process.kill()
     try:
         process.wait(timeout=10)
     except subprocess.TimeoutExpired:  # pragma: no cover - the kernel reaps a SIGKILLed process at once
         pass
-    for pipe in (process.stdin, process.stdout, process.stderr):
+    for pipe in (process.stdin, process.stdout):  # stderr: its reader closes it at its end
         try:
             if pipe is not None:
                 pipe.close()
@@ -99,13 +100,27 @@ class Channel:
         os.set_blocking(self._in, False)
         os.set_blocking(self._out, False)
         self._stderr: collections.deque[str] = collections.deque(maxlen=STDERR_LINES)
+        self._received = 0  # bytes of the frame being received
         self._drain = threading.Thread(target=self._drain_stderr, daemon=True)
         self._drain.start()
         self._finalizer = weakref.finalize(self, _kill_group, self.process)  # never leave a port behind
 
     def _drain_stderr(self) -> None:
-        for line in iter(self.process.stderr.readline, b""):
-            self._stderr.append(line.decode("utf-8", "replace").rstrip())
+        """Keep the last lines of the port's standard error (read in blocks: a chatty port costs little)."""
+        stream, partial = self.process.stderr, b""
+        while True:
+            try:
+                block = stream.read(1 << 16)  # unbuffered: one read, what is there
+            except (OSError, ValueError):
+                break
+            if not block:
+                break
+            *lines, partial = (partial + block).split(b"\n")
+            self._stderr.extend(line.decode("utf-8", "replace").rstrip() for line in lines[-STDERR_LINES:])
+            partial = partial[-4096:]
+        if partial:
+            self._stderr.append(partial.decode("utf-8", "replace").rstrip())
+        stream.close()  # here, once it has ended: closing it under a blocked read could hand its number on
 
     def stderr_tail(self) -> str:
         self._drain.join(timeout=0.2 if self.process.poll() is not None else 0)
@@ -161,13 +176,15 @@ class Channel:
             except BlockingIOError:
                 continue
             if not chunk:
-                raise self._exited(request, "before it finished its reply to" if got or chunks else
+                raise self._exited(request, "before it finished its reply to" if self._received + got else
                                    "before it replied to")
             chunks.append(chunk)
             got += len(chunk)
+        self._received += got
         return b"".join(chunks)
 
     def receive(self, deadline: float, request: str, timeout: float) -> Frame:
+        self._received = 0
         try:
             return read_frame(lambda n: self._read(n, deadline, request, timeout))
         except MalformedFrame as exc:
