@@ -22,12 +22,12 @@ from mmtp.conformance.process.frames import encode_frame
 from mmtp.conformance.process.messages import PROTOCOL
 from mmtp.conformance.runner import run_suite
 from mmtp.conformance.vectors.check import check_vectors
+from mmtp.ports.c import build as build_module
 from mmtp.spec import Config, init_weights, parameter_count, small_config, validate_batch
 from mmtp.spec.batch import check_working_range
 
 from test_process_protocol import malformed_frames
 
-build_module = pytest.importorskip("mmtp.ports.c.build")
 VECTORS = Path(__file__).parent / "data" / "vectors" / "small"
 CONFIG = small_config()
 FORWARD_CHECKS = {"interface", "equivalence", "masking", "permutation", "batch_independence", "normalisation",
@@ -36,10 +36,8 @@ FORWARD_CHECKS = {"interface", "equivalence", "masking", "permutation", "batch_i
 
 @pytest.fixture(scope="module")
 def binary() -> Path:
-    try:
-        return build_module.build()
-    except build_module.BuildError as exc:
-        pytest.skip(f"the C port cannot be built here: {exc}")
+    """The port, built with the system's compiler: no compiler is a failure here, not a skip (CI builds it)."""
+    return build_module.build()
 
 
 def test_the_build_uses_the_makefiles_flags_and_sources(binary):
