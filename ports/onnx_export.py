@@ -178,11 +178,12 @@ def remove_sequence_operators(model) -> None:
                                  ">= 0")
             k = position[0]
             start, end = (k * sizes[0], (k + 1) * sizes[0]) if len(sizes) == 1 else (sum(sizes[:k]), sum(sizes[:k + 1]))
-            names = [f"{use.name}_slice_{part}" for part in ("starts", "ends", "axes")]
+            base = use.output[0]  # a value name: unique in the graph (node names may be empty)
+            names = [f"{base}_slice_{part}" for part in ("starts", "ends", "axes")]
             constants = [helper.make_node("Constant", [], [n], name=n, value=helper.make_tensor(n, 7, [1], [v]))
                          for n, v in zip(names, (start, end, axis))]
             new_nodes[id(use)] = constants + [helper.make_node("Slice", [node.input[0], *names], list(use.output),
-                                                               name=f"{use.name}_slice")]
+                                                               name=f"{base}_slice")]
             replaced.add(id(use))
             fed.add(use.input[1])
         replaced.add(id(node))
