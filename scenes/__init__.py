@@ -20,7 +20,8 @@ Modules, one concept each:
     argoverse1    Argoverse 1 CSVs, and the Argoverse 1 map through the protocol
     synthetic     the seeded synthetic generator
     writers       scenes written back in the loaders' formats (tests, demos)
-    sources       what a path holds; loading any item
+    reader        what a dataset reader is: its kind, which paths are its items, how to load one
+    sources       the one table of readers (READERS, register_reader): what a path holds, loading any item
     cache         the cache file format: one scenario's samples in one .npz, written atomically
     pipeline      a folder of items -> a folder of cache files, resumable and parallel
     dataset       torch Dataset and collate (the only module that imports torch)
@@ -40,13 +41,14 @@ from .map_protocol import Lane, LaneMap, LaneSet
 from .pipeline import encode_dataset
 from .scene import DYNAMIC_TYPES, OBJECT_TYPES, Scene, Tracks
 from .sensor_logs import load_sensor_log
-from .sources import SourceItem, discover, load_item
+from .reader import Reader
+from .sources import READERS, SourceItem, detect, discover, load_item, register_reader
 from .synthetic import generate_scene, synthetic_batch, synthetic_samples
 
 __all__ = [
     "Argoverse1Map", "DYNAMIC_TYPES", "EncodingOptions", "Frame", "Lane", "LaneMap", "LaneSet", "OBJECT_TYPES",
-    "Sample", "Scene", "SceneEncoder", "SourceItem", "Tracks", "WINDOWS", "discover", "encode_dataset",
-    "encode_sample", "encode_scene", "generate_scene", "load_argoverse1", "load_av2_map", "load_item",
-    "load_samples", "load_scenario", "load_sensor_log", "save_samples", "stack_samples", "synthetic_batch",
-    "synthetic_samples", "windows_config", "wrap_angle",
+    "READERS", "Reader", "Sample", "Scene", "SceneEncoder", "SourceItem", "Tracks", "WINDOWS", "detect", "discover",
+    "encode_dataset", "encode_sample", "encode_scene", "generate_scene", "load_argoverse1", "load_av2_map",
+    "load_item", "load_samples", "load_scenario", "load_sensor_log", "register_reader", "save_samples",
+    "stack_samples", "synthetic_batch", "synthetic_samples", "windows_config", "wrap_angle",
 ]

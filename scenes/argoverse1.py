@@ -25,6 +25,7 @@ the test split has only the first 20). `load_argoverse1(csv, lane_map)` returns 
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,7 @@ import numpy as np
 from .kinematics import headings_from_displacement, velocities_from_positions
 from .lanes import check_coordinates
 from .map_protocol import Lane, LaneSet, as_lane_set
+from .reader import Reader
 from .scene import Scene, Tracks
 from .tables import check_grid, check_one_row_per_step, check_types, column, first_appearance, require_columns
 
@@ -185,4 +187,62 @@ def load_argoverse1(path: str | Path, lane_map: Any = None, *, allow_empty_map: 
                  velocity_source="finite differences of positions over timestamps", notes=notes)
 
 
-__all__ = ["AV1_COLUMNS", "AV1_TYPES", "Argoverse1Map", "TURN_CODES", "lanes_from_av1_segments", "load_argoverse1"]
+_MAP_FACTORIES: dict[str, Any] = {}
+
+
+def _map_factory(spec: str):
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise ValueError(f"--av1-map: expected module:factory, got {spec!r}")
+    try:
+        factory = getattr(importlib.import_module(module), attr, None)
+    except Exception as exc:  # noqa: BLE001 -- whatever importing the user's module raises
+        raise ValueError(f"--av1-map {spec}: cannot import {module!r} ({type(exc).__name__}: {exc})") from None
+    if not callable(factory):
+        raise ValueError(f"--av1-map: {spec} is not a callable")
+    return factory
+
+
+def check_map_factory(spec: str | None) -> None:
+    """A run-level check, made once before any item: `module:factory` names an importable
+    callable (it is called in each worker, and what it raises there is that item's failure)."""
+    if spec is not None:
+        _map_factory(spec)
+
+
+def resolve_map_factory(spec: str | None):
+    """`module:factory` -> factory(): a zero-argument callable that returns the Argoverse 1 map
+    (a LaneMap, or a city -> LaneMap callable such as `Argoverse1Map(ArgoverseMap())`).
+    Called once per process and cached, so each worker loads the map once."""
+    if spec is None:
+        return None
+    if spec not in _MAP_FACTORIES:
+        factory = _map_factory(spec)
+        try:
+            _MAP_FACTORIES[spec] = factory()
+        except Exception as exc:  # noqa: BLE001 -- whatever the user's factory raises
+            raise ValueError(f"--av1-map {spec}: the factory raised {type(exc).__name__}: {exc}") from None
+    return _MAP_FACTORIES[spec]
+
+
+def is_csv(name: str) -> bool:
+    return name.lower().endswith(".csv")
+
+
+def _load_item(item, config, *, av1_map: Any, allow_empty_map: bool, on_bad_lane: str,
+               **_other_readers_options) -> Scene:
+    lane_map = resolve_map_factory(av1_map) if isinstance(av1_map, str) else av1_map
+    return load_argoverse1(item.path, lane_map, allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
+
+
+def _check_options(*, av1_map: Any = None, **_other_readers_options) -> None:
+    if isinstance(av1_map, str):
+        check_map_factory(av1_map)
+
+
+READER = Reader(kind="argoverse1", description="an Argoverse 1 forecasting CSV: *.csv, its map through --av1-map",
+                load=_load_item, file_item=is_csv, check_options=_check_options)
+
+
+__all__ = ["AV1_COLUMNS", "AV1_TYPES", "Argoverse1Map", "READER", "TURN_CODES", "check_map_factory", "is_csv",
+           "lanes_from_av1_segments", "load_argoverse1", "resolve_map_factory"]

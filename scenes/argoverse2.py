@@ -37,6 +37,7 @@ import numpy as np
 
 from .lanes import centreline_from_boundaries, check_coordinates, turn_direction
 from .map_protocol import Lane, LaneSet
+from .reader import Reader
 from .scene import OBJECT_TYPES, Scene, Tracks
 from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
                      require_columns)
@@ -229,5 +230,29 @@ def load_scenario(path: str | Path, *, map_path: str | Path | None = None, lane_
                  velocity_source="dataset velocity_x/velocity_y columns", notes=notes)
 
 
-__all__ = ["CENTERLINE_SOURCES", "SCENARIO_COLUMNS", "load_av2_map", "load_scenario", "read_av2_lanes",
-           "read_scenario_tracks", "scenario_files"]
+def is_scenario_file(name: str) -> bool:
+    """`scenario_<id>.parquet`: a scenario, named by its own file (its map beside it)."""
+    return name.startswith("scenario_") and name.endswith(".parquet")
+
+
+def is_scenario_folder(folder: Path) -> bool:
+    return any(folder.glob("scenario_*.parquet"))
+
+
+def scenario_name(path: str) -> str:
+    """The scenario id: the folder's name, or the parquet's stem without `scenario_`."""
+    p = Path(path)
+    return p.stem.removeprefix("scenario_") if p.is_file() else p.name
+
+
+def _load_item(item, config, *, allow_empty_map: bool, on_bad_lane: str, **_other_readers_options) -> Scene:
+    return load_scenario(item.path, on_bad_lane=on_bad_lane, allow_empty_map=allow_empty_map)
+
+
+READER = Reader(kind="argoverse2", description="an Argoverse 2 scenario: a folder holding scenario_*.parquet, or that "
+                "parquet", load=_load_item, file_item=is_scenario_file, folder_item=is_scenario_folder,
+                name=scenario_name)
+
+
+__all__ = ["CENTERLINE_SOURCES", "READER", "SCENARIO_COLUMNS", "is_scenario_file", "is_scenario_folder", "load_av2_map",
+           "load_scenario", "read_av2_lanes", "read_scenario_tracks", "scenario_files", "scenario_name"]

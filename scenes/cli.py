@@ -1,7 +1,8 @@
 """`mmtp scenes inspect PATH` and `mmtp scenes encode PATH OUT`.
 
-PATH is an Argoverse 2 scenario folder (or its parquet), a sensor-log folder, an Argoverse 1
-CSV, a folder holding any number of those, or `synthetic` / `synthetic:SEED` (no data needed).
+PATH is an item of a kind in the table of readers (`sources.READERS`: an Argoverse 2 scenario
+folder or its parquet, a sensor-log folder, an Argoverse 1 CSV, `synthetic` / `synthetic:SEED`,
+and any reader registered since), or a folder holding any number of items. The help lists them.
 
     mmtp scenes inspect ../shared/data/argoverse2/scenarios/0a1e6f0a-...
     mmtp scenes inspect synthetic:3 --windows av2
@@ -21,7 +22,8 @@ import numpy as np
 from mmtp.spec import CONFIG_METAVAR, WINDOWS, Config, named_configs_help, validate_batch, windows_help
 
 from .encoding import EncodingOptions, SceneEncoder, stack_samples
-from .sources import detect, discover, load_item, parse_shard, synthetic_items
+from . import synthetic
+from .sources import READERS, describe_kinds, detect, discover, load_item, parse_shard, synthetic_items
 
 
 MAX_SYNTHETIC = 10_000_000  # their keys are listed up front: 10^7 is a few hundred MB, 10^20 would never end
@@ -30,15 +32,6 @@ MAX_SYNTHETIC = 10_000_000  # their keys are listed up front: 10^7 is a few hund
 def _config(args: argparse.Namespace) -> Config:
     base = Config.resolve(args.config)
     return base.with_windows(args.windows) if args.windows else base
-
-
-def _synthetic_seed(path: str, default: int) -> int:
-    if ":" not in path:
-        return default
-    try:
-        return int(path.split(":", 1)[1])
-    except ValueError:
-        raise ValueError(f"{path}: expected synthetic:SEED with an integer seed") from None
 
 
 OPTION_FLAGS = {"targets": "--targets", "steps": "--steps", "step_stride": "--stride",
@@ -129,7 +122,8 @@ def _inspect(args: argparse.Namespace) -> int:
             if args.limit is None or len(items) < args.limit:
                 items.append(item)
         if not kinds:
-            raise ValueError(f"{args.path}: no scenarios, sensor logs or Argoverse 1 CSVs found")
+            raise ValueError(f"{args.path}: no item of a known kind found in this folder (known kinds: "
+                             f"{describe_kinds(on_disk=True)})")
         print(f"{args.path}: " + ", ".join(f"{v} {k}" for k, v in kinds.items()) +
               f"; inspecting the first {len(items)}")
     summaries = [_item_summary(item, args, config, options) for item in items]
@@ -145,10 +139,10 @@ def _encode(args: argparse.Namespace) -> int:
     from .pipeline import encode_dataset
 
     config, options = _config(args), _options(args)
-    if args.path == "synthetic" or args.path.startswith("synthetic:"):
+    if synthetic.READER.detect(args.path):  # --synthetic N scenes from --seed
         if not 1 <= args.synthetic <= MAX_SYNTHETIC:
             raise ValueError(f"--synthetic: expected a number of scenes in 1 .. {MAX_SYNTHETIC}, got {args.synthetic}")
-        seed = _synthetic_seed(args.path, args.seed)
+        seed = synthetic.parse_seed(args.path, args.seed)
         if seed < 0:
             raise ValueError(f"{args.path} (--seed): expected a seed >= 0, got {seed}")
         source = synthetic_items(args.synthetic, seed)
@@ -188,19 +182,30 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="at most N items")
 
 
+def _path_help() -> tuple[str, str]:
+    """PATH's help and the epilog listing the kinds, both from the table of readers."""
+    width = max(len(r.kind) for r in READERS)
+    lines = [f"  {r.kind:<{width}}  {r.description}{'' if r.has_future else ' (no future)'}" for r in READERS]
+    return ("an item of one of the kinds listed below, or a folder of them",
+            "PATH kinds, in detection order:\n" + "\n".join(lines))
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("scenes", help="Argoverse and synthetic scenes: inspect and encode")
     sub = p.add_subparsers(dest="scenes_command", metavar="SUBCOMMAND")
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
-    ins = sub.add_parser("inspect", help="summarise a scenario or log: agents, lanes, samples it yields")
-    ins.add_argument("path", help="scenario / log folder, AV1 CSV, folder of them, or synthetic[:SEED]")
+    path_help, kinds_epilog = _path_help()
+    ins = sub.add_parser("inspect", help="summarise a scenario or log: agents, lanes, samples it yields",
+                         epilog=kinds_epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ins.add_argument("path", help=path_help)
     _common(ins)
     ins.add_argument("--json", action="store_true", help="print the summary as JSON")
     ins.set_defaults(func=_inspect, limit=1)
 
-    enc = sub.add_parser("encode", help="encode samples, one cache file per scenario (resumable, parallel)")
-    enc.add_argument("path", help="scenario / log folder, AV1 CSV, folder of them, or synthetic[:SEED]")
+    enc = sub.add_parser("encode", help="encode samples, one cache file per scenario (resumable, parallel)",
+                         epilog=kinds_epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
+    enc.add_argument("path", help=path_help)
     enc.add_argument("out", help="output folder (resumes if it already holds some of the files)")
     _common(enc)
     enc.add_argument("--synthetic", type=int, default=100, metavar="N", help="with PATH synthetic: N scenes")

@@ -59,7 +59,8 @@ from mmtp.spec import Config
 
 from .cache import DTYPES, FORMAT_VERSION, TMP_NAME, _HOST, count_samples, save_samples, write_text_atomic
 from .encoding import EncodingOptions, SceneEncoder
-from .sources import SourceItem, check_map_factory, discover, load_item, select
+from . import sources
+from .sources import SourceItem, check_load_options, discover, load_item, select
 
 STALE_TMP_SECONDS = 3600.0
 MAX_IN_FLIGHT_PER_WORKER = 4
@@ -235,9 +236,13 @@ def write_index(out: Path, new_counts: dict[str, int] | None = None) -> dict[str
     return index
 
 
-def _watch_parent(parent: int) -> None:
-    """Worker initializer: exit as soon as the process that started the pool is gone (killed
-    with SIGKILL, it cannot tell its workers), instead of waiting for work forever."""
+def _start_worker(parent: int, readers: list) -> None:
+    """Worker initializer: the parent's table of readers (one registered at run time reaches a
+    worker started by spawn or forkserver too), and exit as soon as the process that started the
+    pool is gone (killed with SIGKILL, it cannot tell its workers), instead of waiting for work
+    forever."""
+    sources.READERS[:] = readers
+
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(0.5)
@@ -247,7 +252,7 @@ def _watch_parent(parent: int) -> None:
 
 
 def _pool(workers: int) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=workers, initializer=_watch_parent, initargs=(os.getpid(),))
+    return ProcessPoolExecutor(max_workers=workers, initializer=_start_worker, initargs=(os.getpid(), sources.READERS))
 
 
 def _run_pool(todo: list[SourceItem], out: str, settings: EncodeSettings, workers: int, record) -> None:
@@ -304,7 +309,7 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
         raise ValueError(f"dtype: expected one of {DTYPES}, got {dtype!r}")
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers (--workers): expected an int >= 1, got {workers!r}")
-    check_map_factory(av1_map)
+    check_load_options(av1_map=av1_map, allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
     out = Path(out_dir)
     prepare_output(out, settings)
     clean_tmp(out)

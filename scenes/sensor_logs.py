@@ -43,6 +43,7 @@ import numpy as np
 from .argoverse2 import load_av2_map
 from .kinematics import velocities_from_positions
 from .lanes import check_coordinates
+from .reader import Reader
 from .scene import Scene, Tracks
 from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
                      require_columns)
@@ -220,5 +221,18 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
                  velocity_source="finite differences of city positions over sweep times", notes=notes)
 
 
-__all__ = ["ANNOTATION_COLUMNS", "CATEGORY_TYPES", "EGO_ID", "POSE_COLUMNS", "load_sensor_log", "log_files",
-           "quaternion_matrices", "sweep_steps"]
+def is_log_folder(folder: Path) -> bool:
+    return (folder / "annotations.feather").is_file()
+
+
+def _load_item(item, config, *, allow_empty_map: bool, on_bad_lane: str, **_other_readers_options) -> Scene:
+    return load_sensor_log(item.path, on_bad_lane=on_bad_lane, allow_empty_map=allow_empty_map)
+
+
+# a log's map/ folder holds its map archive, never an item
+READER = Reader(kind="sensor_log", description="an Argoverse 2 sensor log: a folder holding annotations.feather",
+                load=_load_item, folder_item=is_log_folder, skip_folders=("map",))
+
+
+__all__ = ["ANNOTATION_COLUMNS", "CATEGORY_TYPES", "EGO_ID", "POSE_COLUMNS", "READER", "is_log_folder",
+           "load_sensor_log", "log_files", "quaternion_matrices", "sweep_steps"]

@@ -1,18 +1,21 @@
-"""What a path holds, and how to load each item: one scenario, log, CSV, or synthetic scene.
+"""What a path holds, and how to load each item: the one table of dataset readers.
 
-    detect(path)    "argoverse2" for a scenario folder (scenario_*.parquet inside) or its parquet,
-                    "sensor_log" for a folder with annotations.feather, "argoverse1" for a .csv,
-                    "synthetic" for "synthetic" / "synthetic:SEED"; None otherwise
+    READERS         the readers (`reader.Reader`), in detection order: the first whose items
+                    include a path names its kind. Built in: synthetic (`synthetic[:SEED]`),
+                    sensor_log (a folder with annotations.feather), argoverse2 (a folder with
+                    scenario_*.parquet, or that parquet), argoverse1 (a .csv)
+    register_reader(reader) adds one at run time (a user's own format, a test)
+    detect(path)    the kind of the item `path` is, or None
     discover(path)  the items under a folder, streamed in sorted order (a folder that is an item
                     is not searched further), so a 200,000-scenario split is never listed whole
-    load_item(item) the item as a Scene
+    load_item(item) the item as a Scene, by its kind's reader
 
-Each item has a `key`, `<kind>-<name>`, that names its cache file (`<key>.npz`).
+Each item has a `key`, `<kind>-<name>`, that names its cache file (`<key>.npz`). Adding a
+reader is its module (defining `READER`) and one line in `READERS` (docs/scenes.md).
 """
 
 from __future__ import annotations
 
-import importlib
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -21,9 +24,55 @@ from typing import Any
 
 from mmtp.spec import Config
 
+from . import argoverse1, argoverse2, sensor_logs, synthetic
+from .reader import Reader, path_name
 from .scene import Scene
 
-KINDS = ("argoverse2", "sensor_log", "argoverse1", "synthetic")
+# Detection order matters where two readers could claim a path: a folder holding both
+# annotations.feather and a scenario parquet is a sensor log.
+READERS: list[Reader] = [
+    synthetic.READER,
+    sensor_logs.READER,
+    argoverse2.READER,
+    argoverse1.READER,
+]
+
+
+def register_reader(reader: Reader, *, before: str | None = None) -> Reader:
+    """Add `reader` to the table: last in detection order, or just before the kind `before`
+    (a reader that claims some of that kind's paths). Returns it."""
+    if not isinstance(reader, Reader):
+        raise TypeError(f"register_reader: expected a mmtp.scenes.reader.Reader, got {type(reader).__name__}")
+    if reader.kind in kinds():
+        raise ValueError(f"register_reader: the kind {reader.kind!r} is already registered; known kinds: {kinds()}")
+    at = len(READERS) if before is None else READERS.index(reader_of(before))
+    READERS.insert(at, reader)
+    return reader
+
+
+def kinds() -> tuple[str, ...]:
+    """The registered kinds, in detection order."""
+    return tuple(r.kind for r in READERS)
+
+
+def __getattr__(name: str) -> Any:
+    if name == "KINDS":  # read the table each time: a reader registered later is in it
+        return kinds()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def reader_of(kind: str) -> Reader:
+    for reader in READERS:
+        if reader.kind == kind:
+            return reader
+    raise ValueError(f"unknown source kind {kind!r}; expected one of {kinds()}")
+
+
+def describe_kinds(on_disk: bool = False) -> str:
+    """One line naming every kind and what its items look like (`on_disk`: only kinds a
+    folder can hold), for errors about paths that are none of them."""
+    return "; ".join(r.summary() for r in READERS
+                     if not on_disk or r.file_item is not None or r.folder_item is not None)
 
 
 @dataclass(frozen=True)
@@ -33,12 +82,8 @@ class SourceItem:
 
     @property
     def name(self) -> str:
-        if self.kind == "synthetic":
-            return self.path.split(":", 1)[1]
-        p = Path(self.path)
-        if self.kind == "argoverse2" and p.is_file():
-            return p.stem.removeprefix("scenario_")
-        return p.stem if p.is_file() else p.name
+        known = [r for r in READERS if r.kind == self.kind]  # an unknown kind still has a key: its load fails by name
+        return known[0].name(self.path) if known else path_name(self.path)
 
     @property
     def key(self) -> str:
@@ -46,21 +91,23 @@ class SourceItem:
 
 
 def detect(path: str | Path) -> str | None:
-    text = str(path)
-    if text == "synthetic" or text.startswith("synthetic:"):
-        return "synthetic"
-    p = Path(path)
-    if p.is_file():
-        if p.suffix == ".parquet" and p.name.startswith("scenario_"):
-            return "argoverse2"
-        if p.suffix.lower() == ".csv":
-            return "argoverse1"
-        return None
-    if p.is_dir():
-        if (p / "annotations.feather").is_file():
-            return "sensor_log"
-        if any(p.glob("scenario_*.parquet")):
-            return "argoverse2"
+    for reader in READERS:
+        if reader.detect(path):
+            return reader.kind
+    return None
+
+
+def _folder_kind(folder: Path) -> str | None:
+    for reader in READERS:
+        if reader.folder_item is not None and reader.folder_item(folder):
+            return reader.kind
+    return None
+
+
+def _file_kind(name: str) -> str | None:
+    for reader in READERS:
+        if reader.file_item is not None and reader.file_item(name):
+            return reader.kind
     return None
 
 
@@ -84,17 +131,15 @@ def discover(path: str | Path) -> Iterator[SourceItem]:
     """Every item at or under `path`, depth first in sorted order, streamed. Each folder is
     walked once, however many symbolic links lead to it (a link to a parent ends no loop)."""
     kind = detect(path)
-    if kind == "synthetic":
-        yield SourceItem(kind, "synthetic:0" if str(path) == "synthetic" else str(path))
-        return
     if kind is not None:
-        yield SourceItem(kind, str(path))
+        yield SourceItem(kind, reader_of(kind).item_path(str(path)))
         return
     p = Path(path)
     if not p.exists():
-        raise FileNotFoundError(f"{p}: no such file or folder")
+        raise FileNotFoundError(f"{p}: no such file or folder (known kinds: {describe_kinds()})")
     if not p.is_dir():
-        raise ValueError(f"{p}: not a scenario, sensor log, Argoverse 1 CSV, or folder of them")
+        raise ValueError(f"{p}: not an item of a known kind, nor a folder of them (known kinds: {describe_kinds()})")
+    skip = {name for r in READERS for name in r.skip_folders}
     stack = [p]
     seen = {_identity(p)}  # folders already walked: a symlink back up the tree is walked once
     while stack:
@@ -107,26 +152,27 @@ def discover(path: str | Path) -> Iterator[SourceItem]:
         subfolders = []
         for entry in entries:
             if _is_dir(entry):
-                kind = detect(entry.path)
+                kind = _folder_kind(Path(entry.path))
                 if kind is not None:
                     yield SourceItem(kind, entry.path)
-                elif entry.name != "map":
+                elif entry.name not in skip:
                     identity = _identity(Path(entry.path))
                     if identity is not None and identity not in seen:
                         seen.add(identity)
                         subfolders.append(Path(entry.path))
-            elif entry.name.lower().endswith(".csv"):
-                yield SourceItem("argoverse1", entry.path)
+            else:
+                kind = _file_kind(entry.name)
+                if kind is not None:
+                    yield SourceItem(kind, entry.path)
         stack.extend(reversed(subfolders))
 
 
 def synthetic_items(num_scenes: int, seed: int = 0) -> list[SourceItem]:
     """The scenes `synthetic_samples(config, n, seed)` draws from, as items."""
-    from .synthetic import scene_seed
-
     if num_scenes < 0:
         raise ValueError(f"synthetic_items: expected num_scenes >= 0, got {num_scenes}")
-    return [SourceItem("synthetic", f"synthetic:{scene_seed(seed, k)}") for k in range(num_scenes)]
+    kind = synthetic.READER.kind
+    return [SourceItem(kind, f"synthetic:{synthetic.scene_seed(seed, k)}") for k in range(num_scenes)]
 
 
 def select(items, *, limit: int | None = None, shard: tuple[int, int] | None = None) -> Iterator[SourceItem]:
@@ -159,74 +205,22 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
     return i, n
 
 
-_MAP_FACTORIES: dict[str, Any] = {}
-
-
-def _map_factory(spec: str):
-    module, _, attr = spec.partition(":")
-    if not module or not attr:
-        raise ValueError(f"--av1-map: expected module:factory, got {spec!r}")
-    try:
-        factory = getattr(importlib.import_module(module), attr, None)
-    except Exception as exc:  # noqa: BLE001 -- whatever importing the user's module raises
-        raise ValueError(f"--av1-map {spec}: cannot import {module!r} ({type(exc).__name__}: {exc})") from None
-    if not callable(factory):
-        raise ValueError(f"--av1-map: {spec} is not a callable")
-    return factory
-
-
-def check_map_factory(spec: str | None) -> None:
-    """A run-level check, made once before any item: `module:factory` names an importable
-    callable (it is called in each worker, and what it raises there is that item's failure)."""
-    if spec is not None:
-        _map_factory(spec)
-
-
-def resolve_map_factory(spec: str | None):
-    """`module:factory` -> factory(): a zero-argument callable that returns the Argoverse 1 map
-    (a LaneMap, or a city -> LaneMap callable such as `Argoverse1Map(ArgoverseMap())`).
-    Called once per process and cached, so each worker loads the map once."""
-    if spec is None:
-        return None
-    if spec not in _MAP_FACTORIES:
-        factory = _map_factory(spec)
-        try:
-            _MAP_FACTORIES[spec] = factory()
-        except Exception as exc:  # noqa: BLE001 -- whatever the user's factory raises
-            raise ValueError(f"--av1-map {spec}: the factory raised {type(exc).__name__}: {exc}") from None
-    return _MAP_FACTORIES[spec]
+def check_load_options(*, av1_map: Any = None, allow_empty_map: bool = False, on_bad_lane: str = "error") -> None:
+    """The run-level checks of `load_item`'s options, each reader's, made once before any item."""
+    for reader in READERS:
+        if reader.check_options is not None:
+            reader.check_options(av1_map=av1_map, allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
 
 
 def load_item(item: SourceItem, config: Config | None = None, *, av1_map: Any = None, allow_empty_map: bool = False,
               on_bad_lane: str = "error") -> Scene:
-    """Load one item as a Scene. Synthetic scenes are sized for `config` (T_h + T_f steps)."""
-    if item.kind == "argoverse2":
-        from .argoverse2 import load_scenario
-
-        return load_scenario(item.path, on_bad_lane=on_bad_lane, allow_empty_map=allow_empty_map)
-    if item.kind == "sensor_log":
-        from .sensor_logs import load_sensor_log
-
-        return load_sensor_log(item.path, on_bad_lane=on_bad_lane, allow_empty_map=allow_empty_map)
-    if item.kind == "argoverse1":
-        from .argoverse1 import load_argoverse1
-
-        lane_map = resolve_map_factory(av1_map) if isinstance(av1_map, str) else av1_map
-        return load_argoverse1(item.path, lane_map, allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
-    if item.kind == "synthetic":
-        from .synthetic import generate_scene
-
-        config = config or Config()
-        try:
-            seed = int(item.name)
-        except ValueError:
-            raise ValueError(f"{item.path}: expected synthetic:SEED with an integer seed") from None
-        try:
-            return generate_scene(seed, config.history_steps + config.future_steps, config.history_steps)
-        except ValueError as exc:
-            raise ValueError(f"{item.path}: {exc}") from None
-    raise ValueError(f"unknown source kind {item.kind!r}; expected one of {KINDS}")
+    """Load one item as a Scene, by its kind's reader. `config` sizes generated scenes (T_h + T_f
+    steps); `av1_map` is the Argoverse 1 map (a LaneMap, a city -> LaneMap callable, or a
+    `module:factory` text, see `argoverse1.resolve_map_factory`)."""
+    reader = reader_of(item.kind)
+    return reader.load(item, config if config is not None else Config(), av1_map=av1_map,
+                       allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
 
 
-__all__ = ["KINDS", "SourceItem", "check_map_factory", "detect", "discover", "load_item", "parse_shard",
-           "resolve_map_factory", "select", "synthetic_items"]
+__all__ = ["KINDS", "READERS", "SourceItem", "check_load_options", "describe_kinds", "detect", "discover", "kinds",
+           "load_item", "parse_shard", "reader_of", "register_reader", "select", "synthetic_items"]

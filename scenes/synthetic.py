@@ -39,6 +39,7 @@ from .encoding import EncodingOptions, Sample, SceneEncoder, stack_samples
 from .frame import rotation, wrap_angle
 from .lanes import TURN_THRESHOLD_DEG
 from .map_protocol import Lane, LaneSet
+from .reader import Reader
 from .scene import Scene, Tracks
 
 DT = 0.1
@@ -294,4 +295,42 @@ def synthetic_batch(config: Config, n: int = 8, seed: int = 0, options: Encoding
     return stack_samples(synthetic_samples(config, n, seed, options), meta=meta)
 
 
-__all__ = ["SyntheticSpec", "generate_scene", "scene_seed", "synthetic_batch", "synthetic_samples"]
+def is_synthetic(text: str) -> bool:
+    """`synthetic` or `synthetic:SEED`: a generated scene, named by its seed (no file)."""
+    return text == "synthetic" or text.startswith("synthetic:")
+
+
+def parse_seed(text: str, default: int = 0) -> int:
+    """The SEED of `synthetic:SEED`; `default` for a plain `synthetic`."""
+    if ":" not in text:
+        return default
+    try:
+        return int(text.split(":", 1)[1])
+    except ValueError:
+        raise ValueError(f"{text}: expected synthetic:SEED with an integer seed") from None
+
+
+def _item_path(text: str) -> str:
+    return "synthetic:0" if text == "synthetic" else text
+
+
+def _seed_name(path: str) -> str:
+    """The text after `synthetic:` as it is written (`007` stays `007`: it names the cache file)."""
+    return _item_path(path).partition(":")[2]
+
+
+def _load_item(item, config: Config, **_other_readers_options) -> Scene:
+    """The generated scene, sized for `config` (T_h + T_f steps, the present at T_h - 1)."""
+    seed = parse_seed(item.path)
+    try:
+        return generate_scene(seed, config.history_steps + config.future_steps, config.history_steps)
+    except ValueError as exc:
+        raise ValueError(f"{item.path}: {exc}") from None
+
+
+READER = Reader(kind="synthetic", description="a generated junction scene: synthetic or synthetic:SEED, no data needed",
+                load=_load_item, text_item=is_synthetic, item_path=_item_path, name=_seed_name)
+
+
+__all__ = ["READER", "SyntheticSpec", "generate_scene", "is_synthetic", "parse_seed", "scene_seed", "synthetic_batch",
+           "synthetic_samples"]
