@@ -43,7 +43,7 @@ def register_reader(reader: Reader, *, before: str | None = None) -> Reader:
     (a reader that claims some of that kind's paths). Returns it."""
     if not isinstance(reader, Reader):
         raise TypeError(f"register_reader: expected a mmtp.scenes.reader.Reader, got {type(reader).__name__}")
-    if reader.kind in kinds():
+    if _find(reader.kind) is not None:
         raise ValueError(f"register_reader: the kind {reader.kind!r} is already registered; known kinds: {kinds()}")
     at = len(READERS) if before is None else READERS.index(reader_of(before))
     READERS.insert(at, reader)
@@ -61,11 +61,15 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def _find(kind: str) -> Reader | None:
+    return next((r for r in READERS if r.kind == kind), None)
+
+
 def reader_of(kind: str) -> Reader:
-    for reader in READERS:
-        if reader.kind == kind:
-            return reader
-    raise ValueError(f"unknown source kind {kind!r}; expected one of {kinds()}")
+    reader = _find(kind)
+    if reader is None:
+        raise ValueError(f"unknown source kind {kind!r}; expected one of {kinds()}")
+    return reader
 
 
 def describe_kinds(on_disk: bool = False) -> str:
@@ -82,8 +86,8 @@ class SourceItem:
 
     @property
     def name(self) -> str:
-        known = [r for r in READERS if r.kind == self.kind]  # an unknown kind still has a key: its load fails by name
-        return known[0].name(self.path) if known else path_name(self.path)
+        reader = _find(self.kind)  # an unknown kind still has a key, so that a run records its failure
+        return path_name(self.path) if reader is None else reader.name(self.path)
 
     @property
     def key(self) -> str:
