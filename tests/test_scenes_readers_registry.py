@@ -315,3 +315,134 @@ def test_the_shared_folders_hold_the_items_the_table_finds():
     assert keys == ["argoverse2-0a1e6f0a-1817-4a98-b02e-db8c9327d151"] + sorted(
         f"sensor_log-{p.name}" for p in (root / "sensor_logs").iterdir())
     assert "synthetic (" not in describe_kinds(on_disk=True) and "synthetic (" in describe_kinds()
+
+
+# --- the table against the chain of `if kind == ...` it replaced, on generated folder trees ---
+
+def _chain_detect(path) -> str | None:
+    """Detection as one chain of kinds, written out (the form the table replaced)."""
+    text = str(path)
+    if text == "synthetic" or text.startswith("synthetic:"):
+        return "synthetic"
+    p = Path(path)
+    if p.is_file():
+        if p.suffix == ".parquet" and p.name.startswith("scenario_"):
+            return "argoverse2"
+        if p.suffix.lower() == ".csv":
+            return "argoverse1"
+        return None
+    if p.is_dir():
+        if (p / "annotations.feather").is_file():
+            return "sensor_log"
+        if any(p.glob("scenario_*.parquet")):
+            return "argoverse2"
+    return None
+
+
+def _chain_key(kind: str, path: str) -> str:
+    p = Path(path)
+    if kind == "synthetic":
+        name = path.split(":", 1)[1]
+    elif kind == "argoverse2" and p.is_file():
+        name = p.stem.removeprefix("scenario_")
+    else:
+        name = p.stem if p.is_file() else p.name
+    return f"{kind}-{name}"
+
+
+def _chain_discover(root: Path) -> list[str]:
+    """The keys under `root`, walked as the chain walked: sorted, depth first, each folder once,
+    `map` folders never searched, files by their `.csv` ending."""
+    keys, stack, seen = [], [root], {root.stat().st_ino}
+    while stack:
+        folder = stack.pop()
+        subfolders = []
+        for entry in sorted(os.scandir(folder), key=lambda e: e.name):
+            try:
+                is_dir = entry.is_dir()
+            except OSError:
+                is_dir = False
+            if is_dir:
+                kind = _chain_detect(entry.path)
+                if kind is not None:
+                    keys.append(_chain_key(kind, entry.path))
+                elif entry.name != "map":
+                    try:
+                        ino = Path(entry.path).stat().st_ino
+                    except OSError:
+                        continue
+                    if ino not in seen:
+                        seen.add(ino)
+                        subfolders.append(Path(entry.path))
+            elif entry.name.lower().endswith(".csv"):
+                keys.append(_chain_key("argoverse1", entry.path))
+        stack.extend(reversed(subfolders))
+    return keys
+
+
+FILE_NAMES = ["scenario_1.parquet", "scenario_.parquet", "SCENARIO_2.parquet", "scenario_3.PARQUET", "x.parquet",
+              "annotations.feather", "annotations.FEATHER", "a.csv", "B.CSV", "c.Csv", ".csv", "d.csv.bak", "csv",
+              "log_map_archive_1.json", "synthetic", "synthetic:4", "notes.txt"]
+FOLDER_NAMES = ["map", "s1", "s2", "synthetic", "annotations.feather", "scenario_9.parquet", "e.csv", "MAP"]
+LINKS = {"up": "..", "loop": "loop", "gone.csv": "nowhere", "gone": "nowhere", "twin": "."}
+
+
+def _tree(draw, folder: Path, depth: int) -> None:
+    from hypothesis import strategies as st
+
+    folder.mkdir(exist_ok=True)
+    for name in draw(st.lists(st.sampled_from(FILE_NAMES), max_size=4, unique=True)):
+        (folder / name).write_text("")
+    for name in draw(st.lists(st.sampled_from(sorted(LINKS)), max_size=2, unique=True)):
+        (folder / name).symlink_to(LINKS[name])
+    if depth:
+        for name in draw(st.lists(st.sampled_from(FOLDER_NAMES), max_size=3, unique=True)):
+            if not (folder / name).exists():
+                _tree(draw, folder / name, depth - 1)
+
+
+def test_the_table_detects_and_discovers_what_the_chain_of_kinds_did(tmp_path_factory):
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=40, deadline=None, database=None)
+    @given(st.data())
+    def check(data):
+        root = tmp_path_factory.mktemp("tree")
+        _tree(data.draw, root / "root", depth=3)
+        root = root / "root"
+        if _chain_detect(root) is None:
+            assert [i.key for i in discover(root)] == _chain_discover(root)
+        for path in [root, *root.rglob("*")]:
+            if path.name.lower() == ".csv" and path.is_file():
+                # the chain's one inconsistency: a walk took ".csv" for a CSV, `detect` did not; now both do
+                assert detect(path) == "argoverse1"
+            else:
+                assert detect(path) == _chain_detect(path), path
+        for text in ("synthetic", "synthetic:7", "synthetic:x", "synthetics", str(root / "nothing")):
+            assert detect(text) == _chain_detect(text)
+
+    check()
+
+
+def test_the_table_agrees_with_the_chain_on_every_pair_of_names(tmp_path):
+    """Every file name beside every other, and inside every folder name, and every link: one
+    tree, walked whole and each path detected."""
+    root = tmp_path / "root"
+    for i, first in enumerate(FILE_NAMES):
+        for j, second in enumerate(FILE_NAMES[i:]):
+            pair = root / f"pair-{i}-{j}"
+            pair.mkdir(parents=True)
+            (pair / first).write_text("")
+            (pair / second).write_text("")
+        for k, folder in enumerate(FOLDER_NAMES):
+            (root / f"in-{i}-{k}" / folder).mkdir(parents=True)
+            (root / f"in-{i}-{k}" / folder / first).write_text("")
+    for name, target in LINKS.items():
+        (root / "links").mkdir(exist_ok=True)
+        (root / "links" / name).symlink_to(target)
+    keys = [i.key for i in discover(root)]
+    assert keys == _chain_discover(root)
+    assert {"sensor_log-pair-5-0", "argoverse2-pair-0-0", "argoverse1-a", "argoverse2-in-0-5"} <= set(keys)
+    for path in root.rglob("*"):
+        assert detect(path) == ("argoverse1" if path.name == ".csv" and path.is_file() else _chain_detect(path)), path
