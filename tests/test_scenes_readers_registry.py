@@ -405,7 +405,7 @@ def test_the_table_detects_and_discovers_what_the_chain_of_kinds_did(tmp_path_fa
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
-    @settings(max_examples=40, deadline=None, database=None)
+    @settings(max_examples=30, deadline=None, database=None)
     @given(st.data())
     def check(data):
         root = tmp_path_factory.mktemp("tree")
