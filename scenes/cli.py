@@ -22,8 +22,8 @@ import numpy as np
 from mmtp.spec import CONFIG_METAVAR, WINDOWS, Config, named_configs_help, validate_batch, windows_help
 
 from .encoding import EncodingOptions, SceneEncoder, stack_samples
-from . import synthetic
-from .sources import READERS, describe_kinds, detect, discover, load_item, parse_shard, synthetic_items
+from . import sources, synthetic
+from .sources import describe_kinds, detect, discover, load_item, parse_shard, synthetic_items
 
 
 MAX_SYNTHETIC = 10_000_000  # their keys are listed up front: 10^7 is a few hundred MB, 10^20 would never end
@@ -184,8 +184,9 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _path_help() -> tuple[str, str]:
     """PATH's help and the epilog listing the kinds, both from the table of readers."""
-    width = max(len(r.kind) for r in READERS)
-    lines = [f"  {r.kind:<{width}}  {r.description}{'' if r.has_future else ' (no future)'}" for r in READERS]
+    readers = sources.READERS  # the table as it is now, with any reader registered since import
+    width = max(len(r.kind) for r in readers)
+    lines = [f"  {r.kind:<{width}}  {r.description}{'' if r.has_future else ' (no future)'}" for r in readers]
     return ("an item of one of the kinds listed below, or a folder of them",
             "PATH kinds, in detection order:\n" + "\n".join(lines))
 

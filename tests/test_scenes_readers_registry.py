@@ -44,10 +44,11 @@ def docs_block(first_line: str) -> str:
 
 
 @pytest.fixture
-def table(monkeypatch):
-    """The readers' table, restored after the test (register_reader changes it)."""
-    monkeypatch.setattr(sources, "READERS", list(sources.READERS))
-    return sources.READERS
+def table():
+    """The readers' table, restored after the test (register_reader changes it in place)."""
+    saved = list(sources.READERS)
+    yield sources.READERS
+    sources.READERS[:] = saved
 
 
 @pytest.fixture
