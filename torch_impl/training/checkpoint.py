@@ -12,9 +12,15 @@ A checkpoint is one `torch.save` file holding only tensors, numbers, strings, li
     rng                        python (list form), numpy legacy global (list form), torch CPU, CUDA (per device)
     sampler                    {"seed", "epoch", "batch_in_epoch"}: the order is a function of (seed, epoch)
     epoch, step                the epoch in progress (or the next one), optimiser steps so far
-    running                    the epoch's partial sums (loss terms, samples, seconds) for its log line
-    best_min_fde, best_epoch   the best validation minFDE so far
-    metrics                    the last epoch's log line (JSON)
+    running                    the epoch's partial sums for its log line: loss, score_loss, trajectory_loss,
+                               min_fde (sums over samples), samples, seconds
+    best_min_fde, best_epoch   the best validation minFDE at K = 6 so far (training minFDE without validation)
+    metrics                    the log line of the epoch the checkpoint ends (JSON; "{}" mid-epoch)
+
+`Checkpoint` is these entries as read (`load_checkpoint`) and as written (`Checkpoint.save`);
+`state.TrainState` is the live run they are taken from and restored into. A new entry: a field
+of both, `VERSION` bumped, and `Checkpoint.from_entries` giving files of the older versions in
+`READABLE_VERSIONS` a default for it.
 
 Writing: `torch.save` into `.<name>.tmp-<pid>` in the same folder, flush, fsync, `os.replace`
 onto the name, fsync the folder: a reader sees the old file or the new one, never a torn one,
@@ -37,7 +43,8 @@ import torch
 from mmtp.spec import Config
 
 FORMAT = "mmtp-checkpoint"
-VERSION = 1
+VERSION = 1  # what `Checkpoint.save` writes
+READABLE_VERSIONS = (1,)  # what `load_checkpoint` reads: a new version keeps reading the old ones
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
@@ -93,11 +100,13 @@ def restore_rng(rng: dict[str, Any]) -> None:
 
 @dataclass
 class Checkpoint:
-    """A checkpoint as read by `load_checkpoint`."""
+    """A checkpoint file's entries (the table above): what `load_checkpoint` reads and `save` writes.
 
-    path: Path
+    `TrainState.to_checkpoint` / `TrainState.restore` (state.py) turn a run's live state into one
+    and back; `load_model` and `export_weights` read only `config` and `model`."""
+
     config: Config
-    settings: dict[str, Any]
+    settings: dict[str, Any]  # the resolved TrainSettings, as a dict
     model: dict[str, torch.Tensor]
     optimizer: dict[str, Any] = field(default_factory=dict)
     scheduler: dict[str, Any] = field(default_factory=dict)
@@ -110,6 +119,42 @@ class Checkpoint:
     best_epoch: int = -1
     encoding: list[dict[str, Any]] = field(default_factory=list)
     metrics: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None  # the file it was read from (None: not read from a file)
+
+    def entries(self) -> dict[str, Any]:
+        """The dict `torch.save` writes (version `VERSION`): tensors, numbers, strings, lists, dicts only."""
+        return {
+            "format": FORMAT, "version": VERSION,
+            "config": self.config.to_json(), "settings": json.dumps(self.settings, indent=2, sort_keys=True),
+            "encoding": json.dumps(self.encoding),
+            "model": self.model, "optimizer": self.optimizer, "scheduler": self.scheduler,
+            "rng": self.rng, "sampler": dict(self.sampler),
+            "epoch": int(self.epoch), "step": int(self.step), "running": dict(self.running),
+            "best_min_fde": float(self.best_min_fde), "best_epoch": int(self.best_epoch),
+            "metrics": json.dumps(self.metrics),
+        }
+
+    @classmethod
+    def from_entries(cls, raw: dict[str, Any], path: Path) -> "Checkpoint":
+        """The inverse of `entries`, for a dict of a version this code reads (ValueError naming `path`)."""
+        try:
+            stored = Config.from_json(raw["config"])
+            settings = json.loads(raw["settings"])
+            encoding = json.loads(raw.get("encoding", "[]"))
+            metrics = json.loads(raw.get("metrics", "{}"))
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ValueError(f"{path}: checkpoint with an unusable config/settings entry ({exc})") from None
+        if "model" not in raw:
+            raise ValueError(f"{path}: checkpoint without a model entry")
+        return cls(config=stored, settings=settings, model=raw["model"], optimizer=raw.get("optimizer", {}),
+                   scheduler=raw.get("scheduler", {}), rng=raw.get("rng", {}), sampler=raw.get("sampler", {}),
+                   epoch=int(raw.get("epoch", 0)), step=int(raw.get("step", 0)), running=raw.get("running", {}),
+                   best_min_fde=float(raw.get("best_min_fde", float("inf"))), best_epoch=int(raw.get("best_epoch", -1)),
+                   encoding=encoding, metrics=metrics, path=path)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write it to `path` atomically (`atomic_torch_save`)."""
+        return atomic_torch_save(self.entries(), path)
 
 
 def config_difference(want: Config, have: Config) -> dict[str, tuple[Any, Any]]:
@@ -143,23 +188,14 @@ def load_checkpoint(path: str | os.PathLike, config: Config | None = None) -> Ch
         raise ValueError(f"{path}: not a readable mmtp checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
         raise ValueError(f"{path}: not an mmtp checkpoint (no format entry {FORMAT!r})")
-    if raw.get("version") != VERSION:
-        raise ValueError(f"{path}: checkpoint version {raw.get('version')!r}, this code reads {VERSION}")
-    try:
-        stored = Config.from_json(raw["config"])
-        settings = json.loads(raw["settings"])
-        encoding = json.loads(raw.get("encoding", "[]"))
-        metrics = json.loads(raw.get("metrics", "{}"))
-    except (KeyError, ValueError, TypeError) as exc:
-        raise ValueError(f"{path}: checkpoint with an unusable config/settings entry ({exc})") from None
-    if config is not None and config != stored:
+    if raw.get("version") not in READABLE_VERSIONS:
+        raise ValueError(f"{path}: checkpoint version {raw.get('version')!r}, this code reads "
+                         f"{', '.join(map(str, READABLE_VERSIONS))}")
+    ckpt = Checkpoint.from_entries(raw, path)
+    if config is not None and config != ckpt.config:
         raise ValueError(f"{path}: the checkpoint's configuration differs from the one given: "
-                         f"{config_difference(config, stored)} (given, checkpoint)")
-    return Checkpoint(path=path, config=stored, settings=settings, model=raw["model"],
-                      optimizer=raw.get("optimizer", {}), scheduler=raw.get("scheduler", {}), rng=raw.get("rng", {}),
-                      sampler=raw.get("sampler", {}), epoch=int(raw.get("epoch", 0)), step=int(raw.get("step", 0)),
-                      running=raw.get("running", {}), best_min_fde=float(raw.get("best_min_fde", float("inf"))),
-                      best_epoch=int(raw.get("best_epoch", -1)), encoding=encoding, metrics=metrics)
+                         f"{config_difference(config, ckpt.config)} (given, checkpoint)")
+    return ckpt
 
 
 def load_model(path: str | os.PathLike, config: Config | None = None, *, device="cpu",
@@ -195,5 +231,5 @@ def export_weights(checkpoint: str | os.PathLike, out: str | os.PathLike) -> Pat
     return Path(out)
 
 
-__all__ = ["Checkpoint", "FORMAT", "VERSION", "atomic_torch_save", "capture_rng", "config_difference",
+__all__ = ["Checkpoint", "FORMAT", "READABLE_VERSIONS", "VERSION", "atomic_torch_save", "capture_rng", "config_difference",
            "export_weights", "is_checkpoint_file", "load_checkpoint", "load_model", "restore_rng"]

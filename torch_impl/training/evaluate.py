@@ -29,6 +29,8 @@ import numpy as np
 import torch
 
 from mmtp.spec import Config
+from mmtp.spec.schema import (BRIER_MIN_FDE, MIN_ADE, MIN_FDE, MISS_RATE, SAMPLE_BRIER_MIN_FDE, SAMPLE_MIN_ADE,
+                              SAMPLE_MIN_FDE, SAMPLE_MISS)
 from mmtp.spec.arguments import CONVENTIONS
 
 from .baselines import PhysicsBaseline, constant_velocity, fit_physics_probabilities
@@ -36,7 +38,13 @@ from .data import TrainingData, as_dataset, batch_loader, epoch_order, numpy_bat
 
 Predictor = Callable[[Mapping[str, np.ndarray]], tuple[np.ndarray, np.ndarray]]
 KS = (6, 1)
-METRIC_KEYS = ("minADE", "minFDE", "brier-minFDE", "MR")
+METRIC_KEYS = (MIN_ADE, MIN_FDE, BRIER_MIN_FDE, MISS_RATE)  # the order of the results and the table's columns
+SAMPLE_KEYS = (SAMPLE_MIN_ADE, SAMPLE_MIN_FDE, SAMPLE_BRIER_MIN_FDE, SAMPLE_MISS)  # what each of them averages
+
+
+def k_label(k: int) -> str:
+    """How the results name the number of modes kept: "K=6"."""
+    return f"K={k}"
 
 
 class ModelPredictor:
@@ -75,8 +83,7 @@ def score(trajectories: np.ndarray, probabilities: np.ndarray, future: np.ndarra
     out = evaluate(torch.from_numpy(np.ascontiguousarray(trajectories)), torch.from_numpy(future),
                    torch.from_numpy(np.ascontiguousarray(probabilities)), k=k, miss_threshold=miss_threshold,
                    convention=convention)
-    return {"min_ade": out["min_ade"].numpy(), "min_fde": out["min_fde"].numpy(), "miss": out["miss"].numpy(),
-            "brier_min_fde": out["brier_min_fde"].numpy()}
+    return {key: out[key].numpy() for key in SAMPLE_KEYS}
 
 
 def iterate_batches(data: TrainingData, batch_size: int, workers: int = 0):
@@ -126,8 +133,8 @@ def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Confi
             for convention in conventions:
                 for k in ks:
                     per = score(traj, prob, future, min(k, traj.shape[1]), convention, threshold)
-                    acc = sums.setdefault(convention, {}).setdefault(name, {}).setdefault(f"K={k}", np.zeros(4))
-                    acc += [per["min_ade"].sum(), per["min_fde"].sum(), per["brier_min_fde"].sum(), per["miss"].sum()]
+                    acc = sums.setdefault(convention, {}).setdefault(name, {}).setdefault(k_label(k), np.zeros(4))
+                    acc += [per[key].sum() for key in SAMPLE_KEYS]
     out: dict[str, Any] = {"samples": n, "miss_threshold": threshold}
     for convention, by_name in sums.items():
         out[convention] = {name: {k: dict(zip(METRIC_KEYS, (v / n).tolist())) for k, v in by_k.items()}
@@ -174,5 +181,5 @@ def format_table(results: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["KS", "METRIC_KEYS", "ModelPredictor", "Predictor", "argoverse2_order", "evaluate_model",
-           "evaluate_predictors", "fit_physics", "format_table", "iterate_batches", "score"]
+__all__ = ["KS", "METRIC_KEYS", "SAMPLE_KEYS", "ModelPredictor", "Predictor", "argoverse2_order", "evaluate_model",
+           "evaluate_predictors", "fit_physics", "format_table", "iterate_batches", "k_label", "score"]

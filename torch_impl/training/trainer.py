@@ -1,6 +1,6 @@
 """`train`: the paper's recipe on `MultiModalTransformer`, resumable at any step, on one or many processes.
 
-Per step (paper, Sec. III-C and IV-A):
+Per step (paper, Sec. III-C and IV-A), `_take_step`:
 
     out   = model(batch)                                   (bf16 autocast around it: amp "bf16", or "auto" on CUDA)
     L     = L_score + alpha * L_traj                       mmtp.torch_impl.loss (winner takes all)
@@ -8,10 +8,21 @@ Per step (paper, Sec. III-C and IV-A):
     g     = g * min(1, c / ||g||_2)                        clip_grad_norm_(c = gradient_clip_norm)
     theta = NAdam(theta, g, lr(epoch))                     lr(epoch) = lr_0 * 0.5 ** floor(epoch / 20)
 
-After every epoch: validation at K = 6 and K = 1 (`evaluate.evaluate_predictors`, Argoverse 1
-convention), one JSON line in `metrics.jsonl`, `last.pt`, and `best.pt` when the validation
-minFDE improved (training minFDE when there is no validation set). With `checkpoint_every`
-the run also writes `last.pt` every that many steps, mid-epoch.
+After every epoch (`_end_epoch`): validation at K = 6 and K = 1 (`evaluate.evaluate_predictors`,
+Argoverse 1 convention), one JSON line in `metrics.jsonl` (metrics_log.py), `last.pt`, and
+`best.pt` when the validation minFDE improved (training minFDE when there is no validation set).
+With `checkpoint_every` the run also writes `last.pt` every that many steps, mid-epoch.
+
+The run's state is one `TrainState` (state.py), which is what a checkpoint holds; what it runs
+on and writes to (data, devices, the run folder) is one `Run`. The loop:
+
+    train          -> _start_state (fresh, or restored from a checkpoint), _prepare_folder, _train
+    _train         -> per epoch: _run_epoch (-> _take_step, _add_to_sums per batch), _end_epoch
+    _end_epoch     -> _training_line, _validate, the best epoch, metrics.jsonl, the checkpoints
+
+Where to extend: per step, after the optimiser's step in `_take_step` (an EMA of the weights:
+a field of TrainState, updated there); the weights or split validated and the selection value,
+in `_validate`; the batches of an epoch, in `_epoch_batches`.
 
 Resumption (`resume=True`, or a checkpoint path): model, optimiser, scheduler, every RNG and the
 sampler position are restored and the steps already taken in the epoch are skipped, so the run
@@ -33,20 +44,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
-from mmtp.spec import Config, init_weights
+from mmtp.spec import Config
+from mmtp.spec.schema import FINAL_DISPLACEMENT_ERRORS, LOSS, SAMPLE_MIN_FDE
 
 from . import distributed as dist_
-from .checkpoint import (FORMAT, VERSION, Checkpoint, atomic_torch_save, capture_rng, load_checkpoint, restore_rng)
+from .checkpoint import load_checkpoint
 from .data import TrainingData, as_dataset, batch_loader, epoch_order, model_inputs, step_batches
-from .evaluate import ModelPredictor, evaluate_predictors
+from .evaluate import KS, METRIC_KEYS, ModelPredictor, evaluate_predictors, k_label
+from .metrics_log import (BEST_EPOCH, EPOCH, LOSS_KEYS, LR, SAMPLES, SAMPLES_PER_S, SECONDS, SELECTION_KEY, STEP,
+                          TRAIN_MIN_FDE, VAL_SECONDS, append_line, keep_epochs_before, val_key)
 from .settings import TrainSettings
+from .state import TrainState, zero_sums
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
-# Settings a resumed run may change: none of them changes the arithmetic of a step.
-FREE_ON_RESUME = ("epochs", "max_steps", "workers", "checkpoint_every", "eval_batch_size", "threads", "device")
+LAST, BEST, LOG = "last.pt", "best.pt", "metrics.jsonl"  # the run folder's files
 
 
 @dataclass
@@ -62,34 +75,38 @@ class TrainResult:
 
     @property
     def last_checkpoint(self) -> Path | None:
-        return None if self.out_dir is None else self.out_dir / "last.pt"
+        return None if self.out_dir is None else self.out_dir / LAST
 
     @property
     def best_checkpoint(self) -> Path | None:
-        return None if self.out_dir is None else self.out_dir / "best.pt"
+        return None if self.out_dir is None else self.out_dir / BEST
 
 
-def _checkpoint(path, model, optimizer, scheduler, config, settings, data, epoch, batch_in_epoch, step, running,
-                best, best_epoch, metrics) -> None:
-    atomic_torch_save({
-        "format": FORMAT, "version": VERSION,
-        "config": config.to_json(), "settings": settings.to_json(), "encoding": json.dumps(data.encoding),
-        "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-        "rng": capture_rng(), "sampler": {"seed": settings.seed, "epoch": epoch, "batch_in_epoch": batch_in_epoch},
-        "epoch": epoch, "step": step, "running": dict(running), "best_min_fde": float(best), "best_epoch": best_epoch,
-        "metrics": json.dumps(metrics),
-    }, path)
+@dataclass
+class Run:
+    """What a run trains on, where it computes and where it writes: everything besides its
+    `TrainState`, and none of it checkpointed."""
 
+    data: TrainingData
+    val: TrainingData | None
+    out_dir: Path | None  # None: nothing on disk
+    context: dist_.Context  # this process's place among the run's processes
+    device: torch.device
+    dtype: torch.dtype  # the parameters'
+    bf16: bool  # autocast the forward pass to bfloat16
+    progress: bool
+    net: torch.nn.Module | None = None  # the model as it is stepped: DDP-wrapped under torchrun (`_train`)
+    history: list[dict[str, Any]] = field(default_factory=list)  # this call's metrics.jsonl lines
 
-def _resume_source(resume, out_dir: Path | None) -> Path | None:
-    if resume is False or resume is None:
-        return None
-    if resume is True:
-        if out_dir is None:
-            raise ValueError("resume: give out_dir (its last.pt is resumed) or a checkpoint path")
-        path = out_dir / "last.pt"
-        return path if path.exists() else None  # nothing to resume: start fresh
-    return Path(resume)
+    @property
+    def writes(self) -> bool:
+        """Whether this process writes the run folder (rank 0, given an out_dir)."""
+        return self.out_dir is not None and self.context.is_main
+
+    def checkpoint(self, state: TrainState, name: str) -> None:
+        """`state` into the run folder's `name`, if this process writes the folder."""
+        if self.writes:
+            state.save(self.out_dir / name)
 
 
 def train(config: Config, settings: TrainSettings | None = None, train_data=None, val_data=None,
@@ -114,175 +131,208 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
     threads = torch.get_num_threads()
     dist_.setup(context, device)
     try:
-        return _train(config, settings, as_dataset(train_data, config),
-                      None if val_data is None else as_dataset(val_data, config),
-                      None if out_dir is None else Path(out_dir), progress, resume, plot, context, device)
+        data, val = as_dataset(train_data, config), None if val_data is None else as_dataset(val_data, config)
+        if settings.threads:
+            torch.set_num_threads(settings.threads)
+        if settings.batch_size % context.world_size:
+            raise ValueError(f"batch_size: the global batch {settings.batch_size} does not split over "
+                             f"{context.world_size} processes")
+        run = Run(data, val, None if out_dir is None else Path(out_dir), context, device, DTYPES[settings.dtype],
+                  settings.uses_bf16(device), progress)
+        state = _start_state(run, config, settings, resume)
+        _prepare_folder(run, state)
+        return _train(state, run, plot)
     finally:
         dist_.teardown(context)
         torch.set_num_threads(threads)  # `settings.threads` holds for this run only
 
 
-def _train(config, settings, data: TrainingData, val: TrainingData | None, out_dir, progress, resume, plot, context,
-           device) -> TrainResult:
-    from torch.nn.parallel import DistributedDataParallel
+def _resume_source(resume, out_dir: Path | None) -> Path | None:
+    """The checkpoint `resume` names: None (a fresh start), out_dir's last.pt (if any), or a path."""
+    if resume is False or resume is None:
+        return None
+    if resume is True:
+        if out_dir is None:
+            raise ValueError("resume: give out_dir (its last.pt is resumed) or a checkpoint path")
+        path = out_dir / LAST
+        return path if path.exists() else None  # nothing to resume: start fresh
+    return Path(resume)
+
+
+def _start_state(run: Run, config: Config, settings: TrainSettings, resume) -> TrainState:
+    """The state the run starts from: fresh (seeded, the contract's initial weights), then, when
+    resuming, everything the checkpoint holds. A fresh start refuses a folder that holds a run."""
+    state = TrainState.fresh(config, settings, run.data.encoding, run.device, run.dtype)
+    source = _resume_source(resume, run.out_dir)
+    if source is None and not resume and run.out_dir is not None and (run.out_dir / LAST).exists():
+        raise ValueError(f"{run.out_dir}: already holds a run ({LAST}); resume it (--resume) or train into a new "
+                         f"folder")
+    if source is not None:
+        state.restore(load_checkpoint(source, config))
+    return state
+
+
+def _prepare_folder(run: Run, state: TrainState) -> None:
+    """settings.json (settings, config, data, processes, encoding) and metrics.jsonl with only
+    the epochs `state` has finished."""
+    if not run.writes:
+        return
+    run.out_dir.mkdir(parents=True, exist_ok=True)
+    (run.out_dir / "settings.json").write_text(json.dumps({
+        "settings": state.settings.to_dict(), "config": state.config.to_dict(), "train": run.data.sources,
+        "val": None if run.val is None else run.val.sources, "world_size": run.context.world_size,
+        "encoding": run.data.encoding}, indent=2, sort_keys=True))
+    keep_epochs_before(run.out_dir / LOG, state.epoch)
+
+
+def _train(state: TrainState, run: Run, plot: bool) -> TrainResult:
+    """The epochs from the state's position to `settings.epochs`, or to `settings.max_steps`
+    (then mid-epoch, with last.pt written there); the learning curves with `plot`."""
+    settings = state.settings
+    run.net = state.model
+    if run.context.distributed:
+        from torch.nn.parallel import DistributedDataParallel
+        run.net = DistributedDataParallel(state.model, device_ids=[run.device.index] if run.device.type == "cuda"
+                                          else None)
+    mid_epoch = False
+    while state.epoch < settings.epochs:
+        mid_epoch = not _run_epoch(state, run)
+        if mid_epoch:
+            break
+        _end_epoch(state, run)
+        if settings.max_steps and state.step >= settings.max_steps:
+            break
+    if plot and run.writes and not mid_epoch:
+        from .curves import plot_learning_curves
+        plot_learning_curves(run.out_dir / LOG, run.out_dir / "learning_curves.png")
+    state.model.eval()
+    stopped = mid_epoch or (bool(settings.max_steps) and state.step >= settings.max_steps
+                            and state.epoch < settings.epochs)
+    return TrainResult(state.model, run.out_dir, run.history, state.epoch, state.step, state.best_min_fde,
+                       state.best_epoch, stopped)
+
+
+def _epoch_batches(state: TrainState, run: Run) -> list:
+    """This process's batches (index arrays) of the state's epoch, all of them, in order: a
+    function of (seed, epoch) only, so a resumed run skips the first `batch_in_epoch`."""
+    order = epoch_order(run.data.group_sizes, state.settings.seed, state.epoch, state.settings.shuffle)
+    return step_batches(order, state.settings.batch_size, run.context.rank, run.context.world_size)
+
+
+def _run_epoch(state: TrainState, run: Run) -> bool:
+    """The state's epoch from its position, step by step, with last.pt every `checkpoint_every`
+    steps; False if it stopped at `max_steps` before the epoch's last batch (last.pt written)."""
     from tqdm import tqdm
 
-    from mmtp.torch_impl import MultiModalTransformer, loss
-
-    if settings.threads:
-        torch.set_num_threads(settings.threads)
-    dtype = DTYPES[settings.dtype]
-    main = context.is_main
-    bf16 = settings.uses_bf16(device)
-    if settings.batch_size % context.world_size:
-        raise ValueError(f"batch_size: the global batch {settings.batch_size} does not split over "
-                         f"{context.world_size} processes")
-
-    # --- a fresh start: seeds, weights from the contract's deterministic init ---------------
-    import random
-    random.seed(settings.seed)
-    np.random.seed(settings.seed)
-    torch.manual_seed(settings.seed)
-    model = MultiModalTransformer(config, settings.attention).load_canonical(init_weights(config, settings.seed))
-    model = model.to(device=device, dtype=dtype)
-    optimizer = torch.optim.NAdam(model.parameters(), lr=settings.learning_rate)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=settings.lr_halving_epochs, gamma=0.5)
-    epoch, skip, step, best, best_epoch = 0, 0, 0, math.inf, -1
-    running = {"loss": 0.0, "score_loss": 0.0, "trajectory_loss": 0.0, "min_fde": 0.0, "samples": 0.0,
-               "seconds": 0.0}
-
-    source = _resume_source(resume, out_dir)
-    if source is None and not resume and out_dir is not None and (out_dir / "last.pt").exists():
-        raise ValueError(f"{out_dir}: already holds a run (last.pt); resume it (--resume) or train into a new folder")
-    if source is not None:  # --- resumption: everything from the checkpoint ------------------
-        ckpt: Checkpoint = load_checkpoint(source, config)
-        have = ckpt.settings
-        diff = {k: (v, have.get(k)) for k, v in settings.to_dict().items()
-                if have.get(k) != v and k not in FREE_ON_RESUME}
-        if diff:
-            raise ValueError(f"resume {source}: the settings differ from the checkpoint's: {diff} (given, checkpoint)")
-        model.load_state_dict(ckpt.model)
-        optimizer.load_state_dict(ckpt.optimizer)
-        scheduler.load_state_dict(ckpt.scheduler)
-        restore_rng(ckpt.rng)
-        epoch, skip, step = ckpt.epoch, int(ckpt.sampler.get("batch_in_epoch", 0)), ckpt.step
-        best, best_epoch, running = ckpt.best_min_fde, ckpt.best_epoch, dict(ckpt.running)
-
-    if out_dir is not None and main:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "settings.json").write_text(json.dumps({
-            "settings": settings.to_dict(), "config": config.to_dict(), "train": data.sources,
-            "val": None if val is None else val.sources, "world_size": context.world_size,
-            "encoding": data.encoding}, indent=2, sort_keys=True))
-        log = out_dir / "metrics.jsonl"
-        kept = [line for line in (log.read_text().splitlines() if log.exists() else [])
-                if line.strip() and json.loads(line)["epoch"] < epoch]
-        log.write_text("".join(line + "\n" for line in kept))  # drop lines of epochs the checkpoint had not finished
-
-    net = model
-    if context.distributed:
-        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
-    result = TrainResult(model, out_dir, epoch=epoch, step=step, best_min_fde=best, best_epoch=best_epoch)
-
-    def save(path_name, epoch_, batch_in_epoch, metrics):
-        if out_dir is not None and main:
-            _checkpoint(out_dir / path_name, model, optimizer, scheduler, config, settings, data, epoch_,
-                        batch_in_epoch, step, running, best, best_epoch, metrics)
-
-    while epoch < settings.epochs:
-        order = epoch_order(data.group_sizes, settings.seed, epoch, settings.shuffle)
-        batches = step_batches(order, settings.batch_size, context.rank, context.world_size)
-        loader = batch_loader(data, batches[skip:], settings.workers, seed=settings.seed * 1000 + epoch,
-                              pin_memory=device.type == "cuda")
-        lr = optimizer.param_groups[0]["lr"]
-        bar = tqdm(total=len(batches), initial=skip, disable=not (progress and main), unit="batch",
-                   desc=f"epoch {epoch + 1}/{settings.epochs}", dynamic_ncols=True, leave=False)
-        model.train()
-        tick = time.perf_counter()
-        position = skip
-        for batch in loader:
-            inputs, future = model_inputs(batch, device, dtype)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-                out = net(*inputs)
-            terms = loss(out["trajectories"].to(dtype), out["scores"].to(dtype), future, settings.loss_alpha,
-                         settings.smooth_l1_beta, validate=False)
-            optimizer.zero_grad(set_to_none=True)
-            terms["loss"].backward()
-            if settings.gradient_clip_norm > 0:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), settings.gradient_clip_norm)
-            optimizer.step()
-            step += 1
-            position += 1
-            n = len(future)
-            with torch.no_grad():
-                fde_best = terms["final_displacement_errors"].min(dim=1).values.sum()
-            for key, value in (("loss", terms["loss"]), ("score_loss", terms["score_loss"]),
-                               ("trajectory_loss", terms["trajectory_loss"])):
-                running[key] += float(value.detach()) * n
-            running["min_fde"] += float(fde_best)
-            running["samples"] += n
-            now = time.perf_counter()
-            running["seconds"] += now - tick
-            tick = now
-            bar.update(1)
-            bar.set_postfix(loss=f"{float(terms['loss'].detach()):.3f}", lr=f"{lr:.2e}", refresh=False)
-            done = settings.max_steps and step >= settings.max_steps
-            if (settings.checkpoint_every and step % settings.checkpoint_every == 0 and position < len(batches)) or (
-                    done and position < len(batches)):
-                save("last.pt", epoch, position, {})
-            if done and position < len(batches):
-                bar.close()
-                result.stopped_early = True
-                result.epoch, result.step = epoch, step
-                model.eval()
-                return result
-        bar.close()
-        sums = dist_.all_sum([running[k] for k in ("loss", "score_loss", "trajectory_loss", "min_fde", "samples")],
-                             context, device)
-        line: dict[str, Any] = {"epoch": epoch, "step": step, "lr": lr}
-        for key, value in zip(("loss", "score_loss", "trajectory_loss", "train_minFDE_all_modes"), sums[:4]):
-            line[key] = value / max(sums[4], 1)
-        line["samples"] = int(sums[4])
-        line["seconds"] = running["seconds"]
-        line["samples_per_s"] = sums[4] / running["seconds"] if running["seconds"] > 0 else 0.0
-        scheduler.step()
-        epoch += 1
-        if main and val is not None:
-            start = time.perf_counter()
-            predictor = ModelPredictor(model, device, dtype, "bf16" if bf16 else "none")
-            metrics = evaluate_predictors({"model": predictor}, val, config, batch_size=settings.eval_batch_size,
-                                          miss_threshold=settings.miss_threshold)["argoverse1"]["model"]
-            model.train()
-            for k, m in metrics.items():
-                for name, value in m.items():
-                    line[f"val_{name}_{k}"] = value
-            line["val_seconds"] = time.perf_counter() - start
-            criterion = metrics["K=6"]["minFDE"]
-        else:
-            criterion = line["train_minFDE_all_modes"]
-        improved = main and criterion < best
-        if improved:
-            best, best_epoch = criterion, epoch - 1
-        line["best_epoch"] = best_epoch
-        running = {k: 0.0 for k in running}
-        result.history.append(line)
-        if out_dir is not None and main:
-            with open(out_dir / "metrics.jsonl", "a") as f:
-                f.write(json.dumps(line) + "\n")
-        save("last.pt", epoch, 0, line)
-        if improved:
-            save("best.pt", epoch, 0, line)
-        dist_.barrier(context)
-        skip = 0
-        if settings.max_steps and step >= settings.max_steps:
-            result.stopped_early = epoch < settings.epochs
-            break
-    result.epoch, result.step, result.best_min_fde, result.best_epoch = epoch, step, best, best_epoch
-    if plot and out_dir is not None and main:
-        from .curves import plot_learning_curves
-        plot_learning_curves(out_dir / "metrics.jsonl", out_dir / "learning_curves.png")
-    model.eval()
-    return result
+    settings = state.settings
+    batches = _epoch_batches(state, run)
+    loader = batch_loader(run.data, batches[state.batch_in_epoch:], settings.workers,
+                          seed=settings.seed * 1000 + state.epoch, pin_memory=run.device.type == "cuda")
+    bar = tqdm(total=len(batches), initial=state.batch_in_epoch, disable=not (run.progress and run.context.is_main),
+               unit="batch", desc=f"epoch {state.epoch + 1}/{settings.epochs}", dynamic_ncols=True, leave=False)
+    state.model.train()
+    tick = time.perf_counter()
+    for batch in loader:
+        terms, n = _take_step(state, run, batch)
+        now = time.perf_counter()
+        _add_to_sums(state, terms, n, now - tick)
+        tick = now
+        bar.update(1)
+        bar.set_postfix(loss=f"{float(terms[LOSS].detach()):.3f}", lr=f"{state.learning_rate:.2e}", refresh=False)
+        done = bool(settings.max_steps) and state.step >= settings.max_steps
+        inside = state.batch_in_epoch < len(batches)
+        if inside and (done or (settings.checkpoint_every and state.step % settings.checkpoint_every == 0)):
+            run.checkpoint(state, LAST)
+        if done and inside:
+            bar.close()
+            return False
+    bar.close()
+    return True
 
 
-__all__ = ["TrainResult", "train"]
+def _take_step(state: TrainState, run: Run, batch: dict[str, Any]) -> tuple[dict[str, torch.Tensor], int]:
+    """One optimiser step on `batch` (module docstring's equations): (the loss's terms, samples).
+
+    Anything that follows every step (an EMA of the weights) goes after `optimizer.step()`."""
+    from mmtp.torch_impl import loss
+
+    settings = state.settings
+    inputs, future = model_inputs(batch, run.device, run.dtype)
+    with torch.autocast(run.device.type, dtype=torch.bfloat16, enabled=run.bf16):
+        out = run.net(*inputs)
+    terms = loss(out["trajectories"].to(run.dtype), out["scores"].to(run.dtype), future, settings.loss_alpha,
+                 settings.smooth_l1_beta, validate=False)
+    state.optimizer.zero_grad(set_to_none=True)
+    terms[LOSS].backward()
+    if settings.gradient_clip_norm > 0:
+        torch.nn.utils.clip_grad_norm_(state.model.parameters(), settings.gradient_clip_norm)
+    state.optimizer.step()
+    state.step += 1
+    state.batch_in_epoch += 1
+    return terms, len(future)
+
+
+def _add_to_sums(state: TrainState, terms: dict[str, torch.Tensor], n: int, seconds: float) -> None:
+    """A step's `n` samples into the epoch's running sums: each loss term times n, the best
+    mode's FDE over the batch, n, the step's seconds (data loading included)."""
+    with torch.no_grad():
+        fde_best = terms[FINAL_DISPLACEMENT_ERRORS].min(dim=1).values.sum()
+    for key in LOSS_KEYS:
+        state.running[key] += float(terms[key].detach()) * n
+    state.running[SAMPLE_MIN_FDE] += float(fde_best)
+    state.running[SAMPLES] += n
+    state.running[SECONDS] += seconds
+
+
+def _training_line(state: TrainState, run: Run) -> dict[str, Any]:
+    """The epoch's metrics.jsonl line so far: the means of the running sums over every process's samples."""
+    sums = dist_.all_sum([state.running[k] for k in LOSS_KEYS + (SAMPLE_MIN_FDE, SAMPLES)], run.context, run.device)
+    samples, seconds = sums[4], state.running[SECONDS]
+    line: dict[str, Any] = {EPOCH: state.epoch, STEP: state.step, LR: state.learning_rate}
+    for key, value in zip(LOSS_KEYS + (TRAIN_MIN_FDE,), sums[:4]):
+        line[key] = value / max(samples, 1)
+    line[SAMPLES] = int(samples)
+    line[SECONDS] = seconds
+    line[SAMPLES_PER_S] = samples / seconds if seconds > 0 else 0.0
+    return line
+
+
+def _validate(state: TrainState, run: Run, line: dict[str, Any]) -> float:
+    """The model on the validation set at K = 6 and K = 1 (Argoverse 1 convention) into `line`;
+    returns the value that selects best.pt (`SELECTION_KEY`: minFDE at K = 6)."""
+    start = time.perf_counter()
+    predictor = ModelPredictor(state.model, run.device, run.dtype, "bf16" if run.bf16 else "none")
+    metrics = evaluate_predictors({"model": predictor}, run.val, state.config, batch_size=state.settings.eval_batch_size,
+                                  miss_threshold=state.settings.miss_threshold)["argoverse1"]["model"]
+    state.model.train()
+    for k in KS:
+        for name in METRIC_KEYS:
+            line[val_key(name, k)] = metrics[k_label(k)][name]
+    line[VAL_SECONDS] = time.perf_counter() - start
+    return line[SELECTION_KEY]
+
+
+def _end_epoch(state: TrainState, run: Run) -> None:
+    """Close the epoch: its line (training means, validation on rank 0, the best epoch) into
+    metrics.jsonl and the history, the learning rate's schedule stepped, last.pt, and best.pt
+    when the selection value improved (validation minFDE, else the training minFDE)."""
+    line = _training_line(state, run)
+    state.scheduler.step()
+    state.epoch, state.batch_in_epoch = state.epoch + 1, 0
+    main = run.context.is_main
+    criterion = _validate(state, run, line) if main and run.val is not None else line[TRAIN_MIN_FDE]
+    improved = main and criterion < state.best_min_fde
+    if improved:
+        state.best_min_fde, state.best_epoch = criterion, state.epoch - 1
+    line[BEST_EPOCH] = state.best_epoch
+    state.running, state.metrics = zero_sums(), line
+    run.history.append(line)
+    if run.writes:
+        append_line(run.out_dir / LOG, line)
+    run.checkpoint(state, LAST)
+    if improved:
+        run.checkpoint(state, BEST)
+    dist_.barrier(run.context)
+
+
+__all__ = ["Run", "TrainResult", "train"]
