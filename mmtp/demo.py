@@ -32,18 +32,22 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mmtp.spec import OUTPUT_KEYS, Config
+from mmtp.spec.schema import MIN_FDE
 
 # The contract's named configuration "demo" (`mmtp params --config demo` counts it): the paper's
 # windows and six modes, narrow layers, no dropout, so that a minute of CPU training shows what
 # the model learns (spec/config.py says why).
 DEMO_CONFIG = Config.named("demo")
+PREDICTORS = ("model", "constant_velocity", "physics")  # the names `evaluate_model` gives them
+STEPS = 6
 
 
 @dataclass(frozen=True)
@@ -67,7 +71,8 @@ QUICK = DemoSize(train_scenes=100, val_scenes=8, test_scenes=30, epochs=3, suite
 
 
 def _status(step: int, text: str) -> None:
-    print(f"[{step}/6] {text}", flush=True)
+    """The one status line of demo step `step`."""
+    print(f"[{step}/{STEPS}] {text}", flush=True)
 
 
 def _fresh_out_dir() -> Path:
@@ -175,8 +180,16 @@ def figure_sample(futures: np.ndarray, trajectories: np.ndarray) -> int:
     raise ValueError("figure_sample: no samples")
 
 
+def _min_fde_at_6(metrics: dict[str, Any]) -> dict[str, float]:
+    """minFDE at K = 6, Argoverse 1 convention, of each predictor in `evaluate_model`'s results."""
+    from mmtp.torch_impl.training.evaluate import k_label
+
+    return {name: metrics["argoverse1"][name][k_label(6)][MIN_FDE] for name in PREDICTORS}
+
+
 def _markdown(summary: dict[str, Any]) -> str:
-    from mmtp.torch_impl.training.evaluate import METRIC_KEYS
+    """summary.md: the summary's numbers as a page."""
+    from mmtp.torch_impl.training.evaluate import KS, METRIC_KEYS, k_label
 
     m = summary["metrics"]["argoverse1"]
     lines = ["# mmtp demo", "",
@@ -187,12 +200,12 @@ def _markdown(summary: dict[str, Any]) -> str:
              f"Held-out: {summary['metrics']['samples']} samples (Argoverse 1 convention, miss = minFDE > "
              f"{summary['metrics']['miss_threshold']} m).", "",
              "| predictor | K | " + " | ".join(METRIC_KEYS) + " |", "|---|---|" + "---|" * len(METRIC_KEYS)]
-    for name in ("model", "constant_velocity", "physics"):
-        for k in ("K=6", "K=1"):
+    for name in PREDICTORS:
+        for k in map(k_label, KS):
             if k in m[name]:
                 lines.append(f"| {name} | {k[2:]} | " + " | ".join(f"{m[name][k][q]:.3f}" for q in METRIC_KEYS) + " |")
     a = summary["agreement"]
-    fde = {name: m[name]["K=6"]["minFDE"] for name in ("model", "constant_velocity", "physics")}
+    fde = _min_fde_at_6(summary["metrics"])
     lines += ["", f"minFDE at K = 6: the model {fde['model']:.2f} m, constant velocity {fde['constant_velocity']:.2f} m "
               f"(beaten: **{'yes' if summary['beats_constant_velocity'] else 'no'}**), the six-mode physics baseline "
               f"{fde['physics']:.2f} m (beaten: {'yes' if fde['model'] < fde['physics'] else 'no'}).",
@@ -213,6 +226,39 @@ def _markdown(summary: dict[str, Any]) -> str:
 
 # ---- the demo ---------------------------------------------------------------------------------
 
+@dataclass
+class Splits:
+    """The demo's samples: training, validation, held out; and where they come from, in words."""
+
+    train: list
+    val: list
+    test: list
+    label: str
+
+
+@dataclass
+class DemoRun:
+    """What every step of one demo reads: where it writes, its size, the model's configuration,
+    and each step's wall-clock and CPU seconds (`timed`)."""
+
+    out: Path
+    size: DemoSize
+    config: Config
+    progress: bool
+    seconds: dict[str, float] = field(default_factory=dict)  # wall-clock per step
+    cpu: dict[str, float] = field(default_factory=dict)  # this process's CPU time per step
+
+    @contextmanager
+    def timed(self, step: str):
+        """Time the block as `step` (wall-clock and this process's CPU seconds)."""
+        tick, cpu_tick = time.perf_counter(), time.process_time()
+        try:
+            yield
+        finally:
+            self.seconds[step] = time.perf_counter() - tick
+            self.cpu[step] = time.process_time() - cpu_tick
+
+
 def run_demo(out: str | Path | None = None, data: str | Path | None = None, *, size: DemoSize = DemoSize(),
              config: Config = DEMO_CONFIG, suite: bool = True, progress: bool = True) -> dict[str, Any]:
     """Run the six steps (module docstring); write everything into `out`; return the summary.
@@ -227,131 +273,170 @@ def run_demo(out: str | Path | None = None, data: str | Path | None = None, *, s
     threads = torch.get_num_threads()
     torch.set_num_threads(size.threads)
     try:
-        return _run_demo(out, data, size, config, suite, progress)
+        demo = DemoRun(Path(out) if out is not None else _fresh_out_dir(), size, config, progress)
+        demo.out.mkdir(parents=True, exist_ok=True)
+        return _run_demo(demo, data, suite)
     finally:
         torch.set_num_threads(threads)
 
 
-def _run_demo(out, data, size: DemoSize, config: Config, suite: bool, progress: bool) -> dict[str, Any]:
-    import torch
-
-    from mmtp.conformance import all_checks, run_suite
-    from mmtp.scenes import stack_samples
-    from mmtp.torch_impl.training import (ModelPredictor, TrainSettings, evaluate_model, format_table, load_model,
-                                          plot_learning_curves, train)
-    from mmtp.viz import Predictor, fig3, fig4, save
-
-    out = Path(out) if out is not None else _fresh_out_dir()
-    out.mkdir(parents=True, exist_ok=True)
-    seconds: dict[str, float] = {}  # wall-clock per step
-    cpu: dict[str, float] = {}  # this process's CPU time per step
-    tick, cpu_tick = time.perf_counter(), time.process_time()
-
-    # 1. scenes
-    if data is None:
-        train_s = synthetic_split(config, size.train_scenes, size.seed + 1, "training scenes", progress)
-        val_s = synthetic_split(config, size.val_scenes, size.seed + 2, "validation scenes", progress)
-        test_s = synthetic_split(config, size.test_scenes, size.seed + 3, "held-out scenes", progress)
-        data_label = (f"synthetic junctions, scenes seeded {size.seed + 1} (train, {size.train_scenes}), "
-                      f"{size.seed + 2} (validation, {size.val_scenes}), {size.seed + 3} (held out, {size.test_scenes})")
+def _run_demo(demo: DemoRun, data, suite: bool) -> dict[str, Any]:
+    """The steps in order, each timed and reported on one status line; the summary."""
+    splits = _scenes(demo, data)
+    settings, result, model = _training(demo, splits)
+    metrics = _evaluation(demo, model, splits)
+    weights, agreement = _agreement(demo, model, splits)
+    conformance = None
+    if suite:
+        conformance = _conformance(demo)
     else:
-        train_s, val_s, test_s, names = real_split(data, config, progress)
-        data_label = f"{data}: {', '.join(names[:-1])} (train/validation), {names[-1]} (held out)"
-    seconds["scenes"] = time.perf_counter() - tick
-    cpu["scenes"] = time.process_time() - cpu_tick
-    _status(1, f"scenes: {len(train_s)} training, {len(val_s)} validation, {len(test_s)} held-out samples "
-               f"({seconds['scenes']:.1f} s)")
+        _status(5, "conformance suite: not run (suite=False)")
+    figures, chosen = _figures(demo, model, weights, splits)
+    summary = _summary(demo, splits, settings, result, model, metrics, agreement, conformance, figures, chosen)
+    _write_summary(demo, summary)
+    summary["out"] = str(demo.out)
+    return summary
 
-    # 2. training, with mmtp train's trainer
-    tick, cpu_tick = time.perf_counter(), time.process_time()
-    settings = TrainSettings(epochs=size.epochs, batch_size=size.batch_size, learning_rate=size.learning_rate,
-                             lr_halving_epochs=max(1, size.epochs // 2), seed=size.seed, eval_batch_size=256,
-                             threads=size.threads)
-    result = train(config, settings, train_s, val_data=val_s, out_dir=out / "run", progress=progress)
-    model = load_model(result.best_checkpoint)
-    seconds["training"] = time.perf_counter() - tick
-    cpu["training"] = time.process_time() - cpu_tick
-    _status(2, f"training: {result.epoch} epochs, {result.step} steps in {seconds['training']:.0f} s "
-               f"({cpu['training']:.0f} s of CPU); best epoch "
+
+def _scenes(demo: DemoRun, data) -> Splits:
+    """Step 1: synthetic junction scenes, seeded from `size.seed` (or the items under `data`), encoded."""
+    size, config, progress = demo.size, demo.config, demo.progress
+    with demo.timed("scenes"):
+        if data is None:
+            splits = Splits(synthetic_split(config, size.train_scenes, size.seed + 1, "training scenes", progress),
+                            synthetic_split(config, size.val_scenes, size.seed + 2, "validation scenes", progress),
+                            synthetic_split(config, size.test_scenes, size.seed + 3, "held-out scenes", progress),
+                            f"synthetic junctions, scenes seeded {size.seed + 1} (train, {size.train_scenes}), "
+                            f"{size.seed + 2} (validation, {size.val_scenes}), {size.seed + 3} (held out, "
+                            f"{size.test_scenes})")
+        else:
+            train_s, val_s, test_s, names = real_split(data, config, progress)
+            splits = Splits(train_s, val_s, test_s,
+                            f"{data}: {', '.join(names[:-1])} (train/validation), {names[-1]} (held out)")
+    _status(1, f"scenes: {len(splits.train)} training, {len(splits.val)} validation, {len(splits.test)} held-out "
+               f"samples ({demo.seconds['scenes']:.1f} s)")
+    return splits
+
+
+def _training(demo: DemoRun, splits: Splits):
+    """Step 2: `mmtp train`'s trainer on the training split, validated on the validation split;
+    (settings, TrainResult, the best checkpoint's model)."""
+    from mmtp.torch_impl.training import TrainSettings, load_model, train
+
+    size = demo.size
+    with demo.timed("training"):
+        settings = TrainSettings(epochs=size.epochs, batch_size=size.batch_size, learning_rate=size.learning_rate,
+                                 lr_halving_epochs=max(1, size.epochs // 2), seed=size.seed, eval_batch_size=256,
+                                 threads=size.threads)
+        result = train(demo.config, settings, splits.train, val_data=splits.val, out_dir=demo.out / "run",
+                       progress=demo.progress)
+        model = load_model(result.best_checkpoint)
+    _status(2, f"training: {result.epoch} epochs, {result.step} steps in {demo.seconds['training']:.0f} s "
+               f"({demo.cpu['training']:.0f} s of CPU); best epoch "
                f"{result.best_epoch + 1} (validation minFDE {result.best_min_fde:.2f} m); {result.best_checkpoint}")
+    return settings, result, model
 
-    # 3. evaluation on the held-out scenes, beside the baselines
-    tick, cpu_tick = time.perf_counter(), time.process_time()
-    metrics = evaluate_model(model, test_s, config, train_data=train_s)  # physics probabilities fitted on train_s
-    seconds["evaluation"] = time.perf_counter() - tick
-    cpu["evaluation"] = time.process_time() - cpu_tick
-    ao = metrics["argoverse1"]
-    beats = ao["model"]["K=6"]["minFDE"] < ao["constant_velocity"]["K=6"]["minFDE"]
-    _status(3, f"held-out evaluation ({seconds['evaluation']:.1f} s):")
+
+def _evaluation(demo: DemoRun, model, splits: Splits) -> dict[str, Any]:
+    """Step 3: the model and both baselines on the held-out split (physics probabilities fitted
+    on the training split), by `mmtp evaluate`'s code; printed as its table."""
+    from mmtp.torch_impl.training import evaluate_model, format_table
+
+    with demo.timed("evaluation"):
+        metrics = evaluate_model(model, splits.test, demo.config, train_data=splits.train)
+    _status(3, f"held-out evaluation ({demo.seconds['evaluation']:.1f} s):")
     print(format_table(metrics), flush=True)
+    return metrics
 
-    # 4. the NumPy reference on the trained weights
-    tick, cpu_tick = time.perf_counter(), time.process_time()
-    weights = {k: np.asarray(v, dtype=np.float64) for k, v in model.canonical_weights().items()}
-    agreement = reference_agreement(weights, config, test_s[: size.agreement_samples])
-    seconds["agreement"] = time.perf_counter() - tick
-    cpu["agreement"] = time.process_time() - cpu_tick
+
+def _agreement(demo: DemoRun, model, splits: Splits) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Step 4: the trained weights (canonical, float64) and their `reference_agreement` on held-out samples."""
+    with demo.timed("agreement"):
+        weights = {k: np.asarray(v, dtype=np.float64) for k, v in model.canonical_weights().items()}
+        agreement = reference_agreement(weights, demo.config, splits.test[: demo.size.agreement_samples])
     a32, a64 = agreement["float32"]["largest"], agreement["float64"]["largest"]
     _status(4, f"reference vs torch on the trained weights, {agreement['samples']} samples: largest |difference| "
                f"{a32['max_abs']:.1e} (float32, {a32['output']}), {a64['max_abs']:.1e} (float64, {a64['output']})")
+    return weights, agreement
 
-    # 5. the conformance suite's CI profile on the torch model
-    conformance = None
-    if suite:
-        from tqdm import tqdm
 
-        tick, cpu_tick = time.perf_counter(), time.process_time()
-        bar = tqdm(total=len(all_checks()) if size.suite_checks is None else None, desc="conformance (ci)",
-                   unit="check", disable=not progress, leave=False, dynamic_ncols=True)
-        report = run_suite("torch", "ci", checks=size.suite_checks, progress=lambda r: bar.update(1))
+def _conformance(demo: DemoRun) -> dict[str, Any]:
+    """Step 5: the suite's CI profile (or `size.suite_checks` of it) on the torch model;
+    conformance.json, and the verdict for the summary."""
+    from tqdm import tqdm
+
+    from mmtp.conformance import all_checks, run_suite
+
+    checks = demo.size.suite_checks
+    with demo.timed("conformance"):
+        bar = tqdm(total=len(all_checks()) if checks is None else None, desc="conformance (ci)", unit="check",
+                   disable=not demo.progress, leave=False, dynamic_ncols=True)
+        report = run_suite("torch", "ci", checks=checks, progress=lambda r: bar.update(1))
         bar.close()
-        report.write_json(out / "conformance.json")
-        seconds["conformance"] = time.perf_counter() - tick
-        cpu["conformance"] = time.process_time() - cpu_tick
-        conformance = {"verdict": "passed" if report.passed else "failed", "counts": report.counts(),
-                       "failed": sorted(report.failing_checks()), "checks": "all" if size.suite_checks is None else
-                       list(size.suite_checks), "seconds": report.seconds, "report": "conformance.json"}
-        failed = f"; failing: {', '.join(conformance['failed'])}" if conformance["failed"] else ""
-        _status(5, f"conformance suite, CI profile, torch model: {conformance['verdict'].upper()} "
-                   f"({', '.join(f'{n} {s}' for s, n in report.counts().items())}{failed}; "
-                   f"{seconds['conformance']:.0f} s)")
-    else:
-        _status(5, "conformance suite: not run (suite=False)")
+        report.write_json(demo.out / "conformance.json")
+    conformance = {"verdict": "passed" if report.passed else "failed", "counts": report.counts(),
+                   "failed": sorted(report.failing_checks()), "checks": "all" if checks is None else list(checks),
+                   "seconds": report.seconds, "report": "conformance.json"}
+    failed = f"; failing: {', '.join(conformance['failed'])}" if conformance["failed"] else ""
+    _status(5, f"conformance suite, CI profile, torch model: {conformance['verdict'].upper()} "
+               f"({', '.join(f'{n} {s}' for s, n in report.counts().items())}{failed}; "
+               f"{demo.seconds['conformance']:.0f} s)")
+    return conformance
 
-    # 6. figures, summary.json, summary.md
-    tick, cpu_tick = time.perf_counter(), time.process_time()
-    traj, _ = ModelPredictor(model)(stack_samples(test_s))
-    chosen = figure_sample(np.stack([t.future for t in test_s]), traj)
-    viz = Predictor(weights, config, "trained by mmtp demo")
-    outputs = viz.predict(test_s[chosen])
-    figures = [save(fig3(test_s[chosen], outputs, viz.label), out / "fig3.png"),
-               save(fig4(test_s[chosen], outputs, viz.label), out / "fig4.png")]
-    figures.append(plot_learning_curves(out / "run" / "metrics.jsonl", out / "learning_curves.png"))
-    seconds["report"] = time.perf_counter() - tick
-    cpu["report"] = time.process_time() - cpu_tick
-    summary = {
+
+def _figures(demo: DemoRun, model, weights: dict[str, np.ndarray], splits: Splits) -> tuple[list[Path], int]:
+    """Step 6, first half: Fig. 3 and Fig. 4 of the `figure_sample` of the held-out split and the
+    learning curves; (their paths, the sample's index)."""
+    from mmtp.scenes import stack_samples
+    from mmtp.torch_impl.training import ModelPredictor, plot_learning_curves
+    from mmtp.viz import Predictor, fig3, fig4, save
+
+    test_s, out = splits.test, demo.out
+    with demo.timed("report"):
+        traj, _ = ModelPredictor(model)(stack_samples(test_s))
+        chosen = figure_sample(np.stack([t.future for t in test_s]), traj)
+        viz = Predictor(weights, demo.config, "trained by mmtp demo")
+        outputs = viz.predict(test_s[chosen])
+        figures = [save(fig3(test_s[chosen], outputs, viz.label), out / "fig3.png"),
+                   save(fig4(test_s[chosen], outputs, viz.label), out / "fig4.png"),
+                   plot_learning_curves(out / "run" / "metrics.jsonl", out / "learning_curves.png")]
+    return figures, chosen
+
+
+def _summary(demo: DemoRun, splits: Splits, settings, result, model, metrics, agreement, conformance, figures,
+             chosen: int) -> dict[str, Any]:
+    """summary.json's content: what each step found, and the steps' times."""
+    import torch
+
+    out, test_s = demo.out, splits.test
+    fde = _min_fde_at_6(metrics)
+    return {
         "format": "mmtp-demo-summary/1",
-        "data": data_label, "config": config.to_dict(), "parameters": int(sum(p.numel() for p in model.parameters())),
-        "size": size.__dict__, "settings": settings.resolve(config).to_dict(),
-        "scenes": {"train_samples": len(train_s), "val_samples": len(val_s), "test_samples": len(test_s)},
+        "data": splits.label, "config": demo.config.to_dict(),
+        "parameters": int(sum(p.numel() for p in model.parameters())),
+        "size": demo.size.__dict__, "settings": settings.resolve(demo.config).to_dict(),
+        "scenes": {"train_samples": len(splits.train), "val_samples": len(splits.val), "test_samples": len(test_s)},
         "training": {"epochs": result.epoch, "steps": result.step,
                      "best_epoch": result.best_epoch + 1,  # counted from 1, as the learning curves; metrics.jsonl from 0
-                     "best_val_minFDE": result.best_min_fde, "seconds": seconds["training"],
+                     f"best_val_{MIN_FDE}": result.best_min_fde, "seconds": demo.seconds["training"],
                      "checkpoint": str(Path(result.best_checkpoint).relative_to(out)), "history": result.history},
-        "metrics": metrics, "beats_constant_velocity": bool(beats),
+        "metrics": metrics, "beats_constant_velocity": bool(fde["model"] < fde["constant_velocity"]),
         "agreement": agreement, "conformance": conformance,
         "figures": [str(Path(f).relative_to(out)) for f in figures],
         "figure_sample": {"index": chosen, "scene_id": test_s[chosen].scene_id, "target_id": test_s[chosen].target_id},
         "figure_choice": FIGURE_CHOICE,
-        "seconds": seconds, "cpu_seconds": cpu, "torch_threads": torch.get_num_threads(),
+        "seconds": demo.seconds, "cpu_seconds": demo.cpu, "torch_threads": torch.get_num_threads(),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
-    (out / "summary.md").write_text(_markdown(summary))
-    _status(6, f"figures, summary.json and summary.md written ({seconds['report']:.1f} s); the model "
-               f"{'beats' if beats else 'does NOT beat'} constant velocity's minFDE at K = 6 "
-               f"({ao['model']['K=6']['minFDE']:.2f} m vs {ao['constant_velocity']['K=6']['minFDE']:.2f} m)")
-    summary["out"] = str(out)
-    return summary
+
+
+def _write_summary(demo: DemoRun, summary: dict[str, Any]) -> None:
+    """summary.json and summary.md into the output folder, and the last status line."""
+    (demo.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
+    (demo.out / "summary.md").write_text(_markdown(summary))
+    fde = _min_fde_at_6(summary["metrics"])
+    _status(6, f"figures, summary.json and summary.md written ({demo.seconds['report']:.1f} s); the model "
+               f"{'beats' if summary['beats_constant_velocity'] else 'does NOT beat'} constant velocity's minFDE at "
+               f"K = 6 ({fde['model']:.2f} m vs {fde['constant_velocity']:.2f} m)")
 
 
 def _json_default(value):

@@ -25,15 +25,18 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from mmtp.spec import CONFIG_METAVAR, WINDOWS, named_configs_help, windows_help
+from mmtp.spec import CONFIG_METAVAR, PAPER, WINDOWS, named_configs_help, windows_help
+from mmtp.spec.arguments import CONVENTIONS
 
-SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help)
-    "--epochs": ("epochs", int, "epochs (Config.epochs: 100)"),
-    "--batch-size": ("batch_size", int, "global batch (Config.batch_size: 64)"),
-    "--lr": ("learning_rate", float, "NAdam learning rate (Config.learning_rate: 1e-4)"),
-    "--lr-halving-epochs": ("lr_halving_epochs", int, "halve the learning rate every N epochs (20)"),
-    "--clip": ("gradient_clip_norm", float, "gradient-norm clip, 0 = none (5)"),
-    "--alpha": ("loss_alpha", float, "L = L_score + alpha L_traj (0.5)"),
+SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help); the recipe's defaults are the configuration's
+    "--epochs": ("epochs", int, f"epochs (Config.epochs; the paper's {PAPER.epochs})"),
+    "--batch-size": ("batch_size", int, f"global batch (Config.batch_size; the paper's {PAPER.batch_size})"),
+    "--lr": ("learning_rate", float, f"NAdam learning rate (Config.learning_rate; the paper's {PAPER.learning_rate:g})"),
+    "--lr-halving-epochs": ("lr_halving_epochs", int, f"halve the learning rate every N epochs "
+                                                      f"(Config.lr_halving_epochs; the paper's {PAPER.lr_halving_epochs})"),
+    "--clip": ("gradient_clip_norm", float, f"gradient-norm clip, 0 = none (Config.gradient_clip_norm; the paper's "
+                                            f"{PAPER.gradient_clip_norm:g})"),
+    "--alpha": ("loss_alpha", float, f"L = L_score + alpha L_traj (Config.loss_alpha; the paper's {PAPER.loss_alpha:g})"),
     "--seed": ("seed", int, "weights, order and dropout seed (0)"),
     "--device": ("device", str, "cpu | cuda | cuda:N (cpu)"),
     "--dtype": ("dtype", str, "float32 | float64"),
@@ -78,6 +81,9 @@ def _data(paths, synthetic, seed, config):
 
 
 def cmd_train(args) -> int:
+    from mmtp.spec.schema import LOSS, MIN_ADE, MIN_FDE
+    from mmtp.torch_impl.training.evaluate import KS
+    from mmtp.torch_impl.training.metrics_log import EPOCH, SAMPLES_PER_S, SELECTION_KEY, STEP, val_key
     from mmtp.torch_impl.training.trainer import train
 
     config = _config(args)
@@ -89,9 +95,9 @@ def cmd_train(args) -> int:
     result = train(config, settings, train_data, val_data, out_dir=args.out, progress=not args.no_progress,
                    resume=args.resume, plot=args.plot)
     last = result.history[-1] if result.history else {}
-    summary = {k: v for k, v in last.items() if k in ("epoch", "step", "loss", "val_minFDE_K=6", "val_minADE_K=6",
-                                                       "samples_per_s")}
-    best = (f"best epoch {result.best_epoch + 1} (minFDE {result.best_min_fde:.4f})" if result.best_epoch >= 0
+    shown = (EPOCH, STEP, LOSS, SELECTION_KEY, val_key(MIN_ADE, KS[0]), SAMPLES_PER_S)
+    summary = {k: v for k, v in last.items() if k in shown}
+    best = (f"best epoch {result.best_epoch + 1} ({MIN_FDE} {result.best_min_fde:.4f})" if result.best_epoch >= 0
             else "no epoch finished")
     stopped = " (stopped at --max-steps)" if result.stopped_early else ""
     print(f"trained {result.epoch} epochs, {result.step} steps{stopped}; {best}; last epoch: {json.dumps(summary)}; "
@@ -111,7 +117,7 @@ def cmd_evaluate(args) -> int:
     from mmtp.torch_impl.training.evaluate import evaluate_model, format_table
 
     model = _load(args.model, args)
-    conventions = ("argoverse1", "argoverse2") if args.convention == "both" else (args.convention,)
+    conventions = CONVENTIONS if args.convention == "both" else (args.convention,)
     results = evaluate_model(model, [str(p) for p in args.data], model.config,
                              train_data=[str(p) for p in args.train] if args.train else None,
                              conventions=conventions, batch_size=args.batch_size, device=args.device,
@@ -173,7 +179,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="run folder: settings.json, metrics.jsonl, last.pt, best.pt")
     p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
     p.add_argument("--windows", choices=tuple(WINDOWS), help=windows_help() + " (default: the configuration's)")
-    p.add_argument("--dropout", type=float, help="Config.dropout (0.1)")
+    p.add_argument("--dropout", type=float, help=f"Config.dropout (the paper's {PAPER.dropout:g})")
     p.add_argument("--settings", metavar="FILE.json", help="TrainSettings JSON (flags override it)")
     for flag, (_, kind, text) in SETTING_FLAGS.items():
         p.add_argument(flag, type=kind, default=None, help=text)
@@ -186,7 +192,7 @@ def register(subparsers) -> None:
     p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
     p.add_argument("data", nargs="+", help="cache folders")
     p.add_argument("--train", nargs="+", metavar="DIR", help="fit the physics baseline's probabilities here")
-    p.add_argument("--convention", choices=("argoverse1", "argoverse2", "both"), default="argoverse1")
+    p.add_argument("--convention", choices=CONVENTIONS + ("both",), default=CONVENTIONS[0])
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", action="store_true")
@@ -199,7 +205,8 @@ def register(subparsers) -> None:
     p.add_argument("out", help="OUT.parquet (Argoverse 2 submission) or OUT.jsonl")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--any-horizon", action="store_true", help="write a parquet even if T_f != 60 (not submittable)")
+    p.add_argument("--any-horizon", action="store_true",
+                   help=f"write a parquet even if T_f != {WINDOWS['av2'][1]} (not submittable)")
     p.set_defaults(func=cmd_predict)
 
     p = subparsers.add_parser("export-weights", help="a checkpoint's model as canonical .npz weights")

@@ -6,24 +6,14 @@ validation set (and the training minFDE over all modes), with the best epoch mar
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
+from mmtp.spec.schema import LOSS, MIN_FDE, SCORE_LOSS, TRAJECTORY_LOSS
 
-def read_metrics(path: str | Path) -> list[dict]:
-    """The lines of a metrics.jsonl (ValueError naming the file and line for a bad one)."""
-    path = Path(path)
-    lines = []
-    for number, text in enumerate(path.read_text().splitlines(), 1):
-        if not text.strip():
-            continue
-        try:
-            lines.append(json.loads(text))
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}:{number}: not a JSON line ({exc})") from None
-    if not lines:
-        raise ValueError(f"{path}: no epochs logged yet")
-    return lines
+from .evaluate import KS
+from .metrics_log import BEST_EPOCH, EPOCH, TRAIN_MIN_FDE, read_metrics, val_key
+
+LOSS_LABELS = {LOSS: "L", SCORE_LOSS: "L_score", TRAJECTORY_LOSS: "L_traj"}
 
 
 def plot_learning_curves(metrics: str | Path, out: str | Path, title: str | None = None) -> Path:
@@ -33,18 +23,18 @@ def plot_learning_curves(metrics: str | Path, out: str | Path, title: str | None
     import matplotlib.pyplot as plt
 
     lines = read_metrics(metrics)
-    epochs = [d["epoch"] + 1 for d in lines]
+    epochs = [d[EPOCH] + 1 for d in lines]
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
-    for key, label in (("loss", "L"), ("score_loss", "L_score"), ("trajectory_loss", "L_traj")):
+    for key, label in LOSS_LABELS.items():
         left.plot(epochs, [d[key] for d in lines], marker=".", label=label)
     left.set_xlabel("epoch")
     left.set_ylabel("training loss")
     left.legend()
-    right.plot(epochs, [d["train_minFDE_all_modes"] for d in lines], marker=".", label="train minFDE (all modes)")
-    for key, label in (("val_minFDE_K=6", "val minFDE K=6"), ("val_minFDE_K=1", "val minFDE K=1")):
-        if key in lines[0]:
-            right.plot(epochs, [d[key] for d in lines], marker=".", label=label)
-    best = lines[-1].get("best_epoch", -1)
+    right.plot(epochs, [d[TRAIN_MIN_FDE] for d in lines], marker=".", label=f"train {MIN_FDE} (all modes)")
+    for k in KS:
+        if val_key(MIN_FDE, k) in lines[0]:
+            right.plot(epochs, [d[val_key(MIN_FDE, k)] for d in lines], marker=".", label=f"val {MIN_FDE} K={k}")
+    best = lines[-1].get(BEST_EPOCH, -1)
     if best >= 0:
         right.axvline(best + 1, color="grey", linestyle=":", label=f"best epoch {best + 1}")
     right.set_xlabel("epoch")

@@ -33,12 +33,12 @@ from typing import Any
 import numpy as np
 
 from mmtp.scenes.frame import points_to_city
-from mmtp.spec import Config
+from mmtp.spec import WINDOWS, Config
 
 from .data import as_dataset
 from .evaluate import Predictor, iterate_batches
 
-AV2_FUTURE_STEPS = 60
+AV2_FUTURE_STEPS = WINDOWS["av2"][1]  # the challenge's horizon: 6 s at 10 Hz
 SUBMISSION_COLUMNS = ("scenario_id", "track_id", "probability", "predicted_trajectory_x", "predicted_trajectory_y")
 
 
