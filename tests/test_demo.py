@@ -60,6 +60,11 @@ def test_summary_holds_metrics_baselines_agreement_and_verdict(demo):
         assert_figure_file(out / f)
     assert (out / written["training"]["checkpoint"]).is_file()
     assert written["training"]["steps"] == QUICK.epochs * -(-written["scenes"]["train_samples"] // QUICK.batch_size)
+    steps = ["scenes", "training", "evaluation", "agreement", "conformance", "report"]  # each step timed, in order
+    assert list(written["seconds"]) == list(written["cpu_seconds"]) == steps
+    assert all(written["seconds"][k] > 0 and written["cpu_seconds"][k] > 0 for k in steps)
+    history = [json.loads(line) for line in (out / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert written["training"]["history"] == history and len(history) == QUICK.epochs
 
 
 def test_the_trained_model_beats_constant_velocity_at_k6_recomputed_independently(demo):

@@ -340,6 +340,38 @@ def test_commands_name_what_is_wrong(run, tmp_path, capsys):
     assert "batch_size" in capsys.readouterr().err
 
 
+def test_train_and_predict_help_state_the_contracts_recipe_and_windows(monkeypatch):
+    """The recipe's defaults and the av2 horizon in --help are read from the contract (PAPER,
+    WINDOWS), not written into the command line: other values there show up in the help."""
+    import argparse
+    import importlib
+
+    import mmtp.spec
+    import mmtp.training_cli as training_cli
+
+    def helps():
+        parser = argparse.ArgumentParser()
+        sub = parser.add_subparsers()
+        training_cli.register(sub)
+        return {name: " ".join(p.format_help().split()) for name, p in sub.choices.items()}
+
+    other = Config(epochs=7, batch_size=3, learning_rate=0.0042, lr_halving_epochs=11, gradient_clip_norm=2.5,
+                   loss_alpha=0.75, dropout=0.3)
+    monkeypatch.setattr(mmtp.spec, "PAPER", other)
+    monkeypatch.setattr(mmtp.spec, "WINDOWS", {**mmtp.spec.WINDOWS, "av2": (50, 61)})
+    try:
+        importlib.reload(training_cli)
+        text = helps()
+    finally:
+        monkeypatch.undo()
+        importlib.reload(training_cli)
+    for flag, value in (("--epochs", "7"), ("--batch-size", "3"), ("--lr", "0.0042"), ("--lr-halving-epochs", "11"),
+                        ("--clip", "2.5"), ("--alpha", "0.75"), ("--dropout", "0.3")):
+        assert f"the paper's {value})" in text["train"].split(f"{flag} ")[-1].split(" --")[0], flag
+    assert "T_f != 61" in text["predict"]
+    assert "the paper's 100)" in helps()["train"]  # and back to the paper's own
+
+
 def test_a_new_run_does_not_overwrite_an_old_one(run, capsys):
     assert main(["train", "--synthetic", "4", "--out", str(run / "run"), "--config", str(run / "small.json"),
                  "--no-progress"]) == 2
