@@ -170,6 +170,14 @@ def cmd_consolidate(args) -> int:
 
 
 def register(subparsers) -> None:
+    """Add train, evaluate, predict, export-weights, consolidate and curves to `mmtp`'s subparsers."""
+    _add_train(subparsers)
+    _add_evaluate_and_predict(subparsers)
+    _add_file_commands(subparsers)
+
+
+def _add_train(subparsers) -> None:
+    """`mmtp train`: data, run folder, configuration, every setting flag, resumption."""
     p = subparsers.add_parser("train", help="train the model (the paper's recipe by default)",
                               description="Train MultiModalTransformer (the paper's recipe by default).")
     p.add_argument("--train", nargs="+", metavar="DIR", help="cache folders from `mmtp scenes encode`")
@@ -188,6 +196,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_train)
 
+
+def _add_evaluate_and_predict(subparsers) -> None:
+    """`mmtp evaluate` and `mmtp predict`: a model on cache folders."""
     p = subparsers.add_parser("evaluate", help="metrics of a checkpoint or .npz weights and the two baselines")
     p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
     p.add_argument("data", nargs="+", help="cache folders")
@@ -209,6 +220,9 @@ def register(subparsers) -> None:
                    help=f"write a parquet even if T_f != {WINDOWS['av2'][1]} (not submittable)")
     p.set_defaults(func=cmd_predict)
 
+
+def _add_file_commands(subparsers) -> None:
+    """`mmtp export-weights`, `mmtp consolidate`, `mmtp curves`: one file or folder into another."""
     p = subparsers.add_parser("export-weights", help="a checkpoint's model as canonical .npz weights")
     p.add_argument("checkpoint")
     p.add_argument("out")

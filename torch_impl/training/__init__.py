@@ -20,6 +20,10 @@ Stable interfaces (used by `mmtp demo` and `mmtp plot`):
   Writes settings.json, metrics.jsonl, last.pt, best.pt (by validation minFDE).
 - `load_checkpoint(path, config=None) -> Checkpoint`, `load_model(path, config=None, device=, dtype=)`,
   `export_weights(ckpt, out.npz)` (checkpoint): `torch.load(weights_only=True)` only.
+- `TrainState` (state): a run's state (model, optimiser, scheduler, sampler position, step, running
+  sums, best epoch, settings, config, encoding), which is what a checkpoint holds:
+  `to_checkpoint()` / `save(path)` and `restore(load_checkpoint(path))`.
+- metrics.jsonl's keys and lines (metrics_log): `read_metrics`, `val_key(MIN_FDE, 6)` -> "val_minFDE_K=6".
 - `constant_velocity(batch)`, `PhysicsBaseline(probabilities)(batch)`, `fit_physics_probabilities`
   (baselines): NumPy, batch -> (trajectories (B, K, T_f, 2), probabilities (B, K)).
 - `evaluate_model(model, data, config=None, train_data=None, conventions=("argoverse1",))`,
@@ -30,8 +34,9 @@ Stable interfaces (used by `mmtp demo` and `mmtp plot`):
   one memory-mapped .npy per array, for fast random access over single-sample scenario splits).
 
 Modules, one concept each: settings, data (datasets, epoch order, per-process batches),
-checkpoint, distributed (torchrun environment, process group), trainer, baselines, evaluate,
-predict, curves. The commands (`mmtp train | evaluate | predict | export-weights | consolidate |
+checkpoint (the file), state (the run's state, saved and restored), distributed (torchrun
+environment, process group), trainer (the loop: set up, epoch, step, end of epoch), metrics_log
+(metrics.jsonl), baselines, evaluate, predict, curves. The commands (`mmtp train | evaluate | predict | export-weights | consolidate |
 curves`) are `mmtp.training_cli` (outside this package, so that building the parser imports no torch).
 docs/training.md is the guide.
 """
@@ -41,14 +46,16 @@ from .checkpoint import Checkpoint, export_weights, load_checkpoint, load_model
 from .curves import plot_learning_curves
 from .data import TrainingData, as_dataset, epoch_order, step_batches
 from .evaluate import ModelPredictor, evaluate_model, evaluate_predictors, fit_physics, format_table
+from .metrics_log import read_metrics
 from .predict import predictions, read_submission, to_city, write_jsonl, write_submission
 from .settings import TrainSettings
+from .state import TrainState
 from .trainer import TrainResult, train
 
 __all__ = [
-    "Checkpoint", "ModelPredictor", "PHYSICS_MODES", "PhysicsBaseline", "TrainResult", "TrainSettings",
+    "Checkpoint", "ModelPredictor", "PHYSICS_MODES", "PhysicsBaseline", "TrainResult", "TrainSettings", "TrainState",
     "TrainingData", "as_dataset", "constant_velocity", "epoch_order", "evaluate_model", "evaluate_predictors",
     "export_weights", "fit_physics", "fit_physics_probabilities", "format_table", "load_checkpoint", "load_model",
-    "plot_learning_curves", "predictions", "read_submission", "step_batches", "to_city", "train", "write_jsonl",
+    "plot_learning_curves", "predictions", "read_metrics", "read_submission", "step_batches", "to_city", "train", "write_jsonl",
     "write_submission",
 ]
