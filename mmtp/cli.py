@@ -85,6 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"mmtp {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `mmtp ... | head`: the reader has gone; nothing more to say
+        sys.stderr.close()
+        return 0
     except Exception as exc:  # the user sees one line; --debug shows where it came from
         if args.debug:
             traceback.print_exc()

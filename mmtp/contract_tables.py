@@ -2,9 +2,10 @@
 and for the paper, layout) and every tensor the model takes and returns (name, axes, dtype).
 
 Rendered from `mmtp.spec` (`parameter_shapes`, `schema`), so the porting guide cannot drift:
-`docs/porting.md` holds their Markdown between `<!-- generated: NAME -->` markers, and a test
-compares it with `render(NAME)`. Regenerate with `mmtp params --weights --markdown` (or
-`python -m mmtp.contract_tables` for both tables).
+`docs/porting.md` holds their Markdown between `<!-- generated: NAME -->` and
+`<!-- end generated -->`, and a test checks that `update_page` leaves the page as it is.
+`python -m mmtp.contract_tables docs/porting.md` rewrites those blocks; `mmtp params
+--weights --markdown` prints the weight table for any configuration.
 
 A weight's shape is written in the contract's symbols (`SYMBOLS`); `symbolic_shapes(config)`
 evaluates them, and the test checks them against `parameter_shapes` for several
@@ -128,13 +129,14 @@ def _cell(text: str) -> str:
 def weights_markdown(config: Config | None = None) -> str:
     """The weight table as Markdown, with the symbols' table above it."""
     config = Config() if config is None else config
-    lines = ["| symbol | what | paper |", "|---|---|---|"]
+    column = "paper" if config == Config() else "this configuration"
+    lines = [f"| symbol | what | {column} |", "|---|---|---|"]
     for symbol, (what, value) in SYMBOLS.items():
         lines.append(f"| {symbol} | {what} | {value(config)} |")
     hidden = ", ".join(_decoder_symbols(config))
     lines.append(f"| {hidden} | the decoders' hidden widths (`decoder_hidden`) | "
                  f"{', '.join(map(str, config.decoder_hidden))} |")
-    lines += ["", "| name | shape | paper | layout |", "|---|---|---|---|"]
+    lines += ["", f"| name | shape | {column} | layout |", "|---|---|---|---|"]
     for name, symbolic, shape, layout in weight_rows(config):
         lines.append(f"| `{name}` | {_shape(symbolic)} | {shape} | {_cell(layout)} |")
     return "\n".join(lines) + "\n"
@@ -186,6 +188,23 @@ def render(name: str) -> str:
     return TABLES[name]()
 
 
+GENERATED = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(<!-- end generated -->)", re.S)
+
+
+def update_page(text: str) -> str:
+    """The page with every generated block rendered anew (an unknown table name is an error)."""
+    def fill(match: re.Match) -> str:
+        if match.group(2) not in TABLES:
+            raise ValueError(f"generated block {match.group(2)!r}: expected one of {sorted(TABLES)}")
+        return match.group(1) + render(match.group(2)) + match.group(4)
+
+    return GENERATED.sub(fill, text)
+
+
 if __name__ == "__main__":
-    for table in TABLES:
-        print(f"<!-- generated: {table} -->\n{render(table)}<!-- end generated -->\n")
+    import sys
+    from pathlib import Path
+
+    for page in map(Path, sys.argv[1:] or ["docs/porting.md"]):
+        page.write_text(update_page(page.read_text(encoding="utf-8")), encoding="utf-8")
+        print(f"rewrote the generated tables of {page}")

@@ -15,8 +15,28 @@ def load_config(name_or_path: str | None) -> Config:
     return Config.resolve(name_or_path)
 
 
+def _weight_table(config: Config, markdown: bool) -> int:
+    """Every canonical weight: name, shape (symbols and numbers), layout."""
+    from mmtp.contract_tables import weight_rows, weights_markdown
+
+    if markdown:
+        print(weights_markdown(config), end="")
+        return 0
+    rows = weight_rows(config)
+    width = max(len(name) for name, *_ in rows)
+    shapes = [str(shape) for _, _, shape, _ in rows]
+    shape_width = max(map(len, shapes))
+    for (name, _, _, layout), shape in zip(rows, shapes):
+        print(f"{name:<{width}}  {shape:<{shape_width}}  {layout.replace('`', '')}")
+    return 0
+
+
 def _params(args: argparse.Namespace) -> int:
     config = load_config(args.config)
+    if args.weights or args.markdown:
+        if args.impl != "reference":
+            raise ValueError("--weights: lists the canonical weights; it takes no --impl")
+        return _weight_table(config, args.markdown)
     if args.impl == "reference":
         counts = count_by_layer(parameter_shapes(config))
     else:
@@ -40,4 +60,8 @@ def register(subparsers) -> None:
     p.add_argument("--impl", choices=("reference", "torch"), default="reference",
                    help="count the canonical weights (reference) or the torch model's parameters")
     p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
+    p.add_argument("--weights", action="store_true",
+                   help="list every canonical weight instead: name, shape and layout (input-major, gate order, heads)")
+    p.add_argument("--markdown", action="store_true",
+                   help="with --weights: the table as Markdown, with its symbols (docs/porting.md's table)")
     p.set_defaults(func=_params)
