@@ -231,6 +231,7 @@ SUBSTITUTIONS = [
     (r"/data/av2/(train|val|test)\b", "$MMTP_ARGOVERSE2_DIR/scenarios", "a placeholder for the Argoverse 2 splits"),
     (r"/data/av1/\w+/data --av1-map \S+", "$MMTP_ARGOVERSE2_DIR/sensor_logs",
      "Argoverse 1 data and its map API are not shipped: the chain after it runs on sensor logs"),
+    (r"(?<![\w/])tests/data/", f"{ROOT}/tests/data/", "the repository's committed files (the page runs in a fresh folder)"),
     (r"--workers \d+", "--workers 1", "the test machine's cores"),
     (r"--device cuda", "--device cpu", "no GPU"),
     (r"--synthetic 1000\b", "--synthetic 20", "small sizes"),
@@ -277,7 +278,8 @@ def _fixtures(folder: Path) -> None:
 
 def _run_page(page: str, folder: Path) -> list[str]:
     problems = []
-    env = dict(os.environ, PYTHONPATH=str(folder), MPLBACKEND="Agg")
+    env = dict(os.environ, PYTHONPATH=str(folder), MPLBACKEND="Agg",
+               PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
     namespace: dict = {"__name__": "docs"}
     for lang, body, line in fenced(page):
         if lang == "python":

@@ -25,7 +25,7 @@ from mmtp.cli import main  # noqa: E402
 from mmtp.scenes import save_samples, stack_samples, synthetic_samples  # noqa: E402
 from mmtp.spec import Config, init_weights, save_weights, small_config  # noqa: E402
 from mmtp.viz import fig3, fig4, load_predictor, save, scene_samples  # noqa: E402
-from mmtp.viz.figures import observed_history  # noqa: E402
+from mmtp.viz.figures import mode_colour, observed_history  # noqa: E402
 
 SMALL = small_config()
 
@@ -67,8 +67,8 @@ def test_fig4_draws_exactly_the_waypoints_above_the_threshold_coloured_by_their_
     outputs = {**out, "map_attention": attn, "probabilities": np.array([0.2, 0.5, 0.3])}
     fig = fig4(sample, outputs, "test")
     axes = [ax for ax in fig.axes if ax.get_title().startswith("mode")]
-    assert [ax.get_title() for ax in axes] == ["mode 1: probability 0.50", "mode 2: probability 0.30",
-                                               "mode 0: probability 0.20"]  # most probable first
+    assert [ax.get_title().split("\n")[0] for ax in axes] == ["mode 1: probability 0.50", "mode 2: probability 0.30",
+                                                             "mode 0: probability 0.20"]  # most probable first
     cmap_norm = None
     for ax, m in zip(axes, (1, 2, 0)):
         (sc,) = scatters(ax)
@@ -120,8 +120,9 @@ def test_fig3_draws_every_mode_shaded_by_probability_and_the_scene(small_case):
     assert sorted(by_mode) == list(range(SMALL.num_modes))
     order = np.argsort(prob)
     widths = [by_mode[m].get_linewidth() for m in order]
-    lum = [np.dot(matplotlib.colors.to_rgb(by_mode[m].get_color()), [0.299, 0.587, 0.114]) for m in order]
-    assert widths == sorted(widths) and lum == sorted(lum, reverse=True)  # more probable: thicker, darker
+    assert widths == sorted(widths)  # more probable: thicker
+    for m, line in by_mode.items():  # each mode in its own colour, the one Fig. 4 uses
+        assert matplotlib.colors.to_hex(line.get_color()) == matplotlib.colors.to_hex(mode_colour(m))
     legend = {t.get_text() for t in ax.get_legend().get_texts()}
     assert {"lanes (model input)", "neighbours' histories", "target's history", "ground truth"} <= legend
     truth = [l for l in ax.lines if l.get_label() == "ground truth"][0]

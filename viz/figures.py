@@ -4,12 +4,18 @@ Everything is drawn in the sample's target-centred frame (metres; the target at 
 heading along +x), from the model's input (`Sample`) and the model's outputs as they are:
 
     fig3(sample, outputs)   lanes (the L nearest, as W waypoints), the target's history, the
-                            neighbours' histories, the K predicted trajectories shaded by their
-                            probability (darker and thicker = more probable), the ground truth
+                            neighbours' histories, the K predicted trajectories, each in its
+                            mode's colour (thicker = more probable) and labelled with its
+                            probability, the ground truth
     fig4(sample, outputs)   one panel per mode, most probable first: the waypoints whose
                             attention `map_attention[m, l, w]` exceeds 0.01 (the paper's
                             threshold), coloured by that attention (darker = more, one colour
-                            scale for all panels), the mode's trajectory, its probability
+                            scale for all panels), the mode's trajectory in its colour, its
+                            probability and the share of its attention the drawn waypoints hold;
+                            the view holds every drawn waypoint of every mode
+
+A mode has one colour in both figures (`mode_colour`). Titles are wrapped to the figure's
+width, so a long scene id (a sensor log's) is never clipped.
 
 `outputs` holds trajectories (M, T_f, 2), probabilities (M,) and map_attention (M, L, W) for
 one sample (`mmtp.viz.model.Predictor.predict`). A history row that is all zeros is the
@@ -29,6 +35,8 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import textwrap  # noqa: E402
+
 from matplotlib.colors import LinearSegmentedColormap, Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
@@ -37,7 +45,6 @@ from mmtp.scenes import Sample  # noqa: E402
 ATTENTION_THRESHOLD = 0.01  # the paper's Fig. 4: waypoints with attention above this are drawn
 MARGIN_M = 8.0  # metres of context around the drawn trajectories
 MIN_SPAN_M = 40.0  # the smallest side of the view, metres
-LABEL_SPACING_M = 2.5  # Fig. 3 labels a mode's probability only this far from a more probable mode's label
 FORMATS = ("png", "svg")
 
 LANE = dict(color="0.78", lw=1.0, zorder=1)
@@ -45,7 +52,9 @@ LANE_DOT = dict(color="0.65", s=4, zorder=1, linewidths=0)
 TARGET = dict(color="tab:blue", lw=2.2, zorder=4)
 NEIGHBOUR = dict(color="tab:orange", lw=1.2, alpha=0.9, zorder=3)
 TRUTH = dict(color="tab:red", lw=2.0, ls="--", zorder=5)
-PREDICTION_CMAP = "Greens"
+# one colour per mode, the same in Fig. 3 and Fig. 4: none of the target's blue, the neighbours'
+# orange, the ground truth's red, the lanes' grey or the attention's purple (Dark2, then more)
+MODE_COLOURS = ("#1b9e77", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#4d4d4d", "#17becf", "#8c564b")
 # Purples from a visible light tint (attention just above the threshold) to its darkest
 ATTENTION_CMAP = LinearSegmentedColormap.from_list("attention", plt.get_cmap("Purples")(np.linspace(0.3, 1.0, 64)))
 
@@ -108,10 +117,42 @@ def _draw_truth(ax, sample: Sample) -> None:
     ax.plot(f[-1, 0], f[-1, 1], "x", ms=8, mew=2, color=TRUTH["color"], zorder=5)
 
 
-def _view(ax, sample: Sample, traj: np.ndarray) -> None:
-    """Equal-aspect limits around the target's history, its future and the predictions (neighbours
-    and lanes farther out are cut off)."""
+def mode_colour(m: int) -> str:
+    """Mode m's colour, in both figures."""
+    return MODE_COLOURS[m % len(MODE_COLOURS)]
+
+
+def _wrap(text: str, chars: int) -> str:
+    return "\n".join(textwrap.fill(line, chars, break_long_words=True) for line in text.split("\n"))
+
+
+def _fit(fig: Figure, artist, text: str, width: float) -> None:
+    """Set `text` on `artist`, wrapped so that every line is at most `width` (a fraction of the
+    figure's width): measured on the canvas, never clipped at the figure's edges."""
+    renderer = fig.canvas.get_renderer()
+    limit = width * fig.bbox.width
+    chars = max(len(line) for line in text.split("\n"))
+    while True:
+        artist.set_text(_wrap(text, chars))
+        if artist.get_window_extent(renderer).width <= limit or chars <= 12:
+            return
+        chars -= max(1, chars // 20)
+
+
+def _fit_titles(fig: Figure, titles: list[tuple[object, str, float]]) -> None:
+    """Wrap each (artist, text, width) title to fit, then lay the figure out again."""
+    for _ in range(2):  # the layout moves the axes, which may change the widths available
+        for artist, text, width in titles:
+            _fit(fig, artist, text, width)
+        fig.canvas.draw()
+
+
+def _view(ax, sample: Sample, traj: np.ndarray, extra: np.ndarray | None = None) -> None:
+    """Equal-aspect limits around the target's history, its future, the predictions and `extra`
+    points (Fig. 4: every drawn waypoint); neighbours and lanes farther out are cut off."""
     pts = [observed_history(sample, 0), np.asarray(sample.future, float), traj.reshape(-1, 2)]
+    if extra is not None:
+        pts.append(np.asarray(extra, float).reshape(-1, 2))
     pts = np.concatenate([p for p in pts if len(p)])
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     lo, hi = pts.min(0) - MARGIN_M, pts.max(0) + MARGIN_M
@@ -130,32 +171,53 @@ def scene_title(sample: Sample, label: str) -> str:
     return f"{scene}, target {sample.target_id} at step {sample.current_step}; {label}"
 
 
+def _label_endpoints(fig: Figure, ax, ends: list[np.ndarray], texts: list[str], colours: list[str]) -> None:
+    """Write each text next to its end point, at the first of a few offsets where it overlaps no
+    label written before and stays inside the axes; a label with no such place is left out
+    (the legend names every mode)."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    frame = ax.get_window_extent(renderer)
+    placed = []
+    offsets = [(4, 3), (4, -11), (-26, 3), (-26, -11), (4, 13), (4, -21), (-26, 13), (-26, -21), (12, -4), (-36, -4)]
+    for end, text, colour in zip(ends, texts, colours):
+        for dx, dy in offsets:
+            label = ax.annotate(text, end, xytext=(dx, dy), textcoords="offset points", fontsize=7.5,
+                                color=colour, fontweight="bold", zorder=7)
+            box = label.get_window_extent(renderer)
+            inside = frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1
+            if inside and not any(box.overlaps(other) for other in placed):
+                placed.append(box.expanded(1.1, 1.2))
+                break
+            label.remove()
+
+
 def fig3(sample: Sample, outputs: dict[str, np.ndarray], label: str = "") -> Figure:
-    """Fig. 3: the scene and the K predicted trajectories, shaded by probability."""
+    """Fig. 3: the scene and the K predicted trajectories, each in its mode's colour, thicker =
+    more probable, labelled with its probability at its end (and in the legend)."""
     traj, prob, _ = _check(sample, outputs)
     fig, ax = plt.subplots(figsize=(7.5, 7.5), dpi=110)
     _draw_lanes(ax, sample)
     _draw_agents(ax, sample)
-    cmap = plt.get_cmap(PREDICTION_CMAP)
-    norm = Normalize(0.0, float(prob.max()) if prob.max() > 0 else 1.0)
-    for m in np.argsort(prob, kind="stable"):  # most probable drawn last (on top)
-        shade = 0.35 + 0.65 * norm(prob[m])
+    top = float(prob.max()) if prob.max() > 0 else 1.0
+    by_probability = np.argsort(-prob, kind="stable")
+    for m in by_probability[::-1]:  # most probable drawn last (on top)
         xy = np.vstack([[0.0, 0.0], traj[m]])  # (T_f + 1, 2), from the current position
-        ax.plot(xy[:, 0], xy[:, 1], color=cmap(shade), lw=1.0 + 2.5 * norm(prob[m]), zorder=4)
-        ax.plot(xy[-1, 0], xy[-1, 1], "o", ms=4, color=cmap(shade), zorder=4)
-    labelled: list[np.ndarray] = []
-    for m in np.argsort(-prob, kind="stable"):  # probabilities at the endpoints, none over another
-        end = traj[m, -1]
-        if all(np.linalg.norm(end - e) > LABEL_SPACING_M for e in labelled):
-            ax.annotate(f"{prob[m]:.2f}", end, xytext=(3, 3), textcoords="offset points", fontsize=7,
-                        color=cmap(0.9), zorder=7)
-            labelled.append(end)
-    ax.plot([], [], color=cmap(0.8), lw=2.5, label=f"{len(prob)} predicted modes (darker = more probable)")
+        ax.plot(xy[:, 0], xy[:, 1], color=mode_colour(int(m)), lw=1.2 + 2.3 * prob[m] / top, zorder=4)
+        ax.plot(xy[-1, 0], xy[-1, 1], "o", ms=4, color=mode_colour(int(m)), zorder=4)
+    for m in by_probability:  # legend: most probable first
+        ax.plot([], [], color=mode_colour(int(m)), lw=2.5, label=f"mode {m}: probability {prob[m]:.2f}")
     _draw_truth(ax, sample)
     _view(ax, sample, traj)
-    ax.legend(loc="best", fontsize=8, framealpha=0.9)
-    ax.set_title("Fig. 3: predictions\n" + scene_title(sample, label), fontsize=9)
+    ax.legend(loc="best", fontsize=7.5, framealpha=0.9)
+    title_text = "Fig. 3: predictions (thicker = more probable)\n" + scene_title(sample, label)
+    title = ax.set_title(title_text, fontsize=9)
+    _fit(fig, title, title_text, 0.92)
     fig.tight_layout()
+    _fit_titles(fig, [(title, title_text, 0.92)])
+    fig.tight_layout()
+    _label_endpoints(fig, ax, [traj[m, -1] for m in by_probability], [f"{prob[m]:.2f}" for m in by_probability],
+                     [mode_colour(int(m)) for m in by_probability])
     return fig
 
 
@@ -173,7 +235,10 @@ def fig4(sample: Sample, outputs: dict[str, np.ndarray], label: str = "",
     norm = Normalize(threshold, max(top, threshold * 1.0001))
     cmap = ATTENTION_CMAP
     xy = np.asarray(sample.lanes[..., :2], dtype=float)  # (L, W, 2)
+    drawn = xy[np.any(attn > threshold, axis=0)]  # (n, 2): every waypoint some panel draws
+    drawn = drawn[np.all(np.isfinite(drawn), axis=1)]
     scatter = None
+    titles = []
     for panel, m in enumerate(np.argsort(-prob, kind="stable")):
         ax = axes.flat[panel]
         _draw_lanes(ax, sample)
@@ -188,16 +253,25 @@ def fig4(sample: Sample, outputs: dict[str, np.ndarray], label: str = "",
             ax.text(0.03, 0.03, f"no waypoint above {threshold:g} (max {attn[m].max():.3g})",
                     transform=ax.transAxes, fontsize=7, color="0.3")
         line = np.vstack([[0.0, 0.0], traj[m]])  # (T_f + 1, 2)
-        ax.plot(line[:, 0], line[:, 1], color="tab:green", lw=2.2, zorder=5, label="this mode's trajectory")
-        ax.plot(line[-1, 0], line[-1, 1], "o", ms=4, color="tab:green", zorder=5)
+        colour = mode_colour(int(m))
+        ax.plot(line[:, 0], line[:, 1], color=colour, lw=2.2, zorder=5, label="this mode's trajectory")
+        ax.plot(line[-1, 0], line[-1, 1], "o", ms=4, color=colour, zorder=5)
         _draw_truth(ax, sample)
-        _view(ax, sample, traj)
-        ax.set_title(f"mode {m}: probability {prob[m]:.2f}", fontsize=9)
+        _view(ax, sample, traj, drawn)
+        total = float(attn[m].sum())  # 1 over the present lanes' waypoints; 0 with no lane
+        share = f"{attn[m][hot].sum() / total:.0%} of its attention" if total > 0 else "no attention (no lane)"
+        panel_text = f"mode {m}: probability {prob[m]:.2f}\n{int(hot.sum())} waypoints > {threshold:g} hold {share}"
+        titles.append((ax.set_title(panel_text, fontsize=8.5), panel_text, 0.85 / ncols))
         if panel == 0:
             ax.legend(loc="best", fontsize=6.5, framealpha=0.9)
     for ax in axes.flat[m_count:]:
         ax.axis("off")
-    fig.suptitle("Fig. 4: each mode's attention over the map\n" + scene_title(sample, label), fontsize=10)
+    suptitle_text = "Fig. 4: each mode's attention over the map\n" + scene_title(sample, label)
+    titles.append((fig.suptitle(suptitle_text, fontsize=10), suptitle_text, 0.9))
+    for artist, text, width in titles:
+        _fit(fig, artist, text, width)
+    fig.tight_layout(rect=(0, 0, 0.92, 1))
+    _fit_titles(fig, titles)
     fig.tight_layout(rect=(0, 0, 0.92, 1))
     if scatter is not None:
         cax = fig.add_axes((0.93, 0.15, 0.015, 0.7))
@@ -217,4 +291,5 @@ def save(fig: Figure, path: str | Path) -> Path:
     return path
 
 
-__all__ = ["ATTENTION_THRESHOLD", "FORMATS", "fig3", "fig4", "observed_history", "save", "scene_title"]
+__all__ = ["ATTENTION_THRESHOLD", "FORMATS", "MODE_COLOURS", "fig3", "fig4", "mode_colour", "observed_history", "save",
+           "scene_title"]
