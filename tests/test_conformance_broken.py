@@ -165,6 +165,7 @@ def test_the_rewired_reference_is_the_reference():
 
 # ---- the suite kills each, with the check that names it ------------------------------------------------
 
+@pytest.mark.slow  # the catalogue: one CI-profile check per bug
 @pytest.mark.parametrize("name", sorted(CATALOGUE))
 def test_each_bug_is_killed_by_its_primary_check_in_the_ci_profile(name):
     bug = CATALOGUE[name]

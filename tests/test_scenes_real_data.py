@@ -36,7 +36,7 @@ PAPER, AV2 = Config(), Config(history_steps=50, future_steps=60)
 def data_dir() -> Path:
     value = os.environ.get("MMTP_ARGOVERSE2_DIR")
     if not value:
-        pytest.skip("MMTP_ARGOVERSE2_DIR is not set: the real Argoverse 2 samples are absent on this machine")
+        pytest.skip("MMTP_ARGOVERSE2_DIR is not set (the variable only: set it to the folder of the real Argoverse 2 samples to run this test)")
     path = Path(value)
     if not (path / "scenarios").is_dir() or not (path / "sensor_logs").is_dir():
         pytest.fail(f"MMTP_ARGOVERSE2_DIR={value!r} is set but does not hold scenarios/ and sensor_logs/")

@@ -19,7 +19,8 @@ from mmtp.torch_impl import MultiModalTransformer, batch_to_tensors
 # reorders float32 arithmetic, so the compiled model agrees to rounding. Errors are relative
 # to each output's scale, as in test_torch_forward.
 TOLERANCE = {torch.float32: 1e-5, torch.float64: 1e-12}
-pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script_method` is deprecated:DeprecationWarning")
+pytestmark = [pytest.mark.slow,  # minutes: torch.compile builds C++ (it needs a C++ compiler)
+              pytest.mark.filterwarnings("ignore:`torch.jit.script_method` is deprecated:DeprecationWarning")]
 
 
 def model_and_args(dtype, batch_size=4, seed=0, **sizes):

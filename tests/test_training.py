@@ -237,7 +237,7 @@ def test_predictions_return_to_the_city_frame_of_the_raw_tracks():
 def _argoverse2_dir() -> Path:
     value = os.environ.get("MMTP_ARGOVERSE2_DIR")
     if not value:
-        pytest.skip("MMTP_ARGOVERSE2_DIR is not set: the real Argoverse 2 samples are absent on this machine")
+        pytest.skip("MMTP_ARGOVERSE2_DIR is not set (the variable only: set it to the folder of the real Argoverse 2 samples to run this test)")
     return Path(value)
 
 

@@ -179,7 +179,7 @@ def test_plot_names_bad_arguments(tmp_path, capsys):
 def test_plot_on_the_shared_argoverse2_scenario_from_random_weights(tmp_path):
     value = os.environ.get("MMTP_ARGOVERSE2_DIR")
     if not value:
-        pytest.skip("MMTP_ARGOVERSE2_DIR is not set: the real Argoverse 2 samples are absent on this machine")
+        pytest.skip("MMTP_ARGOVERSE2_DIR is not set (the variable only: set it to the folder of the real Argoverse 2 samples to run this test)")
     scenario = sorted(p for p in (Path(value) / "scenarios").iterdir() if p.is_dir())[0]
     assert main(["plot", str(scenario), "--out", str(tmp_path)]) == 0  # the paper's configuration
     figs = sorted(tmp_path.glob("*.png"))
@@ -222,7 +222,7 @@ def test_a_checkpoints_figures_show_that_models_own_outputs(checkpoint):
 def test_plot_on_the_shared_argoverse2_scenario_from_a_trained_checkpoint(tmp_path, checkpoint):
     value = os.environ.get("MMTP_ARGOVERSE2_DIR")
     if not value:
-        pytest.skip("MMTP_ARGOVERSE2_DIR is not set: the real Argoverse 2 samples are absent on this machine")
+        pytest.skip("MMTP_ARGOVERSE2_DIR is not set (the variable only: set it to the folder of the real Argoverse 2 samples to run this test)")
     scenario = sorted(p for p in (Path(value) / "scenarios").iterdir() if p.is_dir())[0]
     assert main(["plot", str(scenario), "--checkpoint", str(checkpoint), "--out", str(tmp_path)]) == 0
     figs = sorted(tmp_path.glob("*.png"))
@@ -237,7 +237,7 @@ def test_one_sample_of_a_sensor_log_is_encoded_alone_and_equals_that_of_the_whol
 
     value = os.environ.get("MMTP_ARGOVERSE2_DIR")
     if not value:
-        pytest.skip("MMTP_ARGOVERSE2_DIR is not set: the real Argoverse 2 samples are absent on this machine")
+        pytest.skip("MMTP_ARGOVERSE2_DIR is not set (the variable only: set it to the folder of the real Argoverse 2 samples to run this test)")
     log = sorted(p for p in (Path(value) / "sensor_logs").iterdir() if p.is_dir())[0]
     every = scene_samples(log, SMALL)
     assert len(every) > 10
