@@ -31,7 +31,10 @@ SUBSYSTEMS = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mmtp", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="mmtp", description="Multi-modal motion prediction (Huang, Mo and Lv, ICRA 2022): train, evaluate and "
+        "predict with the model, check any implementation against its NumPy reference, draw its attention, "
+        "encode Argoverse data. `mmtp COMMAND --help` for each command.")
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBSYSTEMS:

@@ -179,7 +179,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="with every step: keep every N-th current step")
     p.add_argument("--target-history", choices=("full", "current"), default="full",
                    help="full: the target is observed over its whole history window (default)")
-    p.add_argument("--max-samples-per-scene", type=int, default=None, metavar="N")
+    p.add_argument("--max-samples-per-scene", type=int, default=None, metavar="N",
+                   help="keep at most N samples of each scene (default: all)")
     p.add_argument("--av1-map", metavar="MODULE:FACTORY",
                    help="Argoverse 1 map: a zero-argument factory returning a LaneMap or a city -> LaneMap callable")
     p.add_argument("--allow-empty-map", action="store_true", help="encode without lanes where a map has none")
@@ -207,7 +208,8 @@ def register(subparsers) -> None:
     enc.add_argument("--seed", type=int, default=0, help="with PATH synthetic: the seed")
     enc.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     enc.add_argument("--shard", metavar="I/N", help="only every N-th item, from the I-th (0-based)")
-    enc.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    enc.add_argument("--dtype", choices=("float32", "float64"), default="float32",
+                     help="float dtype of the written arrays (default float32)")
     enc.add_argument("--compress", action="store_true", help="zip-compress the cache files")
     enc.add_argument("--strict", action="store_true", help="stop at the first bad item")
     enc.add_argument("--no-progress", action="store_true", help="no progress bar")

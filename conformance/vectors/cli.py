@@ -60,7 +60,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("vectors", help="golden vectors: export a language-neutral set, check an implementation")
     sub = p.add_subparsers(dest="vectors_command", metavar="ACTION")
     e = sub.add_parser("export", help="write a vector set from the reference (float64)")
-    e.add_argument("dir", metavar="DIR")
+    e.add_argument("dir", metavar="DIR", help="a new (or, with --overwrite, an existing) folder for the set")
     e.add_argument("--config", default="small", metavar=CONFIG_METAVAR,
                    help=named_configs_help(default="small: a set of about 1 MB"))
     e.add_argument("--seed", type=int, default=0, help="weights and cases seed (default 0)")
@@ -69,7 +69,7 @@ def register(subparsers) -> None:
     e.add_argument("--overwrite", action="store_true", help="replace the files of an existing set")
     e.set_defaults(func=_export)
     c = sub.add_parser("check", help="run an implementation through a vector set (exit 1 on any failure)")
-    c.add_argument("dir", metavar="DIR")
+    c.add_argument("dir", metavar="DIR", help="a vector set's folder (its manifest.json), e.g. tests/data/vectors/small")
     c.add_argument("--impl", required=True, metavar="NAME|module:factory",
                    help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
     c.add_argument("--json", metavar="FILE", help="also write the report as JSON")
