@@ -90,3 +90,29 @@ def test_the_python_api_names_the_extra_too():
             "try:\n    c.run_suite\nexcept ModuleNotFoundError as e:\n    print(e)\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert "install mmtp[conformance]" in done.stdout, done.stdout + done.stderr
+
+
+def test_vectors_check_lists_only_what_matters():
+    """One row per output (not per case), and what the adapter does not support in one line."""
+    from pathlib import Path
+
+    from mmtp.conformance.adapters.reference import ReferenceAdapter
+    from mmtp.conformance.vectors.check import check_vectors
+
+    class ForwardOnly(ReferenceAdapter):  # a port without loss and metrics, as ONNX's and Keras'
+        capabilities = frozenset({"forward", "attention"})
+
+    folder = Path(__file__).parent / "data" / "vectors" / "small"
+    report = check_vectors(folder, ForwardOnly)
+    assert report.exit_code == 0
+    text = report.table()
+    rows = [line for line in text.splitlines() if line.split()[:1] and line.split()[0] in
+            {r.case for r in report.rows}]
+    outputs = {r.output for r in report.rows if r.status != "not supported"}
+    assert len(rows) == len(outputs) < 20, text
+    assert not [line for line in rows if "not supported" in line]
+    (unsupported,) = [line for line in text.splitlines() if line.startswith("not supported by this adapter:")]
+    assert "loss" in unsupported and "metrics.argoverse1" in unsupported
+    assert len(text.splitlines()) < 30
+    every = report.table(every_row=True)
+    assert len(every.splitlines()) > len(report.rows)  # the full table is still there when asked for

@@ -67,20 +67,40 @@ class VectorReport:
         passed = [r for r in self.rows if r.status == "passed"]
         return max(passed, key=lambda r: r.ratio) if passed else None
 
-    def table(self) -> str:
+    def table(self, every_row: bool = False) -> str:
+        """The report: by default one row per output (its worst case over the cases), the
+        outputs the adapter does not support in one line, every failure in full; with
+        `every_row`, one row per case and output."""
         head = f"{'case':<26} {'output':<44} {'status':<14} {'max abs':>9} {'max rel':>9} {'atol':>8} {'rtol':>8} {'err/tol':>8}"
         lines = [f"mmtp vectors check: {self.adapter} ({self.dtype}) on {self.folder}", head, "-" * len(head)]
-        for r in self.rows:
+        if every_row:
+            shown = self.rows
+        else:  # per output: a failed case if any, else the case nearest its tolerance
+            by_output: dict[str, Row] = {}
+            for r in self.rows:
+                if r.status == "not supported":
+                    continue
+                best = by_output.get(r.output)
+                if best is None or (r.status == "FAILED") > (best.status == "FAILED") or (
+                        (r.status == "FAILED") == (best.status == "FAILED") and r.ratio > best.ratio):
+                    by_output[r.output] = r
+            shown = list(by_output.values())
+        for r in shown:
             nums = "" if r.status == "not supported" else (
                 f"{r.max_abs:9.2e} {r.max_rel:9.2e} {r.atol:8.1e} {r.rtol:8.1e} {r.ratio:8.2e}")
             lines.append(f"{r.case:<26} {r.output:<44} {r.status:<14} {nums}" + (f"  {r.detail}" if r.detail else ""))
         counts = {s: sum(r.status == s for r in self.rows) for s in ("passed", "FAILED", "not supported")}
+        unsupported = sorted({r.output.rsplit(".", 1)[0] for r in self.rows if r.status == "not supported"})
         worst = self.worst()
         lines.append("")
+        if not every_row:
+            lines.append(f"(each output's worst case of {len({r.case for r in self.rows})}; --every-row lists them all)")
         lines.append(f"{len(self.rows)} outputs: {counts['passed']} passed, {counts['FAILED']} failed, "
                      f"{counts['not supported']} not supported"
                      + (f"; worst passing {worst.ratio:.2f} of its tolerance ({worst.case}: {worst.output})"
                         if worst else ""))
+        if unsupported:
+            lines.append(f"not supported by this adapter: {', '.join(unsupported)}")
         for r in self.failed:
             lines.append(f"  FAILED: case {r.case!r}, output {r.output!r}: {r.detail}")
         lines.append(f"verdict: {'FAILED' if self.failed else 'PASSED'}")

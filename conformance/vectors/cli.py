@@ -49,7 +49,7 @@ def _check(args: argparse.Namespace) -> int:
         if target.is_dir() or not target.parent.is_dir():
             raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
     report = check_vectors(args.dir, args.impl)
-    print(report.table())
+    print(report.table(every_row=args.every_row))
     if args.json:
         report.write_json(args.json)
         print(f"report written to {args.json}")
@@ -72,7 +72,9 @@ def register(subparsers) -> None:
     c.add_argument("dir", metavar="DIR", help="a vector set's folder (its manifest.json), e.g. tests/data/vectors/small")
     c.add_argument("--impl", required=True, metavar="NAME|module:factory",
                    help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
-    c.add_argument("--json", metavar="FILE", help="also write the report as JSON")
+    c.add_argument("--json", metavar="FILE", help="also write the report as JSON (every case and output)")
+    c.add_argument("--every-row", action="store_true",
+                   help="one line per case and output (default: each output's worst case, failures in full)")
     c.set_defaults(func=_check)
 
     def usage(args: argparse.Namespace) -> int:
