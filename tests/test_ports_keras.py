@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # the Keras port in its own process: XLA compiles for minutes
+
 HERE = Path(__file__).resolve().parent
 
 

@@ -24,7 +24,8 @@ from mmtp.reference import forward  # noqa: E402
 from mmtp.spec import INPUT_KEYS, init_weights, parameter_shapes, small_config  # noqa: E402
 
 TOL = {"atol": 2e-5, "rtol": 2e-4}  # the suite's float32 'reference' default (conformance/tolerances.py)
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+pytestmark = [pytest.mark.slow,  # the ONNX export: minutes of CPU
+              pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")]
 
 
 @pytest.fixture(scope="module")
