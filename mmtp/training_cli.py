@@ -193,7 +193,7 @@ def _add_train(subparsers) -> None:
         p.add_argument(flag, type=kind, default=None, help=text)
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt (a fresh start if none)")
     p.add_argument("--plot", action="store_true", help="draw RUN/learning_curves.png at the end")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per epoch stays)")
     p.set_defaults(func=cmd_train)
 
 
@@ -203,19 +203,21 @@ def _add_evaluate_and_predict(subparsers) -> None:
     p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
     p.add_argument("data", nargs="+", help="cache folders")
     p.add_argument("--train", nargs="+", metavar="DIR", help="fit the physics baseline's probabilities here")
-    p.add_argument("--convention", choices=CONVENTIONS + ("both",), default=CONVENTIONS[0])
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--convention", choices=CONVENTIONS + ("both",), default=CONVENTIONS[0],
+                   help="metric convention: argoverse1 (top-K by probability, renormalised; default), argoverse2 "
+                        "(av2-api: every submitted mode), or both")
+    p.add_argument("--batch-size", type=int, default=256, help="samples per forward pass (default 256; memory only)")
+    p.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON instead of the table")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_evaluate)
 
     p = subparsers.add_parser("predict", help="predictions in the city frame: .parquet (AV2 submission) or .jsonl")
     p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
     p.add_argument("data", nargs="+", help="cache folders")
     p.add_argument("out", help="OUT.parquet (Argoverse 2 submission) or OUT.jsonl")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--batch-size", type=int, default=256, help="samples per forward pass (default 256; memory only)")
+    p.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
     p.add_argument("--any-horizon", action="store_true",
                    help=f"write a parquet even if T_f != {WINDOWS['av2'][1]} (not submittable)")
     p.set_defaults(func=cmd_predict)
@@ -224,8 +226,8 @@ def _add_evaluate_and_predict(subparsers) -> None:
 def _add_file_commands(subparsers) -> None:
     """`mmtp export-weights`, `mmtp consolidate`, `mmtp curves`: one file or folder into another."""
     p = subparsers.add_parser("export-weights", help="a checkpoint's model as canonical .npz weights")
-    p.add_argument("checkpoint")
-    p.add_argument("out")
+    p.add_argument("checkpoint", help="a training checkpoint (RUN/best.pt or RUN/last.pt)")
+    p.add_argument("out", help="OUT.npz: canonical weights with their configuration (mmtp.spec.load_weights reads it)")
     p.set_defaults(func=cmd_export)
 
     p = subparsers.add_parser("consolidate", help="cache folders -> one memory-mappable folder (fast random access)")
