@@ -25,15 +25,18 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from mmtp.spec import CONFIG_METAVAR, WINDOWS, named_configs_help, windows_help
+from mmtp.spec import CONFIG_METAVAR, PAPER, WINDOWS, named_configs_help, windows_help
+from mmtp.spec.arguments import CONVENTIONS
 
-SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help)
-    "--epochs": ("epochs", int, "epochs (Config.epochs: 100)"),
-    "--batch-size": ("batch_size", int, "global batch (Config.batch_size: 64)"),
-    "--lr": ("learning_rate", float, "NAdam learning rate (Config.learning_rate: 1e-4)"),
-    "--lr-halving-epochs": ("lr_halving_epochs", int, "halve the learning rate every N epochs (20)"),
-    "--clip": ("gradient_clip_norm", float, "gradient-norm clip, 0 = none (5)"),
-    "--alpha": ("loss_alpha", float, "L = L_score + alpha L_traj (0.5)"),
+SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help); the recipe's defaults are the configuration's
+    "--epochs": ("epochs", int, f"epochs (Config.epochs; the paper's {PAPER.epochs})"),
+    "--batch-size": ("batch_size", int, f"global batch (Config.batch_size; the paper's {PAPER.batch_size})"),
+    "--lr": ("learning_rate", float, f"NAdam learning rate (Config.learning_rate; the paper's {PAPER.learning_rate:g})"),
+    "--lr-halving-epochs": ("lr_halving_epochs", int, f"halve the learning rate every N epochs "
+                                                      f"(Config.lr_halving_epochs; the paper's {PAPER.lr_halving_epochs})"),
+    "--clip": ("gradient_clip_norm", float, f"gradient-norm clip, 0 = none (Config.gradient_clip_norm; the paper's "
+                                            f"{PAPER.gradient_clip_norm:g})"),
+    "--alpha": ("loss_alpha", float, f"L = L_score + alpha L_traj (Config.loss_alpha; the paper's {PAPER.loss_alpha:g})"),
     "--seed": ("seed", int, "weights, order and dropout seed (0)"),
     "--device": ("device", str, "cpu | cuda | cuda:N (cpu)"),
     "--dtype": ("dtype", str, "float32 | float64"),
@@ -78,6 +81,9 @@ def _data(paths, synthetic, seed, config):
 
 
 def cmd_train(args) -> int:
+    from mmtp.spec.schema import LOSS, MIN_ADE, MIN_FDE
+    from mmtp.torch_impl.training.evaluate import KS
+    from mmtp.torch_impl.training.metrics_log import EPOCH, SAMPLES_PER_S, SELECTION_KEY, STEP, val_key
     from mmtp.torch_impl.training.trainer import train
 
     config = _config(args)
@@ -89,9 +95,9 @@ def cmd_train(args) -> int:
     result = train(config, settings, train_data, val_data, out_dir=args.out, progress=not args.no_progress,
                    resume=args.resume, plot=args.plot)
     last = result.history[-1] if result.history else {}
-    summary = {k: v for k, v in last.items() if k in ("epoch", "step", "loss", "val_minFDE_K=6", "val_minADE_K=6",
-                                                       "samples_per_s")}
-    best = (f"best epoch {result.best_epoch + 1} (minFDE {result.best_min_fde:.4f})" if result.best_epoch >= 0
+    shown = (EPOCH, STEP, LOSS, SELECTION_KEY, val_key(MIN_ADE, KS[0]), SAMPLES_PER_S)
+    summary = {k: v for k, v in last.items() if k in shown}
+    best = (f"best epoch {result.best_epoch + 1} ({MIN_FDE} {result.best_min_fde:.4f})" if result.best_epoch >= 0
             else "no epoch finished")
     stopped = " (stopped at --max-steps)" if result.stopped_early else ""
     print(f"trained {result.epoch} epochs, {result.step} steps{stopped}; {best}; last epoch: {json.dumps(summary)}; "
@@ -111,7 +117,7 @@ def cmd_evaluate(args) -> int:
     from mmtp.torch_impl.training.evaluate import evaluate_model, format_table
 
     model = _load(args.model, args)
-    conventions = ("argoverse1", "argoverse2") if args.convention == "both" else (args.convention,)
+    conventions = CONVENTIONS if args.convention == "both" else (args.convention,)
     results = evaluate_model(model, [str(p) for p in args.data], model.config,
                              train_data=[str(p) for p in args.train] if args.train else None,
                              conventions=conventions, batch_size=args.batch_size, device=args.device,
@@ -164,6 +170,14 @@ def cmd_consolidate(args) -> int:
 
 
 def register(subparsers) -> None:
+    """Add train, evaluate, predict, export-weights, consolidate and curves to `mmtp`'s subparsers."""
+    _add_train(subparsers)
+    _add_evaluate_and_predict(subparsers)
+    _add_file_commands(subparsers)
+
+
+def _add_train(subparsers) -> None:
+    """`mmtp train`: data, run folder, configuration, every setting flag, resumption."""
     p = subparsers.add_parser("train", help="train the model (the paper's recipe by default)",
                               description="Train MultiModalTransformer (the paper's recipe by default).")
     p.add_argument("--train", nargs="+", metavar="DIR", help="cache folders from `mmtp scenes encode`")
@@ -173,38 +187,47 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="run folder: settings.json, metrics.jsonl, last.pt, best.pt")
     p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
     p.add_argument("--windows", choices=tuple(WINDOWS), help=windows_help() + " (default: the configuration's)")
-    p.add_argument("--dropout", type=float, help="Config.dropout (0.1)")
+    p.add_argument("--dropout", type=float, help=f"Config.dropout (the paper's {PAPER.dropout:g})")
     p.add_argument("--settings", metavar="FILE.json", help="TrainSettings JSON (flags override it)")
     for flag, (_, kind, text) in SETTING_FLAGS.items():
         p.add_argument(flag, type=kind, default=None, help=text)
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt (a fresh start if none)")
     p.add_argument("--plot", action="store_true", help="draw RUN/learning_curves.png at the end")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per epoch stays)")
     p.set_defaults(func=cmd_train)
 
+
+def _add_evaluate_and_predict(subparsers) -> None:
+    """`mmtp evaluate` and `mmtp predict`: a model on cache folders."""
     p = subparsers.add_parser("evaluate", help="metrics of a checkpoint or .npz weights and the two baselines")
     p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
     p.add_argument("data", nargs="+", help="cache folders")
     p.add_argument("--train", nargs="+", metavar="DIR", help="fit the physics baseline's probabilities here")
-    p.add_argument("--convention", choices=("argoverse1", "argoverse2", "both"), default="argoverse1")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--convention", choices=CONVENTIONS + ("both",), default=CONVENTIONS[0],
+                   help="metric convention: argoverse1 (top-K by probability, renormalised; default), argoverse2 "
+                        "(av2-api: every submitted mode), or both")
+    p.add_argument("--batch-size", type=int, default=256, help="samples per forward pass (default 256; memory only)")
+    p.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON instead of the table")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_evaluate)
 
     p = subparsers.add_parser("predict", help="predictions in the city frame: .parquet (AV2 submission) or .jsonl")
     p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
     p.add_argument("data", nargs="+", help="cache folders")
     p.add_argument("out", help="OUT.parquet (Argoverse 2 submission) or OUT.jsonl")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--any-horizon", action="store_true", help="write a parquet even if T_f != 60 (not submittable)")
+    p.add_argument("--batch-size", type=int, default=256, help="samples per forward pass (default 256; memory only)")
+    p.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
+    p.add_argument("--any-horizon", action="store_true",
+                   help=f"write a parquet even if T_f != {WINDOWS['av2'][1]} (not submittable)")
     p.set_defaults(func=cmd_predict)
 
+
+def _add_file_commands(subparsers) -> None:
+    """`mmtp export-weights`, `mmtp consolidate`, `mmtp curves`: one file or folder into another."""
     p = subparsers.add_parser("export-weights", help="a checkpoint's model as canonical .npz weights")
-    p.add_argument("checkpoint")
-    p.add_argument("out")
+    p.add_argument("checkpoint", help="a training checkpoint (RUN/best.pt or RUN/last.pt)")
+    p.add_argument("out", help="OUT.npz: canonical weights with their configuration (mmtp.spec.load_weights reads it)")
     p.set_defaults(func=cmd_export)
 
     p = subparsers.add_parser("consolidate", help="cache folders -> one memory-mappable folder (fast random access)")

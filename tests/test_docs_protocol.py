@@ -1,18 +1,17 @@
 """docs/protocol.md says what the code does: its tables are the contract's names, axes and
 dtypes and the canonical weights' shapes; its example frame is the bytes the client writes;
-its commands run; its skeleton port, standard Python only, is driven by the suite."""
+its skeleton port, standard Python only, is driven by the suite and gets the verdicts it
+promises. (Its commands run in tests/test_docs.py's slow profile, as every page's do.)"""
 
 from __future__ import annotations
 
 import dataclasses
 import re
-import shlex
 import sys
 from pathlib import Path
 
 import pytest
 
-from mmtp.cli import main as mmtp_main
 from mmtp.conformance import CAPABILITIES
 from mmtp.conformance.process.frames import encode_frame
 from mmtp.conformance.runner import run_suite
@@ -108,21 +107,9 @@ def test_the_example_frame_is_the_bytes_the_client_writes():
                                 {"scores": np.array([[0.5, -1.0]], dtype=np.float32)})
 
 
-def test_the_commands_run_as_written(monkeypatch):
-    from mmtp.ports.c.build import build
-
-    monkeypatch.chdir(ROOT)
-    for line in code_block("bash", "python -m mmtp.ports.c.build").splitlines():
-        words = shlex.split(line.split("  #")[0])
-        if words[:3] == ["python", "-m", "mmtp.ports.c.build"]:
-            assert build().resolve() == (ROOT / "ports" / "c" / "build" / "mmtp-c-port").resolve()
-        else:
-            assert words[0] == "mmtp" and mmtp_main(words[1:]) == 0, line
-
-
 def test_the_skeleton_is_driven_by_the_suite(tmp_path):
     skeleton = tmp_path / "skeleton.py"
-    skeleton.write_text(code_block("python", "#!/usr/bin/env python3"))
+    skeleton.write_text(code_block("python", "# skeleton.py"))
     report = run_suite(f"exec:{sys.executable} {skeleton}", checks=["interface.outputs", "equivalence.outputs"],
                        timeout=60)
     assert [(r.name, r.status) for r in report.results] == [("interface.outputs", "passed"),
