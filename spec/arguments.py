@@ -52,8 +52,11 @@ def real_array(name: str, value, dtype=np.float64) -> np.ndarray:
     Strings are not parsed, booleans are not numbers here, and complex values are refused
     rather than silently losing their imaginary part.
     """
+    from .domains import accepted_dtype  # (domains imports this module)
+
     a = np.asarray(value)
     check_real_kind(name, dtype_kind(a.dtype), str(a.dtype))
+    accepted_dtype(name, a.dtype)  # no longdouble
     return a.astype(dtype)
 
 

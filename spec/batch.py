@@ -13,6 +13,8 @@ A batch is a dict of arrays, laid out as `mmtp.spec.schema.INPUTS` says:
     future           (B, T_f, 2) float      ground truth, for the loss and metrics only
 
 N, L and W may be any size (L may be 0: the map attention then attends to nothing).
+Everything the contract admits, and in which forms (dtypes, memory layouts, history gaps, slot
+patterns, angle conventions), is declared in `mmtp.spec.domains`.
 Padded agent and lane slots may hold anything (zeros, NaN, inf, out-of-range attributes):
 `validate_batch` replaces them by zeros (attributes by -1) before any layer sees them, so
 they change nothing. Present slots must be finite, and their lane attributes in range.
@@ -32,6 +34,7 @@ import numpy as np
 
 from .arguments import dtype_kind, real_array
 from .config import Config
+from .domains import INPUT_DTYPES, accepted_dtype
 from .schema import FUTURE_KEY, INPUT_KEYS, INPUTS, shape_of
 
 
@@ -90,6 +93,8 @@ def validate_batch(batch: Mapping, config: Config, *, require_future: bool = Fal
         raise ValueError(f"batch: missing keys {missing}; a batch needs {list(INPUT_KEYS)}")
     arrays = {k: np.asarray(batch[k]) for k in INPUT_KEYS}
     check_layout({k: a.shape for k, a in arrays.items()}, {k: dtype_kind(a.dtype) for k, a in arrays.items()}, config)
+    for key, a in arrays.items():  # the kinds are right; the widths too (no longdouble)
+        accepted_dtype(f"batch[{key!r}]", a.dtype, INPUT_DTYPES[key])
     agents_mask, lanes_mask = arrays["agents_mask"], arrays["lanes_mask"]
     if not np.all(agents_mask[:, 0]):
         bad = np.flatnonzero(~agents_mask[:, 0]).tolist()
@@ -98,17 +103,20 @@ def validate_batch(batch: Mapping, config: Config, *, require_future: bool = Fal
     with np.errstate(over="ignore", invalid="ignore"):  # an overflowing cast is reported below
         agents = np.where(agents_mask[:, :, None, None], arrays["agents"], 0).astype(dtype)
         lanes = np.where(lanes_mask[:, :, None, None], arrays["lanes"], 0).astype(dtype)
-    attributes = np.where(lanes_mask[:, :, None], arrays["lane_attributes"], -1).astype(np.int64)
+    raw = arrays["lane_attributes"]  # any integer dtype: compared in its own, then cast (uint8 cannot hold -1)
+    present_lanes = np.broadcast_to(lanes_mask[:, :, None], raw.shape)
+    attributes = np.where(present_lanes, raw, 0).astype(np.int64)
+    attributes[~present_lanes] = -1
     for key, arr in (("agents", agents), ("lanes", lanes)):
         if not np.all(np.isfinite(arr)):
             where = np.argwhere(~np.isfinite(arr))[0].tolist()
             raise ValueError(f"batch[{key!r}]: non-finite value in a present slot (or one that {np.dtype(dtype)} "
                              f"cannot hold), first at index {where}")
     classes = np.asarray(config.lane_attribute_classes)
-    out_of_range = (attributes < -1) | (attributes >= classes)
+    out_of_range = present_lanes & ((raw < -1) | (raw >= classes))
     if np.any(out_of_range):
         where = np.argwhere(out_of_range)[0].tolist()
-        raise ValueError(f"batch['lane_attributes']: value {attributes[tuple(where)]} at {where} is outside "
+        raise ValueError(f"batch['lane_attributes']: value {raw[tuple(where)]} at {where} is outside "
                          f"[-1, classes - 1] with classes = {config.lane_attribute_classes}")
     clean = {"agents": agents, "agents_mask": agents_mask.copy(), "lanes": lanes,
              "lane_attributes": attributes, "lanes_mask": lanes_mask.copy()}

@@ -28,10 +28,10 @@ and unknown or ill-typed fields are refused with a message naming them.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 
+from .domains import check_config_fields
 from .records import JsonRecord
 
 # Lane attributes: each an integer category, one-hot encoded inside the model.
@@ -82,47 +82,9 @@ class Config(JsonRecord):
     miss_threshold: float = 2.0  # metres; a miss is FDE > threshold (strict)
 
     def __post_init__(self) -> None:
-        positive_ints = [
-            "history_steps", "future_steps", "num_modes", "num_lanes", "waypoints_per_lane",
-            "agent_state_dim", "waypoint_dim", "embed_dim", "ffn_dim", "num_heads", "head_dim",
-            "conv_channels", "conv_kernel", "waypoint_hidden", "lane_attribute_hidden",
-            "lr_halving_epochs", "batch_size", "epochs",
-        ]
-        for name in positive_ints:
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"Config.{name}: expected a positive int, got {value!r}")
-        if not isinstance(self.max_neighbours, int) or isinstance(self.max_neighbours, bool) or self.max_neighbours < 0:
-            raise ValueError(f"Config.max_neighbours: expected an int >= 0, got {self.max_neighbours!r}")
-        if self.conv_kernel > self.history_steps:
-            raise ValueError(
-                f"Config.conv_kernel: expected <= history_steps ({self.history_steps}) for a valid "
-                f"convolution, got {self.conv_kernel}"
-            )
-        for name in ("lane_attribute_classes", "decoder_hidden"):
-            value = getattr(self, name)
-            if not isinstance(value, tuple) or not all(
-                isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value
-            ):
-                raise ValueError(f"Config.{name}: expected a tuple of positive ints, got {value!r}")
-        if len(self.decoder_hidden) < 1:
-            raise ValueError("Config.decoder_hidden: expected at least one hidden width")
-        if self.waypoint_dim < 2:
-            raise ValueError(f"Config.waypoint_dim: expected >= 2 (x, y first), got {self.waypoint_dim}")
-        if self.agent_state_dim < 2:
-            raise ValueError(f"Config.agent_state_dim: expected >= 2 (x, y first), got {self.agent_state_dim}")
-        for name in ("dropout",):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0.0 <= value < 1.0):
-                raise ValueError(f"Config.{name}: expected a float in [0, 1), got {value!r}")
-        for name in ("neighbour_radius", "layer_norm_eps", "loss_alpha", "smooth_l1_beta",
-                     "learning_rate", "gradient_clip_norm", "miss_threshold"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-                    and math.isfinite(value) and value >= 0):
-                raise ValueError(f"Config.{name}: expected a finite float >= 0, got {value!r}")
-        if self.layer_norm_eps <= 0 or self.smooth_l1_beta <= 0:
-            raise ValueError("Config.layer_norm_eps and Config.smooth_l1_beta must be > 0")
+        """Each field against its declared domain (`mmtp.spec.domains.CONFIG_FIELDS`), then
+        conv_kernel <= history_steps; a ValueError names the field and the rule."""
+        check_config_fields(self)
 
     # ---- derived sizes -------------------------------------------------------------------
     @property

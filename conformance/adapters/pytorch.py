@@ -105,7 +105,7 @@ class TorchAdapter(Adapter):
 
     # ---- loss and metrics ------------------------------------------------------------------------
     def _tensor(self, a) -> torch.Tensor:
-        return torch.tensor(np.asarray(a), dtype=self.torch_dtype)
+        return torch.tensor(np.ascontiguousarray(a), dtype=self.torch_dtype)  # any layout (torch refuses negative strides)
 
     @_threads
     def loss(self, trajectories, scores, future, alpha=0.5, beta=1.0):
