@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from mmtp.spec import Config
+from mmtp.spec.domains import (ANGLE_CONVENTIONS, ATTRIBUTE_VALUES, BATCH_SCALES, FRAMES, HISTORY_GAPS, SLOT_PATTERNS, missing_steps,
+                               present_slots, represent_angles)
 
 
 def random_batch(config: Config, batch_size: int = 4, seed: int = 0, *, num_agents: int | None = None,
@@ -43,8 +45,7 @@ def random_batch(config: Config, batch_size: int = 4, seed: int = 0, *, num_agen
 
 # ---- scenes with a documented structure, for the hypothesis strategies -------------------------
 
-SCALES = ("realistic", "tiny", "zero", "far")
-FRAMES = ("centred", "moved")
+SCALES, FRAMES = BATCH_SCALES, FRAMES  # declared in the contract (mmtp.spec.domains)
 """Frames of `build_batch`: `centred` (the target at the origin, heading 0, as the data's
 encoder writes it) or `moved` (the whole scene, future included, turned by a random angle
 and shifted by up to 50 m: the model takes any frame, and every implementation must agree
@@ -67,7 +68,9 @@ _SCALE_FACTOR = {"realistic": 1.0, "tiny": 1e-4, "zero": 0.0, "far": 100.0}
 def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: int, waypoints: int | None = None,
                 agent_padding: float = 0.3, lane_padding: float = 0.3, scale: str = "realistic",
                 partial_histories: bool = True, seed: int = 0, future: bool = True, frame: str = "centred",
-                slots: str = "anywhere") -> dict[str, np.ndarray]:
+                slots: str = "anywhere", gaps: str = "leading", agent_pattern: str = "random",
+                lane_pattern: str = "random", headings: str = "wrapped", directions: str = "wrapped",
+                attributes: str = "any") -> dict[str, np.ndarray]:
     """A valid batch of `batch_size` scenes with `num_agents` agent slots (slot 0 the target,
     always present) and `num_lanes` lane slots of `waypoints` waypoints (default: the config's).
 
@@ -78,6 +81,14 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
     target's current step is always present and at the origin with heading 0.
     Everything is drawn from `numpy.random.default_rng(seed)`, so the arguments reproduce
     the batch exactly.
+
+    The other dimensions of the contract's domain (`mmtp.spec.domains`), each at its default
+    as before: `gaps` (which steps of a present agent's history are missing when
+    `partial_histories`: HISTORY_GAPS, each agent drawn apart, about half of them gapped),
+    `agent_pattern` / `lane_pattern` (which slots are present: SLOT_PATTERNS; "random" pads each
+    with the given probability), `headings` / `directions` (ANGLE_CONVENTIONS), `attributes`
+    (ATTRIBUTE_VALUES). Non-default values draw from a second stream, so the defaults rebuild the
+    batches they always built.
     """
     if scale not in _SCALE_FACTOR:
         raise ValueError(f"scale: expected one of {SCALES}, got {scale!r}")
@@ -88,6 +99,12 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
     if num_agents < 1 or batch_size < 1 or num_lanes < 0:
         raise ValueError(f"expected batch_size >= 1, num_agents >= 1, num_lanes >= 0, got "
                          f"{batch_size}, {num_agents}, {num_lanes}")
+    for name, value, known in (("gaps", gaps, HISTORY_GAPS), ("agent_pattern", agent_pattern, SLOT_PATTERNS),
+                               ("lane_pattern", lane_pattern, SLOT_PATTERNS), ("headings", headings, ANGLE_CONVENTIONS),
+                               ("directions", directions, ANGLE_CONVENTIONS), ("attributes", attributes, ATTRIBUTE_VALUES)):
+        if value not in known:
+            raise ValueError(f"{name}: expected one of {known}, got {value!r}")
+    attributes_choice, heading_convention, direction_convention = attributes, headings, directions
     rng = np.random.default_rng(seed)
     b, n, l = batch_size, num_agents, num_lanes
     w = config.waypoints_per_lane if waypoints is None else waypoints
@@ -116,12 +133,19 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
         agents[..., 4] = np.where(factor == 0.0, 0.0, np.arctan2(np.sin(headings), np.cos(headings)))
     if s > 5:
         agents[..., 5:] = rng.normal(0.0, 1.0, (b, n, t_h, s - 5)) * factor
-    if partial_histories:
+    extra = np.random.default_rng([seed, 7])  # the stream of the non-default dimensions
+    if partial_histories and gaps == "leading":
         first = rng.integers(0, t_h, (b, n))  # first present step
         agents[np.arange(t_h)[None, None, :] < first[..., None]] = 0.0
+    elif partial_histories:
+        for i, j in np.ndindex(b, n):
+            if extra.random() < 0.5 or gaps == "all":
+                agents[i, j, missing_steps(gaps, t_h, extra)] = 0.0
     agents_mask = rng.random((b, n)) >= agent_padding
     if slots == "high":  # only the last neighbour slots present
         agents_mask = np.arange(n)[None, :] >= n - 1 - rng.integers(0, 2, (b, 1))
+    if agent_pattern != "random":
+        agents_mask[:, 1:] = np.stack([present_slots(agent_pattern, n - 1, extra) for _ in range(b)])
     agents_mask[:, 0] = True
     agents[~agents_mask] = 0.0
 
@@ -140,8 +164,14 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
     lanes_mask = rng.random((b, l)) >= lane_padding
     if slots == "high":  # only the last one or two lane slots present
         lanes_mask = np.arange(l)[None, :] >= l - 1 - rng.integers(0, 2, (b, 1))
+    if lane_pattern != "random":
+        lanes_mask = np.stack([present_slots(lane_pattern, l, extra) for _ in range(b)]).reshape(b, l)
     attributes = np.stack([rng.integers(-1, c, (b, l)) for c in config.lane_attribute_classes], axis=-1)
     attributes = attributes.reshape(b, l, len(config.lane_attribute_classes)).astype(np.int64)
+    if attributes_choice == "unknown":
+        attributes[...] = -1
+    elif attributes_choice == "top_class":
+        attributes[...] = np.asarray(config.lane_attribute_classes) - 1
     attributes[~lanes_mask] = -1
 
     lanes[~lanes_mask] = 0.0  # after the padding (and `slots`) is decided
@@ -156,6 +186,12 @@ def build_batch(config: Config, *, batch_size: int, num_agents: int, num_lanes: 
                          + rng.normal(0.0, 0.1, (b, config.future_steps, 2))) * factor
     if frame == "moved":
         move_frame(out, rng.uniform(-np.pi, np.pi, b), rng.uniform(-50.0, 50.0, (b, 2)) * factor)
+    if heading_convention != "wrapped" and s > 4 and factor != 0.0:
+        recorded = agents_mask[:, :, None] & np.any(agents != 0.0, axis=-1)  # [B, N, T_h]
+        agents[..., 4] = np.where(recorded, represent_angles(agents[..., 4], heading_convention, extra), agents[..., 4])
+    if direction_convention != "wrapped" and d > 2 and factor != 0.0:
+        lane_present = np.broadcast_to(lanes_mask[:, :, None], lanes.shape[:3])
+        lanes[..., 2] = np.where(lane_present, represent_angles(lanes[..., 2], direction_convention, extra), lanes[..., 2])
     return out
 
 

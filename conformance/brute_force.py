@@ -51,6 +51,7 @@ def _softmax(values: list[float]) -> list[float]:
 
 def loss(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0) -> dict:
     """The training objective, sample by sample. Returns the keys of `mmtp.reference.loss`."""
+    alpha, beta = float(alpha), float(beta)  # a NumPy scalar is a number, not a precision (np.float32(0.5))
     y, s, g = np.asarray(trajectories, float), np.asarray(scores, float), np.asarray(future, float)
     b_count, m_count, t_count, _ = y.shape
     traj_sum, score_sum = 0.0, 0.0
@@ -84,6 +85,7 @@ def loss_gradients(trajectories, scores, future, alpha: float = 0.5, beta: float
         d L_score / d s[b,m]     = (softmax(s_b)_m - p_gt,b,m) / B
         d L / d .                = d L_score / d . + alpha d L_traj / d .
     """
+    alpha, beta = float(alpha), float(beta)
     y, s, g = np.asarray(trajectories, float), np.asarray(scores, float), np.asarray(future, float)
     b_count, m_count, t_count, _ = y.shape
     d_traj_y = np.zeros(y.shape)
@@ -116,6 +118,7 @@ def metrics(trajectories, future, probabilities=None, k: int = 6, miss_threshold
     smallest FDE; minADE is its ADE; a miss is minFDE > miss_threshold (strictly);
     brier-minFDE = minFDE + (1 - p_best)^2.
     """
+    k, miss_threshold = int(k), float(miss_threshold)
     y, g = np.asarray(trajectories, float), np.asarray(future, float)
     b_count, m_count, t_count, _ = y.shape
     p = None if probabilities is None else np.asarray(probabilities, float)
@@ -164,6 +167,7 @@ def metrics_argoverse2(trajectories, future, probabilities=None, miss_threshold:
     ADE; a miss is minFDE > miss_threshold; with probabilities (each in [0, 1]), they are
     normalised over all submitted modes: brier-minFDE = minFDE + (1 - p_best / sum_m p_m)^2.
     """
+    miss_threshold = float(miss_threshold)
     y, g = np.asarray(trajectories, float), np.asarray(future, float)
     b_count, m_count, t_count, _ = y.shape
     p = None if probabilities is None else np.asarray(probabilities, float)

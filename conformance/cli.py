@@ -70,6 +70,8 @@ def _conform(args: argparse.Namespace) -> int:
                        configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress,
                        blas_threads=args.blas_threads or None)
     print(report.table())
+    if args.stats:
+        print("\n" + report.coverage())
     if args.junit_xml:
         try:
             report.write_junit_xml(args.junit_xml)
@@ -111,5 +113,7 @@ def register(subparsers) -> None:
                    help="a file of checks expected to fail, one a line (a passing one fails the run)")
     p.add_argument("--no-shrink", action="store_true", help="report the first failing example without shrinking it")
     p.add_argument("--list", action="store_true", help="list the checks and exit")
+    p.add_argument("--stats", action="store_true",
+                   help="also print, for each dimension of the contract's domain, how often each value was drawn")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=_conform)

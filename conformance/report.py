@@ -80,6 +80,7 @@ class Report:
     warnings: list[str] = field(default_factory=list)
     planned: int | None = None  # how many (check, configuration) results the run was to produce
     threads: dict = field(default_factory=dict)  # the BLAS thread limit and the pools' sizes
+    drawn: dict = field(default_factory=dict)  # {"drawn" | "constructed": {"dimension=value": examples}}
 
     @property
     def complete(self) -> bool:
@@ -134,6 +135,7 @@ class Report:
             "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
                             "hypothesis": hypothesis.__version__, "platform": platform.platform()},
             "warnings": self.warnings,
+            "drawn": self.drawn,
             "tolerances": tolerance_table(),
             "checks": [r.to_dict() for r in self.results],
         }
@@ -214,6 +216,23 @@ class Report:
             lines.append(f"  warning: {warning}")
         for r in self.failures():
             lines += [""] + [("  " if i else "") + line for i, line in enumerate(failure_lines(r))]
+        return "\n".join(lines)
+
+
+    def coverage(self) -> str:
+        """`mmtp conform --stats`: for each dimension of the contract's domain (`mmtp.spec.domains`),
+        how many examples drew each value and how many constructed it, and the values never drawn."""
+        from mmtp.spec.domains import DIMENSIONS, undrawn, value_key
+
+        drawn, built = self.drawn.get("drawn", {}), self.drawn.get("constructed", {})
+        lines = [f"{'dimension':<32} {'value':<22} {'drawn':>7} {'constructed':>11}"]
+        for d in DIMENSIONS.values():
+            for v in d.values:
+                key = f"{d.name}={value_key(v)}"
+                lines.append(f"{d.name:<32} {value_key(v):<22} {drawn.get(key, 0):>7} {built.get(key, 0):>11}")
+        missing, unbuilt = undrawn(drawn), undrawn(built)
+        lines.append(f"never drawn: {', '.join(missing) if missing else 'none'}")
+        lines.append(f"never constructed: {', '.join(unbuilt) if unbuilt else 'none'}")
         return "\n".join(lines)
 
 

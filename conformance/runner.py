@@ -42,6 +42,7 @@ from .adapter import AdapterProtocol, NotSupported, load_adapter
 from .checks import Check, Context, all_checks
 from .compare import CheckFailure, Worst
 from .report import FAILING, REPORT_FORMAT, STATUSES, CheckResult, Report
+from .strategies import DRAWN
 from .tolerances import dtype_name
 
 
@@ -148,11 +149,13 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
     n = max(1, round(profile.examples * check.budget * factor))
     worst = Worst()
     counter = {"examples": 0}
+    explicit_ids: set[int] = set()
 
     def body(example):
         counter["examples"] += 1
         try:
-            comparisons = check.body(ctx, example)
+            with DRAWN.phase_of("constructed" if id(example) in explicit_ids else "drawn"):
+                comparisons = check.body(ctx, example)
         except UnsatisfiedAssumption:
             raise
         except NotSupported as exc:
@@ -175,8 +178,10 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
     start = time.perf_counter()
     try:
         test = given(check.strategy(ctx))(body)  # inside the try: a check that cannot build its inputs is an error
-        for explicit in reversed(check.examples(ctx) if check.examples else []):
-            test = hypothesis.example(explicit)(test)
+        explicit = check.examples(ctx) if check.examples else []
+        explicit_ids.update(id(e) for e in explicit)
+        for one in reversed(explicit):
+            test = hypothesis.example(one)(test)
         test = profile.settings(n, shrink)(test)
         test = hypothesis.seed(seed)(test)
         test()
@@ -288,6 +293,12 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
                           shrink=shrink, progress=progress, blas_threads=blas_threads)
 
 
+def _factory(impl):
+    """config -> adapter for `impl` (a name, "module:factory" or a factory): what a check run at
+    another configuration builds its adapter with."""
+    return lambda config: load_adapter(impl, config)
+
+
 def _thread_pools() -> list[dict]:
     from threadpoolctl import threadpool_info
 
@@ -309,13 +320,14 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
     name_config = configs is not None or len(config_list) > 1
     impl_label = implementation_label(impl)
     start = time.perf_counter()
+    DRAWN.reset()  # what the strategies draw in this run (the report's `drawn`)
     results: list[CheckResult] = []
     contexts: dict[str, Context] = {}
     adapter = None
     for check, config_name, config in cases:
         if config_name not in contexts:
             adapter = load_adapter(impl, config)
-            contexts[config_name] = Context(adapter, config)
+            contexts[config_name] = Context(adapter, config, factory=None if is_instance else _factory(impl))
         if any(matches(p, check.name) for p in skip):
             results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
             continue
@@ -333,7 +345,7 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
         capabilities=sorted(adapter.capabilities), profile=profile, seed=seed,
         configs={name: cfg.to_dict() for name, cfg in config_list}, results=results,
         seconds=time.perf_counter() - start, warnings=warnings, planned=len(cases),
-        threads={"blas_limit": blas_threads, "pools": _thread_pools()},
+        threads={"blas_limit": blas_threads, "pools": _thread_pools()}, drawn=DRAWN.snapshot(),
     )
 
 

@@ -33,12 +33,16 @@ logit spreads up to 1000, and the loss's alpha and beta drawn with them.
 
 from __future__ import annotations
 
+import contextlib
+from collections import Counter
 from dataclasses import asdict, dataclass
 
 import numpy as np
 from hypothesis import strategies as st
 
-from mmtp.spec import Config
+from mmtp.spec import Config, domains
+from mmtp.spec.domains import (ANGLE_CONVENTIONS, ATTRIBUTE_VALUES, CONFIG_FIELDS, HISTORY_GAPS, INPUT_DTYPES, INT_DTYPES,
+                               LAYOUTS, MODEL_FIELDS, REAL_DTYPES, SLOT_PATTERNS, arrange, as_dtype, value_key)
 from mmtp.reference.layers import softmax
 
 from .batches import SCALES, build_batch
@@ -48,36 +52,135 @@ PADDINGS = (0.3, 0.0, 0.6, 1.0)
 _SCALE_CHOICES = ("realistic", "realistic", "realistic", "tiny", "zero", "far")
 
 
+# ---- what was drawn: the counts behind `mmtp conform --stats` and the domain-coverage test ----------
+
+class Drawn:
+    """Counts of 'dimension=value' (`mmtp.spec.domains.DIMENSIONS`) over the examples built, apart for
+    the examples hypothesis generated ("drawn") and the explicit, constructed ones ("constructed")."""
+
+    def __init__(self) -> None:
+        self.counts = {"drawn": Counter(), "constructed": Counter()}
+        self.phase = "drawn"
+
+    def record(self, dimension: str, value) -> None:
+        self.counts[self.phase][f"{dimension}={value_key(value)}"] += 1
+
+    @contextlib.contextmanager
+    def phase_of(self, phase: str):
+        before, self.phase = self.phase, phase
+        try:
+            yield
+        finally:
+            self.phase = before
+
+    def reset(self) -> None:
+        self.__init__()
+
+    def snapshot(self) -> dict[str, dict[str, int]]:
+        return {phase: dict(sorted(c.items())) for phase, c in self.counts.items()}
+
+
+DRAWN = Drawn()
+record = DRAWN.record
+
+
+def _pairs(value) -> dict:
+    return dict(value) if value else {}
+
+
 @dataclass(frozen=True)
 class BatchSpec:
     batch_size: int
     agent_slots: int  # N, the target included
     lane_slots: int  # L, may be 0
     waypoints: int  # W
-    agent_padding: float  # probability that a neighbour slot is padded
-    lane_padding: float  # probability that a lane slot is padded
+    agent_padding: float  # probability that a neighbour slot is padded (agent_pattern "random")
+    lane_padding: float  # probability that a lane slot is padded (lane_pattern "random")
     scale: str  # one of mmtp.conformance.batches.SCALES
-    partial_histories: bool
+    partial_histories: bool  # gaps in the histories (of the kind `gaps` names)
     seed: int
     frame: str = "centred"  # one of mmtp.conformance.batches.FRAMES
     slots: str = "anywhere"  # one of mmtp.conformance.batches.SLOTS
+    gaps: str = "leading"  # one of mmtp.spec.domains.HISTORY_GAPS
+    agent_pattern: str = "random"  # domains.SLOT_PATTERNS, for the neighbour slots
+    lane_pattern: str = "random"  # domains.SLOT_PATTERNS
+    headings: str = "wrapped"  # domains.ANGLE_CONVENTIONS
+    directions: str = "wrapped"  # domains.ANGLE_CONVENTIONS, of the lanes
+    attributes: str = "any"  # domains.ATTRIBUTE_VALUES
+    dtypes: tuple = ()  # ((input name, dtype name), ...) where not the canonical float64 / int64 / bool
+    layouts: tuple = ()  # ((input name, layout), ...) where not "C" (domains.LAYOUTS)
 
     def build(self, config: Config) -> dict[str, np.ndarray]:
-        return build_batch(config, batch_size=self.batch_size, num_agents=self.agent_slots,
-                           num_lanes=self.lane_slots, waypoints=self.waypoints,
-                           agent_padding=self.agent_padding, lane_padding=self.lane_padding,
-                           scale=self.scale, partial_histories=self.partial_histories, seed=self.seed,
-                           frame=self.frame, slots=self.slots)
+        batch = build_batch(config, batch_size=self.batch_size, num_agents=self.agent_slots,
+                            num_lanes=self.lane_slots, waypoints=self.waypoints,
+                            agent_padding=self.agent_padding, lane_padding=self.lane_padding,
+                            scale=self.scale, partial_histories=self.partial_histories, seed=self.seed,
+                            frame=self.frame, slots=self.slots, gaps=self.gaps, agent_pattern=self.agent_pattern,
+                            lane_pattern=self.lane_pattern, headings=self.headings, directions=self.directions,
+                            attributes=self.attributes)
+        dtypes, layouts = _pairs(self.dtypes), _pairs(self.layouts)
+        out = {}
+        for key, a in batch.items():
+            if key in dtypes:
+                a = as_dtype(a, dtypes[key])
+            out[key] = arrange(a, layouts[key]) if key in layouts else a
+        self._record(config, dtypes, layouts)
+        return out
+
+    def _record(self, config: Config, dtypes: dict, layouts: dict) -> None:
+        canonical = {"agents": "float64", "lanes": "float64", "future": "float64", "lane_attributes": "int64"}
+        for key, dtype in canonical.items():
+            record(f"{key}.dtype", dtypes.get(key, dtype))
+        for key in INPUT_DTYPES:
+            record(f"{key}.layout", layouts.get(key, "C"))
+        record("agents.history_gaps", self.gaps if self.partial_histories else "none")
+        if self.scale != "zero":
+            if config.agent_state_dim > 4:
+                record("agents.angles", self.headings)
+            if config.waypoint_dim > 2 and self.lane_slots:
+                record("lanes.angles", self.directions)
+        if self.agent_slots > 1:
+            record("agents_mask.pattern", self.agent_pattern)
+        if self.lane_slots:
+            record("lanes_mask.pattern", self.lane_pattern)
+            record("lane_attributes.values", self.attributes)
+        record("batch.scale", self.scale)
+        record("batch.frame", self.frame)
+        for case in shape_cases(self, config):
+            record("batch.shape", case)
 
     def replace(self, **changes) -> "BatchSpec":
         return BatchSpec(**{**asdict(self), **changes})
+
+
+def shape_cases(spec: BatchSpec, config: Config) -> list[str]:
+    """The `domains.BATCH_SHAPES` a spec's sizes fall under."""
+    b, n, l, w = spec.batch_size, spec.agent_slots, spec.lane_slots, spec.waypoints
+    cases = [name for name, hit in (
+        ("target_alone", n == 1), ("no_lanes", l == 0), ("one_waypoint", w == 1),
+        ("more_waypoints", w > config.waypoints_per_lane), ("past_paper", n > 11 or l > 40),
+        ("coinciding", b == config.num_modes or b in (n, l, w))) if hit]
+    return cases or ["typical"]
+
+
+def _dtypes_and_layouts(draw) -> tuple[tuple, tuple]:
+    """Half the time an input keeps its canonical dtype and C layout; else any the contract admits."""
+    dtypes, layouts = [], []
+    for key in ("agents", "lanes", "future", "lane_attributes"):
+        if draw(st.booleans()):
+            admitted = INT_DTYPES if key == "lane_attributes" else REAL_DTYPES
+            dtypes.append((key, draw(st.sampled_from(admitted))))
+    for key in INPUT_DTYPES:
+        if draw(st.booleans()):
+            layouts.append((key, draw(st.sampled_from(LAYOUTS))))
+    return tuple(dtypes), tuple(layouts)
 
 
 @st.composite
 def batch_specs(draw, config: Config, *, min_batch_size: int = 1, max_batch_size: int = 4,
                 min_neighbours: int = 0, max_neighbours: int = 10, min_lanes: int = 0, max_lanes: int = 40,
                 waypoints: int | None = None, scales=_SCALE_CHOICES, paddings=PADDINGS,
-                vary_shapes: bool = False) -> BatchSpec:
+                vary_shapes: bool = False, forms: bool = True) -> BatchSpec:
     """Specs of valid batches for `config` (see the module docstring).
 
     With `vary_shapes`, also (each with a fixed probability, so that every run sees them):
@@ -85,6 +188,10 @@ def batch_specs(draw, config: Config, *, min_batch_size: int = 1, max_batch_size
     paper's (11 to 14 neighbours, 41 to 48 lanes) with the present slots at high indices,
     a size that coincides with the batch size (B = K, or N, L or W set to B), and a frame
     that is not centred on the target.
+
+    Every other dimension of `mmtp.spec.domains` is drawn too: history gaps anywhere, slot
+    patterns, angle conventions, attribute values, and (with `forms`, the default) dtypes and
+    memory layouts other than the canonical ones.
     """
     scales = tuple(scales)
     unknown = sorted(set(scales) - set(SCALES))
@@ -110,6 +217,11 @@ def batch_specs(draw, config: Config, *, min_batch_size: int = 1, max_batch_size
         elif coincide == "waypoints" and waypoints is None:
             w = batch_size
         frame = draw(st.sampled_from(("centred", "centred", "moved")))
+    dtypes, layouts = _dtypes_and_layouts(draw) if forms else ((), ())
+    agent_pattern = draw(st.sampled_from(SLOT_PATTERNS))
+    lane_pattern = draw(st.sampled_from(SLOT_PATTERNS))
+    if lane_pattern == "none_present" and min_lanes > 0:
+        lane_pattern = "random"  # a check that needs a lane slot may still have every one padded (padding 1.0)
     return BatchSpec(
         batch_size=batch_size,
         agent_slots=1 + neighbours,
@@ -122,6 +234,14 @@ def batch_specs(draw, config: Config, *, min_batch_size: int = 1, max_batch_size
         seed=draw(st.integers(0, 2**32 - 1)),
         frame=frame,
         slots=slots,
+        gaps=draw(st.sampled_from(HISTORY_GAPS[1:] + HISTORY_GAPS[:1])),
+        agent_pattern=agent_pattern,
+        lane_pattern=lane_pattern,
+        headings=draw(st.sampled_from(ANGLE_CONVENTIONS)),
+        directions=draw(st.sampled_from(ANGLE_CONVENTIONS)),
+        attributes=draw(st.sampled_from(ATTRIBUTE_VALUES)),
+        dtypes=dtypes,
+        layouts=layouts,
     )
 
 
@@ -142,21 +262,77 @@ def constructed_batch_specs(config: Config, scales=("realistic",)) -> list[Batch
     ]
 
 
+def domain_batch_specs(config: Config, scales=("realistic", "tiny")) -> list[BatchSpec]:
+    """Every value of every batch dimension of `mmtp.spec.domains`, constructed (a covering set:
+    spec i takes the i-th value of each dimension, cyclically), so that no verdict depends on a
+    draw: each admitted dtype and layout of every input, every history gap pattern, slot
+    pattern, angle convention and attribute case."""
+    float_keys, n = ("agents", "lanes", "future"), max(len(REAL_DTYPES), len(LAYOUTS), len(HISTORY_GAPS))
+    specs = []
+    for i in range(n):
+        dtypes = tuple((key, REAL_DTYPES[(i + 4 * j) % len(REAL_DTYPES)]) for j, key in enumerate(float_keys))
+        dtypes += (("lane_attributes", INT_DTYPES[i % len(INT_DTYPES)]),)
+        layouts = tuple((key, LAYOUTS[(i + j) % len(LAYOUTS)]) for j, key in enumerate(INPUT_DTYPES))
+        specs.append(BatchSpec(
+            batch_size=2 + i % 2, agent_slots=5, lane_slots=5, waypoints=config.waypoints_per_lane,
+            agent_padding=0.3, lane_padding=0.3, scale=scales[i % len(scales)], partial_histories=True,
+            seed=100 + i, frame=("centred", "moved")[i % 2], gaps=HISTORY_GAPS[i % len(HISTORY_GAPS)],
+            agent_pattern=SLOT_PATTERNS[i % len(SLOT_PATTERNS)], lane_pattern=SLOT_PATTERNS[(i + 2) % len(SLOT_PATTERNS)],
+            headings=ANGLE_CONVENTIONS[i % 3], directions=ANGLE_CONVENTIONS[(i + 1) % 3],
+            attributes=ATTRIBUTE_VALUES[i % 3], dtypes=dtypes, layouts=layouts))
+    return specs
+
+
+def writable(batch: dict) -> dict[str, np.ndarray]:
+    """A copy of `batch` a check may write to: each array in its layout, writeable."""
+    out = {}
+    for key, a in batch.items():
+        copy = domains.copy_in_layout(a)
+        if not copy.flags.writeable:
+            copy = np.array(copy)
+        out[key] = copy
+    return out
+
+
 def batches(config: Config, **kwargs) -> st.SearchStrategy[dict[str, np.ndarray]]:
     """Valid batches (dicts of arrays, with a "future") for `config`; keywords as `batch_specs`."""
     return batch_specs(config, **kwargs).map(lambda spec: spec.build(config))
 
 
+# ---- configurations ---------------------------------------------------------------------------------
+
+def constructed_configs(base: Config) -> list[Config]:
+    """`base` with every field the model reads set to its second probe, and to its third
+    (`mmtp.spec.domains.CONFIG_FIELDS`): two configurations in which every such field differs
+    from the small configuration's (layer_norm_eps, the lane attribute classes, the state and
+    waypoint widths, decoder depths, a kernel as long as the history, one mode, one head, ...)."""
+    return [base.replace(**{name: CONFIG_FIELDS[name].probes[i] for name in MODEL_FIELDS}) for i in (1, 2)]
+
+
+@st.composite
+def configs(draw, base: Config) -> Config:
+    """`base` with each field the model reads drawn from its probes (a kernel no longer than the history)."""
+    values = {name: draw(st.sampled_from(CONFIG_FIELDS[name].probes)) for name in MODEL_FIELDS}
+    if values["conv_kernel"] > values["history_steps"]:
+        values["conv_kernel"] = values["history_steps"]
+    return base.replace(**values)
+
+
+def record_config(config: Config) -> None:
+    for name in MODEL_FIELDS:
+        record(f"config.{name}", getattr(config, name))
+
+
 # ---- predictions, for the loss and the metrics ------------------------------------------------
 
-PREDICTION_SCALES = ("realistic", "tiny", "far")
-TIES = ("none", "fde", "probability", "duplicate", "all", "cut")
-CONFIDENCES = ("softmax", "unnormalised", "zeros")
-MISS_THRESHOLDS = (2.0, 0.5, 1.0, 1.5, 3.0, 4.0)  # on a 1/4 grid: t +- 2^-18 exact in float32
-LOGIT_SCALES = (1.0, 1.0, 1.0, 100.0, 1000.0)
-ALPHAS = (0.5, 0.0, 0.3, 1.0, 2.5)
-BETAS = (1.0, 0.01, 0.1, 0.5, 3.0, 30.0)  # smooth-L1's beta, far from 1 both ways
-_PREDICTION_SCALE_FACTOR = {"realistic": 1.0, "tiny": 1e-3, "far": 100.0}
+PREDICTION_SCALES = domains.PREDICTION_SCALES
+TIES = domains.TIES
+CONFIDENCES = domains.CONFIDENCES
+MISS_THRESHOLDS = domains.MISS_THRESHOLDS  # on a 1/4 grid: t +- 2^-18 exact in float32
+LOGIT_SCALES = (1.0, 1.0) + domains.LOGIT_SCALES  # weighted towards 1
+ALPHAS = domains.ALPHAS
+BETAS = domains.BETAS  # smooth-L1's beta, far from 1 both ways
+_PREDICTION_SCALE_FACTOR = {"realistic": 1.0, "tiny": 1e-3, "far": 100.0, "kilometres": 1.0}
 THRESHOLD_DELTA = 2.0**-18  # exact next to 2.0 in float32 and float64, 16 float32 ulps away
 
 
@@ -175,19 +351,32 @@ class PredictionSpec:
     k: int = 6  # the K at whose cut "cut" ties are planted (the metrics' k)
     alpha: float = 0.5  # the loss's arguments, drawn with the predictions (ALPHAS, BETAS)
     beta: float = 1.0
+    mode_order: str = "as_drawn"  # domains.MODE_ORDERS
+    sample_order: str = "as_drawn"  # domains.SAMPLE_ORDERS
+    dtype: str = "float64"  # domains.PREDICTION_DTYPES: of trajectories, future and scores as handed over
+    layout: str = "C"  # domains.LAYOUTS, of every array handed over
+    number_type: str = "python"  # domains.NUMBER_TYPES: of alpha, beta, k and the miss threshold
+
+    def number(self, name: str):
+        """The scalar argument `name` ("alpha", "beta", "k", "miss_threshold") as it is handed over."""
+        return domains.as_number_type(getattr(self, name), self.number_type)
 
     def build(self) -> dict[str, np.ndarray]:
-        """{"trajectories" (B, M, T, 2), "scores" (B, M), "probabilities" (B, M), "future" (B, T, 2)}.
+        """{"trajectories" (B, M, T, 2), "scores" (B, M), "probabilities" (B, M), "future" (B, T, 2)}, float64.
 
         "probabilities" is softmax(scores) ("softmax"), non-negative confidences in [0, 1]
         that do not sum to one ("unnormalised"), or those with exact zeros in some modes,
-        never all ("zeros"). Ties "cut": with M > k >= 1, the k-th and (k+1)-th ranked
+        never all ("zeros"), one mode at 1 and the others 0 ("one_hot"), all equal ("uniform").
+        Ties "cut": with M > k >= 1, the k-th and (k+1)-th ranked
         probabilities are equal, and a second tied group sits elsewhere in the ranking where
         M allows, so that pruning to the top k must break a tie by submitted order.
 
         Ties are exact in float32 and float64: "fde" gives two modes the same final point
         (different paths, so different ADEs), "duplicate" two identical modes, "probability"
-        two modes the same score, "all" every mode the same final point and score.
+        two modes the same score, "all" every mode the same final point and score. Scale
+        "kilometres" moves every mode 800 m to 3 km away from the ground truth (FDEs past
+        745 m, where exp(-FDE) underflows in float64). The modes and samples are then put in
+        `mode_order` and `sample_order`. `handed` gives them in `dtype` and `layout`.
         """
         rng = np.random.default_rng(self.seed)
         b, m, t = self.batch_size, self.num_modes, self.steps
@@ -197,6 +386,11 @@ class PredictionSpec:
         spread = rng.uniform(0.3, 4.0, (b, m, 1, 1)) * np.linspace(0.1, 1.0, t)[None, None, :, None]
         trajectories = future[:, None] + spread * rng.normal(0.0, 1.0, (b, m, t, 2))  # [B, M, T, 2]
         future, trajectories = future * f, trajectories * f
+        extra = np.random.default_rng([self.seed, 7])  # the stream of the newer dimensions
+        if self.scale == "kilometres":
+            away = extra.normal(0.0, 1.0, (b, m, 1, 2))
+            away *= extra.uniform(800.0, 3000.0, (b, m, 1, 1)) / np.linalg.norm(away, axis=-1, keepdims=True)
+            trajectories = trajectories + away
         scores = rng.normal(0.0, 2.0, (b, m)) * self.logit_scale
         threshold = self.miss_threshold
         if self.near_threshold:
@@ -214,12 +408,17 @@ class PredictionSpec:
                 final[axis[i]] += sign[i] * offsets[i]
                 trajectories[i, rng.integers(0, m), -1] = final
         probabilities = softmax(scores, axis=-1)
-        if self.confidences != "softmax":
+        if self.confidences in ("unnormalised", "zeros"):
             probabilities = rng.uniform(0.05, 1.0, (b, m))
             if self.confidences == "zeros" and m >= 2:
                 zero = rng.random((b, m)) < 0.4
                 zero[np.arange(b), rng.integers(0, m, b)] = False  # never all
                 probabilities[zero] = 0.0
+        elif self.confidences == "one_hot":
+            probabilities = np.zeros((b, m))
+            probabilities[np.arange(b), extra.integers(0, m, b)] = 1.0
+        elif self.confidences == "uniform":
+            probabilities = np.full((b, m), extra.choice([1.0 / m, 0.5, 1.0]))
         if self.ties == "cut" and m > self.k >= 1:
             probabilities = _cut_ties(rng, b, m, self.k)
         if m >= 2 and self.ties in ("fde", "duplicate", "probability", "all"):
@@ -242,10 +441,49 @@ class PredictionSpec:
                     else:
                         probabilities[i, c] = probabilities[i, a]
         probabilities[~np.any(probabilities > 0, axis=1)] = 1.0  # a tie with a zero made a row all zero
-        return {"trajectories": trajectories, "scores": scores, "probabilities": probabilities, "future": future}
+        out = {"trajectories": trajectories, "scores": scores, "probabilities": probabilities, "future": future}
+        out = _reorder(out, self.mode_order, self.sample_order)
+        self._record()
+        return out
+
+    def _record(self) -> None:
+        for name in ("scale", "ties", "confidences", "logit_scale", "mode_order", "sample_order", "near_threshold"):
+            record(f"predictions.{name}", getattr(self, name))
+
+    def handed(self, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """`arrays` (float64, already rounded to the implementation's precision) as an implementation
+        is handed them: trajectories, future and scores in `dtype` (probabilities in it where it is a
+        float dtype, else float64), every array in `layout`. The values are those `arrays` hold after
+        that rounding (the brute force reads the handed arrays too)."""
+        out = {}
+        for key, a in arrays.items():
+            dtype = self.dtype
+            if key == "probabilities" and np.dtype(dtype).kind != "f":
+                dtype = "float64"
+            out[key] = arrange(as_dtype(a, dtype), self.layout)
+        record("predictions.dtype", self.dtype)
+        record("predictions.layout", self.layout)
+        return out
 
     def replace(self, **changes) -> "PredictionSpec":
         return PredictionSpec(**{**asdict(self), **changes})
+
+
+def _reorder(arrays: dict[str, np.ndarray], mode_order: str, sample_order: str) -> dict[str, np.ndarray]:
+    """The modes in `mode_order` (`domains.MODE_ORDERS`), the samples in `sample_order`."""
+    p = arrays["probabilities"]
+    b, m = p.shape
+    if mode_order == "by_probability":
+        order = np.argsort(-p, axis=1, kind="stable")
+    elif mode_order == "reversed":
+        order = np.broadcast_to(np.arange(m)[::-1], (b, m))
+    else:
+        order = np.broadcast_to(np.arange(m), (b, m))
+    rows = np.arange(b)[:, None]
+    out = {k: (v[rows, order] if k != "future" else v) for k, v in arrays.items()}
+    if sample_order == "reversed":
+        out = {k: v[::-1].copy() for k, v in out.items()}
+    return out
 
 
 def _cut_ties(rng: np.random.Generator, b: int, m: int, k: int) -> np.ndarray:
@@ -267,11 +505,12 @@ def _cut_ties(rng: np.random.Generator, b: int, m: int, k: int) -> np.ndarray:
 def prediction_specs(draw, *, min_batch_size: int = 1, max_batch_size: int = 4, min_modes: int = 1,
                      max_modes: int = 8, min_steps: int = 1, max_steps: int = 30, scales=PREDICTION_SCALES,
                      ties=TIES, near_threshold=None, thresholds=(2.0,), confidences=("softmax",),
-                     logit_scales=(1.0,), k=6, alphas=(0.5,), betas=(1.0,)) -> PredictionSpec:
+                     logit_scales=(1.0,), k=6, alphas=(0.5,), betas=(1.0,), forms=True) -> PredictionSpec:
     """Specs of predictions and ground truths; `near_threshold` None draws it, True/False fixes it;
     the miss threshold, the kind of confidences and the logit scale are drawn from the given
     choices (MISS_THRESHOLDS, CONFIDENCES, LOGIT_SCALES list them all); `k` is the metrics' K
-    ("cut" ties are planted at it)."""
+    ("cut" ties are planted at it). The order of modes and samples, the dtype and layout of the
+    arrays (with `forms`) and the type of the scalar arguments are drawn too."""
     return PredictionSpec(
         batch_size=draw(st.integers(min_batch_size, max_batch_size)),
         num_modes=draw(st.integers(min_modes, max_modes)),
@@ -286,6 +525,11 @@ def prediction_specs(draw, *, min_batch_size: int = 1, max_batch_size: int = 4, 
         k=k,
         alpha=draw(st.sampled_from(tuple(alphas))),
         beta=draw(st.sampled_from(tuple(betas))),
+        mode_order=draw(st.sampled_from(domains.MODE_ORDERS)),
+        sample_order=draw(st.sampled_from(domains.SAMPLE_ORDERS)),
+        dtype=draw(st.sampled_from(("float64",) + domains.PREDICTION_DTYPES)) if forms else "float64",
+        layout=draw(st.sampled_from(("C",) + LAYOUTS)) if forms else "C",
+        number_type=draw(st.sampled_from(domains.NUMBER_TYPES)),
     )
 
 
@@ -294,5 +538,7 @@ def predictions(**kwargs) -> st.SearchStrategy[dict[str, np.ndarray]]:
     return prediction_specs(**kwargs).map(lambda spec: spec.build())
 
 
-__all__ = ["ALPHAS", "BETAS", "BatchSpec", "CONFIDENCES", "LOGIT_SCALES", "MISS_THRESHOLDS", "PADDINGS", "constructed_batch_specs", "PREDICTION_SCALES", "PredictionSpec", "THRESHOLD_DELTA", "TIES",
-           "batch_specs", "batches", "prediction_specs", "predictions"]
+__all__ = ["ALPHAS", "BETAS", "BatchSpec", "CONFIDENCES", "DRAWN", "Drawn", "LOGIT_SCALES", "MISS_THRESHOLDS", "PADDINGS",
+           "PREDICTION_SCALES", "PredictionSpec", "THRESHOLD_DELTA", "TIES", "batch_specs", "batches", "configs",
+           "constructed_batch_specs", "constructed_configs", "domain_batch_specs", "prediction_specs", "predictions",
+           "record", "record_config", "shape_cases", "writable"]

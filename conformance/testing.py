@@ -43,7 +43,8 @@ def pytest_tests(impl: Any, profile: str = "ci", *, seed: int = 0, configs=None,
     @pytest.mark.parametrize(("check", "config_name", "config"), cases)
     def test_conformance(check, config_name, config):
         if config_name not in contexts:
-            contexts[config_name] = Context(load_adapter(impl, config), config)
+            contexts[config_name] = Context(load_adapter(impl, config), config,
+                                            factory=lambda other: load_adapter(impl, other))
         repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=True)
         result = apply_xfail(run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink,
                                        config_name=config_name, reproduce=repro), xfail)

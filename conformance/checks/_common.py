@@ -37,12 +37,13 @@ def specs_for(ctx: Context, **kwargs):
     return batch_specs(ctx.config, **kwargs) if scales is None else batch_specs(ctx.config, scales=scales, **kwargs)
 
 
-def constructed_examples(ctx: Context, with_weights: bool = True) -> list:
+def constructed_examples(ctx: Context, with_weights: bool = True, domain: bool = False) -> list:
     """The constructed rare shapes (`strategies.constructed_batch_specs`) as explicit examples,
-    each with a weight seed (the scaled weights included) when `with_weights`."""
-    from ..strategies import constructed_batch_specs
+    each with a weight seed (the scaled weights included) when `with_weights`; with `domain`, also
+    every value of every batch dimension of the contract (`strategies.domain_batch_specs`)."""
+    from ..strategies import constructed_batch_specs, domain_batch_specs
 
-    specs = constructed_batch_specs(ctx.config)
+    specs = constructed_batch_specs(ctx.config) + (domain_batch_specs(ctx.config) if domain else [])
     if not with_weights:
         return specs
     seeds = ctx.weight_seeds

@@ -13,8 +13,23 @@ from .base import Context, Example
 
 
 def inputs(ctx: Context, spec_or_example) -> dict[str, np.ndarray]:
-    data = spec_or_example.data if isinstance(spec_or_example, Example) else spec_or_example.build()
-    return {k: ctx.cast(v) for k, v in data.items()}
+    """The arrays of an example as the implementation is handed them: rounded to its precision,
+    then (a `PredictionSpec`) in the drawn dtype and memory layout (`PredictionSpec.handed`). The
+    brute force reads the same arrays, so both sides see the same numbers."""
+    if isinstance(spec_or_example, Example):
+        return {k: ctx.cast(v) for k, v in spec_or_example.data.items()}
+    return spec_or_example.handed({k: ctx.cast(v) for k, v in spec_or_example.build().items()})
+
+
+def number(spec_or_example, name: str, value):
+    """A scalar argument as handed over: the spec's type of number (Python or NumPy), `value` for
+    hand-worked examples; recorded (`strategies.record`)."""
+    from ..strategies import record
+
+    out = spec_or_example.number(name) if hasattr(spec_or_example, "number") else value
+    if name != "k":  # the metrics record k with its relation to M
+        record("arguments.number_type", "python" if type(out) in (int, float) else "numpy")
+    return out
 
 
 def best_mode_comparison(ctx: Context, name: str, actual, expected, fdes: np.ndarray, kind="brute_force") -> Comparison:
@@ -67,4 +82,4 @@ def unique_best(trajectories: np.ndarray, future: np.ndarray, rel: float = 1e-6)
     return True
 
 
-__all__ = ["best_mode_comparison", "hand_worked_losses", "inputs", "rotate", "unique_best"]
+__all__ = ["best_mode_comparison", "hand_worked_losses", "inputs", "number", "rotate", "unique_best"]

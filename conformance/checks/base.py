@@ -18,6 +18,7 @@ import numpy as np
 from mmtp.reference import forward as reference_forward
 from mmtp.spec import init_weights
 from mmtp.spec import Config
+from mmtp.spec.domains import copy_in_layout
 
 from ..adapter import NotSupported
 from ..compare import Comparison
@@ -84,9 +85,11 @@ def register(name: str, doc: str, *, strategy, requires=("forward",), examples=N
 class Context:
     """Everything a check body needs: the adapter, the configuration, weights, the oracle, tolerances."""
 
-    def __init__(self, adapter, config: Config, weight_seeds=(0, 1, 2, SCALED_WEIGHTS)):
+    def __init__(self, adapter, config: Config, weight_seeds=(0, 1, 2, SCALED_WEIGHTS), factory=None):
         self.adapter = adapter
         self.config = config
+        self.factory = factory  # config -> adapter, for the checks run at other configurations (None: not supported)
+        self._others: dict[str, "Context"] = {}
         self.dtype = np.dtype(adapter.dtype)
         self.weight_seeds = tuple(weight_seeds)
         self._weights: dict[int, dict[str, np.ndarray]] = {}
@@ -95,6 +98,20 @@ class Context:
     # ---- capabilities and tolerances -------------------------------------------------------
     def has(self, capability: str) -> bool:
         return capability in set(self.adapter.capabilities)
+
+    def at(self, config: Config) -> "Context":
+        """A context for the same implementation at another configuration (its adapter built by the
+        factory, once per configuration; the last few are kept)."""
+        if self.factory is None:
+            raise NotSupported("an adapter instance serves one configuration: pass its factory to run at others")
+        if config == self.config:
+            return self
+        key = config.to_json()
+        if key not in self._others:
+            if len(self._others) >= 4:
+                self._others.pop(next(iter(self._others)))
+            self._others[key] = Context(self.factory(config), config, self.weight_seeds)
+        return self._others[key]
 
     def tol(self, kind: str, quantity: str) -> Tolerance:
         return tolerance(kind, self.dtype, quantity)
@@ -116,9 +133,10 @@ class Context:
 
     # ---- running ---------------------------------------------------------------------------
     def forward(self, batch: Mapping[str, np.ndarray], weights_seed: int = 0) -> dict[str, np.ndarray]:
-        """The adapter's inference on a private copy of `batch`, outputs as NumPy arrays."""
+        """The adapter's inference on a private copy of `batch` (each array in the dtype and memory
+        layout it was given: `mmtp.spec.domains.copy_in_layout`), outputs as NumPy arrays."""
         self.use_weights(weights_seed)
-        out = self.adapter.forward({k: np.array(v, copy=True) for k, v in batch.items()})
+        out = self.adapter.forward({k: copy_in_layout(v) for k, v in batch.items()})
         if not isinstance(out, Mapping):
             raise TypeError(f"adapter.forward returned {type(out).__name__}, expected a dict of arrays")
         for key in ("trajectories", "probabilities", "scores"):

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..compare import Comparison, condition
-from ..strategies import batch_specs
+from ..strategies import batch_specs, domain_batch_specs, writable
 from ._common import compare_outputs
 from .base import Context, register
 
@@ -40,16 +40,28 @@ def _unchanged(before: dict, after: dict, call: str) -> list[Comparison]:
     return out
 
 
+def _garbage(a: np.ndarray, value: float) -> float:
+    """Something to "clean" in a padded slot of `a`: `value` for a float array, the dtype's largest for an integer one."""
+    return value if a.dtype.kind == "f" else np.iinfo(a.dtype).max
+
+
 @register("determinism.inputs_unchanged",
           "forward, loss, metrics and the gradients leave every array they are given bit-identical",
-          strategy=lambda ctx: batch_specs(ctx.config, min_neighbours=1, min_lanes=1, vary_shapes=True), budget=0.5)
+          strategy=lambda ctx: batch_specs(ctx.config, min_neighbours=1, min_lanes=1, vary_shapes=True), budget=0.5,
+          examples=lambda ctx: domain_batch_specs(ctx.config))
 def inputs_unchanged(ctx: Context, spec) -> list[Comparison]:
-    batch = spec.build(ctx.config)
+    layouts = dict(spec.layouts)
+    batch = writable(spec.build(ctx.config))  # the drawn dtypes and layouts (read-only ones made writeable here)
     rng = np.random.default_rng(spec.seed)
-    batch["agents"][~batch["agents_mask"]] = np.nan  # padded slots with something to "clean"
-    batch["lanes"][~batch["lanes_mask"]] = np.inf
-    garbage = rng.choice(np.array([99, -7, 2**40, -(2**40)]), size=batch["lane_attributes"].shape)
-    batch["lane_attributes"] = np.where(batch["lanes_mask"][..., None], batch["lane_attributes"], garbage)
+    batch["agents"][~batch["agents_mask"]] = _garbage(batch["agents"], np.nan)  # padded slots with something to "clean"
+    batch["lanes"][~batch["lanes_mask"]] = _garbage(batch["lanes"], np.inf)
+    attributes = batch["lane_attributes"]
+    info = np.iinfo(attributes.dtype)
+    garbage = rng.choice(np.array([99, -7, 2**40, -(2**40)]).clip(info.min, info.max), size=attributes.shape)
+    attributes[...] = np.where(batch["lanes_mask"][..., None], attributes, garbage.astype(attributes.dtype))
+    for key, layout in layouts.items():  # read-only again where drawn so (after the garbage went in)
+        if layout == "readonly":
+            batch[key].flags.writeable = False
     before = {k: v.copy() for k, v in batch.items()}
     ctx.use_weights(0)
     out = ctx.adapter.forward(batch)  # the caller's own arrays, not a copy

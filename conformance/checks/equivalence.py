@@ -25,7 +25,10 @@ from hypothesis import strategies as st
 from mmtp.spec import INTERMEDIATE_KEYS
 
 from ..compare import Comparison, condition
-from ..strategies import BatchSpec, batch_specs
+from mmtp.spec.domains import MODEL_FIELDS
+
+from ..strategies import (BatchSpec, batch_specs, configs, constructed_batch_specs, constructed_configs,
+                          domain_batch_specs, record_config)
 from ._common import ATTENTION, PREDICTIONS, compare_outputs, constructed_examples, specs_for
 from .base import Context, register
 
@@ -43,7 +46,7 @@ def _run(ctx: Context, example, keys_of) -> list[Comparison]:
 
 
 @register("equivalence.outputs", "trajectories, probabilities and scores equal the reference's on the same weights",
-          strategy=strategy, examples=constructed_examples, budget=0.7)
+          strategy=strategy, examples=lambda ctx: constructed_examples(ctx, domain=True), budget=0.7)
 def outputs(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparison]:
     return _run(ctx, example, lambda out: list(PREDICTIONS))
 
@@ -63,6 +66,40 @@ def intermediates(ctx: Context, example: tuple[BatchSpec, int]) -> list[Comparis
     result = _run(ctx, example, lambda out: found.extend(k for k in INTERMEDIATE_KEYS if k in out) or found)
     return result + [condition("intermediates returned", np.array([bool(found)]),
                                f"declares 'intermediates' but returned none of {list(INTERMEDIATE_KEYS)}")]
+
+
+# ---- at other configurations: every field the model reads, varied ----------------------------------------
+
+def configuration_examples(ctx: Context) -> list:
+    """Constructed, run every time: the two configurations of `strategies.constructed_configs`, in
+    which every field the model reads differs from the small configuration's, each on a batch with
+    B = K and on one of the domain's constructed batches, on weights of seed 0 and the scaled seed."""
+    from .base import SCALED_WEIGHTS
+
+    out = []
+    for i, config in enumerate(constructed_configs(ctx.config)):
+        domain = domain_batch_specs(config)
+        out += [(config, constructed_batch_specs(config)[0], 0), (config, domain[i % len(domain)], SCALED_WEIGHTS)]
+    return out
+
+
+@register("equivalence.configurations",
+          "at configurations with every field the model reads varied (layer_norm_eps, widths, depths, heads, "
+          "attribute classes, state and waypoint widths, modes, horizons), outputs equal the reference's",
+          strategy=lambda ctx: st.tuples(configs(ctx.config), specs_for(ctx, max_batch_size=3, max_neighbours=5,
+                                                                          max_lanes=8),
+                                         st.sampled_from(ctx.weight_seeds)),
+          examples=configuration_examples, budget=0.4)
+def configurations(ctx: Context, example) -> list[Comparison]:
+    config, spec, weights_seed = example
+    record_config(config)
+    other = ctx.at(config)
+    batch = spec.build(config)
+    actual = other.forward(batch, weights_seed)
+    expected = other.reference(batch, weights_seed)
+    changed = ", ".join(f"{k}={getattr(config, k)!r}" for k in MODEL_FIELDS if getattr(config, k) != getattr(ctx.config, k))
+    return compare_outputs(other, "reference", actual, expected, batch, weights_seed=weights_seed,
+                           suffix=f" (config: {changed or 'as given'})")
 
 
 # ---- far from the origin, with a conditioning-aware tolerance (issue 15, gap 9) ------------------------

@@ -26,13 +26,16 @@ from hypothesis import strategies as st
 from .. import brute_force
 from ..compare import Comparison, compare
 from ..strategies import ALPHAS, BETAS, LOGIT_SCALES, PredictionSpec, prediction_specs
-from ._predictions import best_mode_comparison, hand_worked_losses, inputs, rotate, unique_best
+from ..strategies import record
+from ._predictions import best_mode_comparison, hand_worked_losses, inputs, number, rotate, unique_best
 from .base import Context, register
 
 
 LOSS_TERMS = ("loss", "score_loss", "trajectory_loss")
 
 def _loss_comparisons(ctx: Context, x: dict, alpha: float = 0.5, beta: float = 1.0) -> list[Comparison]:
+    record("loss.alpha", float(alpha))
+    record("loss.beta", float(beta))
     got = ctx.call("loss", x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     want = brute_force.loss(x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     out = [compare(k, np.asarray(got[k], float), want[k], ctx.tol("brute_force", k))
@@ -44,11 +47,19 @@ def _loss_comparisons(ctx: Context, x: dict, alpha: float = 0.5, beta: float = 1
 
 def _extreme_cases() -> list[PredictionSpec]:
     """Constructed, run every time: logit spreads of 100 and 1000 (finite, and equal to the
-    brute force); beta far from 1 both ways; alpha 0 and 2.5."""
+    brute force); beta far from 1 both ways; alpha 0, 2.5 and 10; kilometre-scale FDEs; every
+    prediction dtype and layout, both orders of modes and samples, NumPy scalars as arguments."""
     base = PredictionSpec(batch_size=3, num_modes=6, steps=5, scale="realistic", ties="none", near_threshold=False,
                           seed=21)
     return [base.replace(logit_scale=1000.0), base.replace(logit_scale=100.0, beta=0.01, seed=22),
-            base.replace(beta=30.0, alpha=0.0, seed=23), base.replace(alpha=2.5, beta=0.1, seed=24)]
+            base.replace(beta=30.0, alpha=0.0, seed=23), base.replace(alpha=2.5, beta=0.1, seed=24),
+            # kilometre-scale soft targets: every FDE past 745 m, where exp(-FDE) underflows without a max-shift
+            base.replace(scale="kilometres", alpha=10.0, seed=25, dtype="float32", layout="F"),
+            base.replace(scale="kilometres", ties="fde", seed=26, dtype="float16", layout="reversed",
+                         number_type="numpy", mode_order="reversed", sample_order="reversed"),
+            base.replace(ties="duplicate", seed=27, dtype="int32", layout="strided", beta=3.0, alpha=0.3,
+                         mode_order="by_probability"),
+            base.replace(scale="tiny", seed=28, dtype="int64", layout="readonly", beta=0.5, number_type="numpy")]
 
 
 @register("loss.brute_force", "loss terms, best mode, soft targets and FDEs equal their brute-force definitions "
@@ -56,9 +67,7 @@ def _extreme_cases() -> list[PredictionSpec]:
           strategy=lambda ctx: prediction_specs(logit_scales=LOGIT_SCALES, alphas=ALPHAS, betas=BETAS),
           requires=("loss",), examples=lambda ctx: hand_worked_losses() + _extreme_cases(), uses_model=False)
 def loss_brute_force(ctx: Context, spec) -> list[Comparison]:
-    if isinstance(spec, PredictionSpec):
-        return _loss_comparisons(ctx, inputs(ctx, spec), spec.alpha, spec.beta)
-    return _loss_comparisons(ctx, inputs(ctx, spec))
+    return _loss_comparisons(ctx, inputs(ctx, spec), number(spec, "alpha", 0.5), number(spec, "beta", 1.0))
 
 
 @register("loss.properties",

@@ -14,7 +14,7 @@ import numpy as np
 from hypothesis import strategies as st
 
 from ..compare import Comparison
-from ..strategies import batch_specs
+from ..strategies import batch_specs, writable
 from ._common import compare_outputs
 from .base import Context, register
 
@@ -52,19 +52,23 @@ def _ensure_padding(batch: dict, mask_key: str, first: int, rng: np.random.Gener
 def _run(ctx: Context, example, agents: bool) -> list[Comparison]:
     spec, fill, seed = example
     rng = np.random.default_rng(seed)
-    clean = spec.build(ctx.config)
+    clean = writable(spec.build(ctx.config))  # in the drawn layouts, writeable
     mask_key, data_key = ("agents_mask", "agents") if agents else ("lanes_mask", "lanes")
+    if clean[data_key].dtype.kind != "f":  # NaN and inf need a float array: the padded slots' fill
+        clean[data_key] = clean[data_key].astype(np.float64)
     _ensure_padding(clean, mask_key, 1 if agents else 0, rng)
     padded = ~clean[mask_key]
     clean[data_key][padded] = 0.0
     if not agents:
-        clean["lane_attributes"][padded] = -1
-    dirty = {k: v.copy() for k, v in clean.items()}
+        clean["lane_attributes"][padded] = max(-1, np.iinfo(clean["lane_attributes"].dtype).min)  # unsigned: 0
+    dirty = writable(clean)
     present = np.argwhere(~padded)
     source = clean[data_key][tuple(present[0])] if fill == "copy" and len(present) else None
     dirty[data_key][padded] = _fill_values(fill, dirty[data_key][padded].shape, rng, source)
     if not agents:
-        garbage = rng.choice(np.array([99, -7, 2**40, -2**40]), size=dirty["lane_attributes"][padded].shape)
+        info = np.iinfo(dirty["lane_attributes"].dtype)  # out of range, as far as the drawn dtype can hold
+        garbage = rng.choice(np.array([99, -7, 2**40, -2**40]).clip(info.min, info.max),
+                             size=dirty["lane_attributes"][padded].shape)
         dirty["lane_attributes"][padded] = garbage
     expected = ctx.forward(clean)
     actual = ctx.forward(dirty)

@@ -36,7 +36,8 @@ from hypothesis import strategies as st
 from .. import brute_force
 from ..compare import Comparison, compare, compare_exact, condition
 from ..strategies import CONFIDENCES, MISS_THRESHOLDS, PredictionSpec, prediction_specs
-from ._predictions import best_mode_comparison, hand_worked_losses, inputs, rotate, unique_best
+from ..strategies import record
+from ._predictions import best_mode_comparison, hand_worked_losses, inputs, number, rotate, unique_best
 from .base import Context, Example, register
 
 
@@ -59,9 +60,10 @@ def miss_comparison(ctx: Context, name: str, actual, expected, min_fde: np.ndarr
     return compare_exact(name, np.where(near, expected, actual), expected, f"miss = minFDE > {threshold} m, strictly")
 
 
-def threshold_of(spec) -> float:
-    """The miss threshold an example is scored at: its spec's (drawn), 2.0 for hand-worked examples."""
-    return float(getattr(spec, "miss_threshold", THRESHOLD))
+def threshold_of(spec):
+    """The miss threshold an example is scored at: its spec's (drawn, as the spec's type of number),
+    2.0 for hand-worked examples."""
+    return number(spec, "miss_threshold", THRESHOLD)
 
 
 METRIC_SAMPLES = ("min_ade", "min_fde", "brier_min_fde", "best_probability")
@@ -71,6 +73,12 @@ METRIC_MEANS = ("minADE", "minFDE", "MR", "brier-minFDE")
 def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int, suffix: str = "",
                         threshold: float = THRESHOLD, convention: str = "argoverse1") -> list[Comparison]:
     p = x["probabilities"] if with_probabilities else None
+    m = x["trajectories"].shape[1]
+    record("metrics.convention", convention)
+    record("metrics.k", int(k))
+    record("metrics.k_relation", "M<K" if m < k else ("M=K" if m == k else "M>K"))
+    record("metrics.miss_threshold", float(threshold))
+    record("metrics.probabilities", with_probabilities)
     if convention == "argoverse2":
         got = ctx.call("metrics_argoverse2", x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
         want = brute_force.metrics_argoverse2(x["trajectories"], x["future"], p, miss_threshold=threshold)
@@ -112,14 +120,24 @@ def _metrics_strategy(ks=KS, **kwargs):
 
 def constructed_cases() -> list[tuple]:
     """Run every time: ties at the top-K cut (M = 4 to 8, two tied groups), unnormalised
-    confidences and exact zeros, exact-boundary FDEs at thresholds other than 2."""
+    confidences and exact zeros, exact-boundary FDEs at thresholds other than 2 (0 included),
+    one-hot and uniform confidences, every prediction dtype and layout, both orders of modes and
+    samples, NumPy scalars as arguments, kilometre-scale FDEs."""
     base = PredictionSpec(batch_size=3, num_modes=6, steps=4, scale="realistic", ties="cut", near_threshold=False,
                           seed=31, k=3, confidences="unnormalised")
     return [(base, True, 3), (base.replace(num_modes=4, k=2, seed=32), True, 2),
             (base.replace(num_modes=8, k=6, seed=33, ties="fde"), True, 6),
             (base.replace(confidences="zeros", ties="probability", seed=34, num_modes=5, k=6), True, 6),
             (base.replace(ties="none", near_threshold=True, miss_threshold=0.5, seed=35, confidences="softmax"), True, 3),
-            (base.replace(ties="none", near_threshold=True, miss_threshold=3.0, seed=36), False, 3)]
+            (base.replace(ties="none", near_threshold=True, miss_threshold=3.0, seed=36), False, 3),
+            (base.replace(ties="none", near_threshold=True, miss_threshold=0.0, seed=37, dtype="float32",
+                          layout="strided", number_type="numpy"), True, 3),
+            (base.replace(confidences="one_hot", ties="fde", seed=38, dtype="float16", layout="reversed",
+                          mode_order="reversed", sample_order="reversed"), True, 6),
+            (base.replace(confidences="uniform", ties="fde", seed=39, dtype="int32", layout="F",
+                          mode_order="by_probability", num_modes=4, k=2), True, 2),
+            (base.replace(scale="kilometres", ties="none", seed=40, dtype="int64", layout="readonly",
+                          number_type="numpy", num_modes=2, k=5), True, 5)]
 
 
 @register("metrics.brute_force", "minADE, minFDE, miss, brier-minFDE and best mode equal the brute-force evaluator",
@@ -128,7 +146,7 @@ def constructed_cases() -> list[tuple]:
           + constructed_cases())
 def metrics_brute_force(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
-    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k, threshold=threshold_of(spec))
+    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, number(spec, "k", k), threshold=threshold_of(spec))
 
 
 @register("metrics.min_fde_bound", "minFDE <= the FDE of every scored mode; minFDE and minADE >= 0",

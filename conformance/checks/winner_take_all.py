@@ -25,6 +25,7 @@ from hypothesis import assume
 from .. import brute_force
 from ..compare import Comparison, compare, condition
 from ..strategies import ALPHAS, BETAS, LOGIT_SCALES, batch_specs, prediction_specs
+from ._predictions import inputs, number
 from .base import Context, register
 
 ALPHA, BETA = 0.5, 1.0
@@ -50,10 +51,11 @@ def _best_mask(fdes: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _prepared(ctx: Context, spec):
-    x = {k: ctx.cast(v) for k, v in spec.build().items()}
+    x = inputs(ctx, spec)  # in the drawn dtype and layout
     fdes = brute_force.all_fdes(x["trajectories"], x["future"])
     _no_near_tie(ctx, fdes)
-    alpha, beta = spec.alpha, spec.beta  # drawn: several wrong formulations coincide at 0.5 and 1
+    # drawn: several wrong formulations coincide at 0.5 and 1
+    alpha, beta = number(spec, "alpha", ALPHA), number(spec, "beta", BETA)
     got = ctx.call("loss_gradients", x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     want = brute_force.loss_gradients(x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     return x, fdes, got, want
