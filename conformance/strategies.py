@@ -163,17 +163,17 @@ def shape_cases(spec: BatchSpec, config: Config) -> list[str]:
     return cases or ["typical"]
 
 
-def _dtypes_and_layouts(draw) -> tuple[tuple, tuple]:
-    """Half the time an input keeps its canonical dtype and C layout; else any the contract admits."""
-    dtypes, layouts = [], []
-    for key in ("agents", "lanes", "future", "lane_attributes"):
-        if draw(st.booleans()):
-            admitted = INT_DTYPES if key == "lane_attributes" else REAL_DTYPES
-            dtypes.append((key, draw(st.sampled_from(admitted))))
-    for key in INPUT_DTYPES:
-        if draw(st.booleans()):
-            layouts.append((key, draw(st.sampled_from(LAYOUTS))))
-    return tuple(dtypes), tuple(layouts)
+def forms_of(seed: int) -> tuple[tuple, tuple]:
+    """(dtypes, layouts) of a BatchSpec from one number (one hypothesis draw instead of twenty):
+    0 is the canonical forms (where hypothesis shrinks to); otherwise each input keeps its
+    canonical dtype and C layout half the time and takes any the contract admits else."""
+    if seed == 0:
+        return (), ()
+    rng = np.random.default_rng(seed)
+    dtypes = tuple((key, str(rng.choice(INT_DTYPES if key == "lane_attributes" else REAL_DTYPES)))
+                   for key in ("agents", "lanes", "future", "lane_attributes") if rng.random() < 0.5)
+    layouts = tuple((key, str(rng.choice(LAYOUTS))) for key in INPUT_DTYPES if rng.random() < 0.5)
+    return dtypes, layouts
 
 
 @st.composite
@@ -217,7 +217,7 @@ def batch_specs(draw, config: Config, *, min_batch_size: int = 1, max_batch_size
         elif coincide == "waypoints" and waypoints is None:
             w = batch_size
         frame = draw(st.sampled_from(("centred", "centred", "moved")))
-    dtypes, layouts = _dtypes_and_layouts(draw) if forms else ((), ())
+    dtypes, layouts = forms_of(draw(st.integers(0, 2**32 - 1))) if forms else ((), ())
     agent_pattern = draw(st.sampled_from(SLOT_PATTERNS))
     lane_pattern = draw(st.sampled_from(SLOT_PATTERNS))
     if lane_pattern == "none_present" and min_lanes > 0:
@@ -541,4 +541,4 @@ def predictions(**kwargs) -> st.SearchStrategy[dict[str, np.ndarray]]:
 __all__ = ["ALPHAS", "BETAS", "BatchSpec", "CONFIDENCES", "DRAWN", "Drawn", "LOGIT_SCALES", "MISS_THRESHOLDS", "PADDINGS",
            "PREDICTION_SCALES", "PredictionSpec", "THRESHOLD_DELTA", "TIES", "batch_specs", "batches", "configs",
            "constructed_batch_specs", "constructed_configs", "domain_batch_specs", "prediction_specs", "predictions",
-           "record", "record_config", "shape_cases", "writable"]
+           "forms_of", "record", "record_config", "shape_cases", "writable"]

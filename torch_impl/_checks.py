@@ -34,7 +34,7 @@ def as_float_tensor(name: str, x) -> Tensor:
         from mmtp.spec.arguments import dtype_kind
 
         check_real_kind(name, dtype_kind(a.dtype), str(a.dtype))
-        x = torch.as_tensor(np.ascontiguousarray(a))  # any layout: torch refuses negative strides
+        x = torch.as_tensor(a if all(s >= 0 for s in a.strides) else a.copy())  # torch refuses negative strides
     check_real_kind(name, torch_kind(x.dtype), str(x.dtype))
     return x if x.dtype.is_floating_point else x.to(torch.float64)
 

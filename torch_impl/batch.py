@@ -46,7 +46,7 @@ def batch_to_tensors(batch: Mapping[str, np.ndarray], dtype: torch.dtype = torch
         check_working_range(batch, _RANGE_OF.get(dtype, np.float64))
     out = {}
     for key in batch:
-        a = np.ascontiguousarray(batch[key])  # any layout: torch refuses negative strides
+        a = np.array(batch[key], order="C")  # a copy with positive strides (torch refuses negative ones)
         if key.endswith("_mask"):
             if a.dtype != np.bool_:
                 raise ValueError(f"batch[{key!r}]: expected dtype bool, got {a.dtype}")

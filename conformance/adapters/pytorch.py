@@ -105,7 +105,7 @@ class TorchAdapter(Adapter):
 
     # ---- loss and metrics ------------------------------------------------------------------------
     def _tensor(self, a) -> torch.Tensor:
-        return torch.tensor(np.ascontiguousarray(a), dtype=self.torch_dtype)  # any layout (torch refuses negative strides)
+        return torch.tensor(np.array(a, order="C"), dtype=self.torch_dtype)  # positive strides (torch refuses negative)
 
     @_threads
     def loss(self, trajectories, scores, future, alpha=0.5, beta=1.0):

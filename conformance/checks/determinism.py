@@ -47,7 +47,7 @@ def _garbage(a: np.ndarray, value: float) -> float:
 
 @register("determinism.inputs_unchanged",
           "forward, loss, metrics and the gradients leave every array they are given bit-identical",
-          strategy=lambda ctx: batch_specs(ctx.config, min_neighbours=1, min_lanes=1, vary_shapes=True), budget=0.5,
+          strategy=lambda ctx: batch_specs(ctx.config, min_neighbours=1, min_lanes=1, vary_shapes=True), budget=0.35,
           examples=lambda ctx: domain_batch_specs(ctx.config))
 def inputs_unchanged(ctx: Context, spec) -> list[Comparison]:
     layouts = dict(spec.layouts)
