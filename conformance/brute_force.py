@@ -164,8 +164,10 @@ def metrics_argoverse2(trajectories, future, probabilities=None, miss_threshold:
 
     Every submitted mode is scored, in submitted order (no ranking, no pruning: at most K
     modes are accepted); the best mode is the first with the smallest FDE; minADE is its
-    ADE; a miss is minFDE > miss_threshold; with probabilities (each in [0, 1]), they are
-    normalised over all submitted modes: brier-minFDE = minFDE + (1 - p_best / sum_m p_m)^2.
+    ADE; a miss is minFDE > miss_threshold; with probabilities (each in [0, 1]), they are used
+    as given: brier-minFDE = minFDE + (1 - p_best)^2, at K = 1 too (av2's `compute_brier_fde`
+    with its default `normalize=False`; no caller in av2 normalises, and its submission reader
+    only checks that probabilities sum to 1, never rescales them).
     """
     miss_threshold = float(miss_threshold)
     y, g = np.asarray(trajectories, float), np.asarray(future, float)
@@ -182,7 +184,7 @@ def metrics_argoverse2(trajectories, future, probabilities=None, miss_threshold:
         out["miss"].append(fde[mode] > miss_threshold)
         out["best_mode"].append(mode)
         if p is not None:
-            best_p = float(p[b, mode]) / sum(float(v) for v in p[b])
+            best_p = float(p[b, mode])  # as given
             out["best_probability"].append(best_p)
             out["brier_min_fde"].append(fde[mode] + (1.0 - best_p) ** 2)
     return _summary(out, b_count)

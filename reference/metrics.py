@@ -15,9 +15,17 @@ Argoverse 2 (`av2-api`, `av2.datasets.motion_forecasting.eval.metrics`) differs:
 
     - no ranking or pruning: all submitted modes are scored, and more than K is an error
       (the AV2 challenge accepts at most K = 6 forecasts);
-    - probabilities must lie in [0, 1] and are normalised over all submitted modes
-      (`_compute_brier_score(..., normalize=True)`); the best mode is still the first with
-      the smallest FDE in submitted order, and a miss is still FDE > 2.0 m;
+    - probabilities must lie in [0, 1] and are used as given: brier-minFDE = minFDE +
+      (1 - p)^2 with p the best mode's probability as submitted, at every K (K = 1 included:
+      the kept mode keeps its probability, it is not renormalised to 1). This is what av2's
+      own code computes: `compute_brier_fde(..., normalize=False)`, its default, and no caller
+      in av2 passes `normalize=True`; its submission reader (`ChallengeSubmission`) only
+      checks that each track's probabilities sum to 1 and never rescales them. On a valid
+      submission (probabilities summing to 1 over the modes scored) "as given" and
+      "normalised" agree; they differ for confidences that do not sum to 1 and for the first
+      K < M modes of a forecast, where normalising would make brier-minFDE at K = 1 equal
+      minFDE whatever the model's confidence. The best mode is still the first with the
+      smallest FDE in submitted order, and a miss is still FDE > 2.0 m;
     - horizons are 6 s (60 steps) after 5 s of history, a matter of the data configuration.
 
 ADE_m = 1/T sum_t || Y_m[t] - Y_gt[t] ||_2,   FDE_m = || Y_m[T] - Y_gt[T] ||_2.
@@ -84,10 +92,12 @@ def evaluate(trajectories: np.ndarray, future: np.ndarray, probabilities: np.nda
     }
     if probabilities is not None:
         p = probabilities[rows, order]  # [B, K'] in candidate order
-        with np.errstate(over="ignore"):  # an overflowing sum is reported below, not warned about
-            total = np.sum(p, axis=1, keepdims=True)  # [B, 1]
-        check_renormalisable(total)
-        p = p / total  # [B, K'] renormalised over the kept modes
+        if convention == "argoverse1":
+            with np.errstate(over="ignore"):  # an overflowing sum is reported below, not warned about
+                total = np.sum(p, axis=1, keepdims=True)  # [B, 1]
+            check_renormalisable(total)
+            p = p / total  # [B, K'] renormalised over the kept modes
+        # argoverse2: as given (each in [0, 1]), K = 1 included (the module docstring says why)
         best_p = p[np.arange(b), position]  # [B]
         out["best_probability"] = best_p
         out["brier_min_fde"] = min_fde + (1.0 - best_p) ** 2

@@ -82,7 +82,7 @@ def test_argoverse2_convention_scores_all_modes_in_submitted_order():
     assert out["best_mode"].tolist() == [1]  # no ranking: first minimum as submitted
     assert out["brier-minFDE"] == pytest.approx(1.0 + 0.8 ** 2)
     unnormalised = evaluate(offset_modes([3, 1]), GT, np.array([[0.5, 0.5]]) * 0.5, convention="argoverse2")
-    assert unnormalised["best_probability"][0] == pytest.approx(0.5)
+    assert unnormalised["best_probability"][0] == 0.25  # as given (av2's compute_brier_fde, normalize=False)
     with pytest.raises(ValueError, match="at most k = 6"):
         evaluate(offset_modes(range(8)), GT, np.full((1, 8), 1 / 8), convention="argoverse2")
 

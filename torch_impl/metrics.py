@@ -5,7 +5,9 @@ docstring for the full statement). In short, for Argoverse 1 (the paper's): rank
 probability with a stable descending sort, keep the top K, renormalise their probabilities;
 the best mode is the first kept one with the smallest FDE; minADE is that mode's ADE;
 brier-minFDE = minFDE + (1 - p)^2; a miss is minFDE > threshold (strict). Argoverse 2
-scores all submitted modes (at most K) in submitted order, probabilities in [0, 1].
+scores all submitted modes (at most K) in submitted order, probabilities in [0, 1] used as
+given, K = 1 included (av2's `compute_brier_fde(..., normalize=False)`: the reference's module
+docstring says why).
 """
 
 from __future__ import annotations
@@ -87,10 +89,11 @@ def evaluate(trajectories: Tensor, future: Tensor, probabilities: Tensor | None 
     }
     if probabilities is not None:
         p = probabilities[rows[:, None], order]  # [B, K']
-        total = p.sum(dim=1, keepdim=True)  # [B, 1]
-        check_renormalisable(as_numpy(total))
-        p = p / total  # renormalised over the kept modes
-        best_p = p[rows, position]
+        if convention == "argoverse1":
+            total = p.sum(dim=1, keepdim=True)  # [B, 1]
+            check_renormalisable(as_numpy(total))
+            p = p / total  # renormalised over the kept modes
+        best_p = p[rows, position]  # argoverse2: as given, K = 1 included (the module docstring)
         out["best_probability"] = best_p
         out["brier_min_fde"] = min_fde + (1.0 - best_p) ** 2
         out["brier-minFDE"] = float(out["brier_min_fde"].mean())
