@@ -23,7 +23,8 @@ from broken_forward import FORWARD_BUGS, broken_forward
 from mmtp.conformance.adapters.reference import ReferenceAdapter
 from mmtp.reference.layers import softmax
 
-CLASSES = ("layers", "masking", "model semantics", "loss", "metrics", "precision", "gradients")
+CLASSES = ("layers", "masking", "model semantics", "input forms", "input values", "configuration", "loss", "metrics",
+           "precision", "gradients")
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,7 @@ class Bug:
     primary: str  # the check that names it (it must fail in the CI profile)
     witness: str = "default"  # which witness inputs show it (tests/test_conformance_broken.py)
     dtype: type = field(default=np.float64)
+    outcome: str = "failed"  # how its primary check ends: "failed", or "error" for a bug that raises on valid inputs
 
 
 # ---- forward-pass bugs --------------------------------------------------------------------------
@@ -48,8 +50,15 @@ class BrokenForward(ReferenceAdapter):
         self.bug, self.dtype = bug, dtype
 
     def forward(self, batch):
+        if self.bug == "inputs_zeroed_in_place":
+            batch = dict(batch)
+            for key, mask in (("agents", "agents_mask"), ("lanes", "lanes_mask")):
+                a = np.asarray(batch[key]).astype(self.dtype, copy=False)  # the caller's own array if it is float32
+                a[~np.asarray(batch[mask])] = 0.0  # (and a read-only one raises)
+                batch[key] = a
         with np.errstate(all="ignore"):  # NaN and overflow through the layers are the point of some bugs
-            return broken_forward(self.weights, batch, self.config, self.bug, self.dtype)
+            return broken_forward(self.weights, batch, self.config,
+                                  None if self.bug == "inputs_zeroed_in_place" else self.bug, self.dtype)
 
 
 # ---- loss bugs ----------------------------------------------------------------------------------
@@ -67,6 +76,11 @@ LOSS_BUGS = {
     "soft_targets_squared": "soft targets softmax(-FDE^2) instead of softmax(-FDE)",
     "score_loss_kl": "KL(p_gt || p) instead of the cross-entropy (they differ by H(p_gt))",
     "log_of_softmax": "log(softmax(s)) without the log-sum-exp: -inf once the logits spread past ~745",
+    "soft_targets_no_shift": "soft targets exp(-FDE) / sum exp(-FDE) without the max-shift: 0 / 0 once every FDE "
+                             "passes ~745 m",
+    "alpha_zero_as_default": "alpha = alpha or 0.5: an alpha of 0 becomes the default",
+    "numpy_scalars_ignored": "alpha and beta taken only as Python floats; a NumPy float32 or an int falls back to "
+                             "the defaults 0.5 and 1",
 }
 
 
@@ -88,6 +102,8 @@ def broken_loss(trajectories, scores, future, alpha, beta, bug):
         j = m - 1 - np.argmin(fde[:, ::-1], axis=1)
     else:
         j = np.argmin(fde, axis=1)
+    if bug == "numpy_scalars_ignored":
+        alpha, beta = (alpha if isinstance(alpha, float) else 0.5), (beta if isinstance(beta, float) else 1.0)
     be = 1.0 if bug == "beta_ignored" else beta
 
     def sl1(x):
@@ -99,7 +115,11 @@ def broken_loss(trajectories, scores, future, alpha, beta, bug):
     per_mode = sl1(y - g[:, None]).sum(axis=(2, 3)) / (t if bug == "trajectory_loss_per_step" else 2 * t)  # [B, M]
     per_sample = per_mode.mean(axis=1) if bug == "trajectory_loss_all_modes" else per_mode[rows, j]
     trajectory_loss = per_sample.sum() if bug == "trajectory_loss_batch_sum" else per_sample.mean()
-    soft = softmax(-(fde**2) if bug == "soft_targets_squared" else -fde, axis=1)
+    if bug == "soft_targets_no_shift":
+        with np.errstate(all="ignore"):
+            soft = np.exp(-fde) / np.exp(-fde).sum(axis=1, keepdims=True)
+    else:
+        soft = softmax(-(fde**2) if bug == "soft_targets_squared" else -fde, axis=1)
     with np.errstate(all="ignore"):
         if bug == "log_of_softmax":
             e = np.exp(s)
@@ -111,7 +131,7 @@ def broken_loss(trajectories, scores, future, alpha, beta, bug):
         if bug == "score_loss_kl":
             cross = cross + np.sum(np.where(soft > 0, soft * np.log(np.where(soft > 0, soft, 1.0)), 0.0), axis=1)
     score_loss = cross.mean()
-    a = 0.5 if bug == "alpha_ignored" else alpha
+    a = 0.5 if bug == "alpha_ignored" else (alpha or 0.5) if bug == "alpha_zero_as_default" else alpha
     total = a * score_loss + trajectory_loss if bug == "alpha_on_score" else score_loss + a * trajectory_loss
     return {"loss": total, "score_loss": score_loss, "trajectory_loss": trajectory_loss, "best_mode": j,
             "soft_targets": soft, "final_displacement_errors": fde}
@@ -140,8 +160,11 @@ METRIC_BUGS = {
     "fde_second_last": "FDE measured at the second-to-last step",
     "best_mode_by_ade_metrics": "the metrics' best mode is the one with the smallest ADE",
     "renormalised_only_when_pruned": "probabilities renormalised only when modes were pruned (M > K), assumed to sum to 1 otherwise",
-    "av2_not_normalised": "Argoverse 2's brier-minFDE from the raw confidence, not normalised over the modes",
-    "av2_softmax_confidences": "Argoverse 2's confidences normalised by a softmax instead of by their sum",
+    "av2_normalised": "Argoverse 2's confidences normalised over the submitted modes, where av2 takes them as given "
+                      "(at K = 1 the kept mode gets probability 1)",
+    "av2_softmax_confidences": "Argoverse 2's confidences passed through a softmax instead of taken as given",
+    "miss_threshold_zero_as_default": "miss_threshold = miss_threshold or 2.0: a threshold of 0 becomes the default",
+    "numpy_k_ignored": "k taken only as a Python int; a NumPy integer falls back to the default 6",
 }
 
 
@@ -149,6 +172,10 @@ def broken_metrics(trajectories, future, probabilities, k, miss_threshold, bug):
     """Argoverse 1's evaluator (the keys of `mmtp.reference.evaluate`) with the metric bug `bug`."""
     y, g = np.asarray(trajectories, dtype=np.float64), np.asarray(future, dtype=np.float64)
     b, m = y.shape[:2]
+    if bug == "numpy_k_ignored" and not isinstance(k, int):
+        k = 6
+    if bug == "miss_threshold_zero_as_default":
+        miss_threshold = miss_threshold or 2.0
     kept = m if bug == "k_ignored" else min(k, m)
     p = None if probabilities is None else np.asarray(probabilities, dtype=np.float64)
     if p is None:
@@ -183,7 +210,7 @@ def broken_metrics(trajectories, future, probabilities, k, miss_threshold, bug):
 
 
 def broken_metrics_argoverse2(trajectories, future, probabilities, miss_threshold, bug):
-    """Argoverse 2's evaluator (every mode, submitted order, normalised over all) with `bug`."""
+    """Argoverse 2's evaluator (every mode, submitted order, probabilities as given) with `bug`."""
     y = np.asarray(trajectories, dtype=np.float64)
     m = y.shape[1]
     p = None if probabilities is None else np.asarray(probabilities, dtype=np.float64)
@@ -192,7 +219,7 @@ def broken_metrics_argoverse2(trajectories, future, probabilities, miss_threshol
     out = broken_metrics(y, future, None, m, miss_threshold, None)  # every mode, in submitted order
     if p is not None:
         rows = np.arange(y.shape[0])
-        best_p = p[rows, out["best_mode"]] / (1.0 if bug == "av2_not_normalised" else p.sum(axis=1))
+        best_p = p[rows, out["best_mode"]] / (p.sum(axis=1) if bug == "av2_normalised" else 1.0)
         brier = out["min_fde"] + (1.0 - best_p) ** 2
         out.update(best_probability=best_p, brier_min_fde=brier, **{"brier-minFDE": float(brier.mean())})
     return out
@@ -343,12 +370,27 @@ def _bugs() -> list[Bug]:
                 witness="tolerance", dtype=f32),
             Bug("float64_in_float32", "precision", "forward", FORWARD_BUGS["float64_in_float32"],
                 "equivalence.outputs", witness="tolerance"),
-            Bug("log_of_softmax", "precision", "loss", LOSS_BUGS["log_of_softmax"], "loss.brute_force")]
+            Bug("log_of_softmax", "precision", "loss", LOSS_BUGS["log_of_softmax"], "loss.brute_force"),
+            Bug("soft_targets_no_shift", "precision", "loss", LOSS_BUGS["soft_targets_no_shift"], "loss.brute_force"),
+            Bug("inputs_zeroed_in_place", "input forms", "forward", FORWARD_BUGS["inputs_zeroed_in_place"],
+                "determinism.inputs_unchanged", witness="in place", dtype=f32)]
+    domain = {"gaps_forward_filled": "input values", "history_packed": "input values", "heading_wrapped": "input values",
+              "strides_ignored": "input forms", "positions_as_float64": "input forms",
+              "attributes_as_int64": "input forms", "unsigned_attributes_refused": "input forms"}
+    raises = ("unsigned_attributes_refused", "attribute_classes_of_paper", "decoder_depth_of_paper", "strides_ignored",
+              "positions_as_float64", "attributes_as_int64")  # garbage read from a buffer is refused downstream
+    out += [Bug(name, cls, "forward", FORWARD_BUGS[name], "equivalence.outputs", witness="domain",
+                outcome="error" if name in raises else "failed") for name, cls in domain.items()]
+    out += [Bug(name, "configuration", "forward", FORWARD_BUGS[name], "equivalence.configurations", witness="configs",
+                outcome="error" if name in raises else "failed")
+            for name in ("ln_eps_keras", "state_of_paper", "waypoint_of_paper", "attribute_classes_of_paper",
+                         "decoder_depth_of_paper")]
     loss = {"best_mode_by_ade": "loss.brute_force", "best_mode_last_on_tie": "loss.brute_force",
             "beta_ignored": "loss.brute_force", "huber": "loss.brute_force", "alpha_ignored": "loss.brute_force",
             "alpha_on_score": "loss.brute_force", "trajectory_loss_all_modes": "loss.brute_force",
             "trajectory_loss_batch_sum": "loss.brute_force", "trajectory_loss_per_step": "loss.brute_force",
-            "soft_targets_squared": "loss.brute_force", "score_loss_kl": "loss.brute_force"}
+            "soft_targets_squared": "loss.brute_force", "score_loss_kl": "loss.brute_force",
+            "alpha_zero_as_default": "loss.brute_force", "numpy_scalars_ignored": "loss.brute_force"}
     out += [Bug(name, "loss", "loss", LOSS_BUGS[name], primary) for name, primary in loss.items()]
     metrics = {"miss_threshold_ge": "metrics.miss_threshold", "miss_threshold_fixed": "metrics.miss_threshold",
                "ranking_unstable": "metrics.ties", "no_renormalisation": "metrics.brute_force",
@@ -356,7 +398,8 @@ def _bugs() -> list[Bug]:
                "min_ade_independent": "metrics.brute_force", "k_ignored": "metrics.mode_count",
                "fde_second_last": "metrics.brute_force", "best_mode_by_ade_metrics": "metrics.brute_force",
                "renormalised_only_when_pruned": "metrics.brute_force",
-               "av2_not_normalised": "metrics.argoverse2", "av2_softmax_confidences": "metrics.argoverse2"}
+               "av2_normalised": "metrics.argoverse2", "av2_softmax_confidences": "metrics.argoverse2",
+               "miss_threshold_zero_as_default": "metrics.brute_force", "numpy_k_ignored": "metrics.brute_force"}
     out += [Bug(name, "metrics", "metrics", METRIC_BUGS[name], primary) for name, primary in metrics.items()]
     gradients = {"soft_targets_with_gradient": "winner_take_all.soft_targets_no_gradient",
                  "best_mode_detached": "winner_take_all.loss_gradients",

@@ -59,7 +59,103 @@ FORWARD_BUGS = {
     "probabilities_no_shift": "float32 probabilities exp(s) / sum exp(s) without the max-shift (attention's softmax right)",
     "float16_inputs": "float32 port that stores its input tensors in float16",
     "float64_in_float32": "declared float64, computes in float32",
+    # the domain: forms and values of the inputs the contract admits
+    "gaps_forward_filled": "missing history steps after the first recorded one filled with the last recorded state",
+    "history_packed": "an agent's recorded steps packed to the end of the window (a packed sequence)",
+    "strides_ignored": "arrays read from their data pointer as C-contiguous (a binding that ignores strides)",
+    "positions_as_float64": "agents' and lanes' buffers read as float64 whatever their dtype",
+    "attributes_as_int64": "lane attributes' buffer read as int64 whatever its dtype",
+    "unsigned_attributes_refused": "padded lanes' attributes cleared to -1 in the input's own dtype: unsigned "
+                                   "arrays wrap it to their maximum, and the range check refuses them",
+    "heading_wrapped": "headings and lane directions wrapped to [-pi, pi] before the model",
+    "inputs_zeroed_in_place": "padded slots zeroed in the caller's arrays (astype(copy=False) keeps float32 "
+                              "inputs as they are)",
+    # the configuration: a field hard-coded where the configuration gives it
+    "ln_eps_keras": "layer norm with Keras' eps 1e-3 whatever the configuration says",
+    "state_of_paper": "the agent state read as its first five features (x, y, v_x, v_y, heading); more are zeroed",
+    "waypoint_of_paper": "waypoints read as their first three features (x, y, direction); more are zeroed",
+    "attribute_classes_of_paper": "lane attributes one-hot encoded with the paper's classes (3, 2, 2)",
+    "decoder_depth_of_paper": "decoders of four layers whatever the configuration's depth",
 }
+
+INPUT_BUGS = ("gaps_forward_filled", "history_packed", "strides_ignored", "positions_as_float64",
+              "attributes_as_int64", "unsigned_attributes_refused", "heading_wrapped")
+
+
+def _as_read_by(a: np.ndarray, dtype) -> np.ndarray:
+    """`a`'s bytes (in C order) read as `dtype`, the buffer's bytes repeated past its end where
+    `dtype` is wider (what a binding that assumes the dtype reads)."""
+    if a.dtype == dtype or a.size == 0:
+        return a
+    data = np.ascontiguousarray(a).tobytes()
+    need = a.size * np.dtype(dtype).itemsize
+    data = (data * (need // len(data) + 1))[:need]
+    return np.frombuffer(data, dtype=dtype).reshape(a.shape)
+
+
+def _strides_ignored(a: np.ndarray) -> np.ndarray:
+    """`a` read from its data pointer with C strides: an F-ordered array's memory read in C order,
+    a strided view's first elements; negative strides refused (as torch.from_numpy does)."""
+    if a.ndim == 0 or a.size == 0 or a.flags.c_contiguous:
+        return a
+    if a.flags.f_contiguous:
+        return np.frombuffer(a.tobytes(order="F"), dtype=a.dtype).reshape(a.shape)
+    if any(s < 0 for s in a.strides):
+        raise ValueError("At least one stride in the given numpy array is negative")
+    return np.lib.stride_tricks.as_strided(a, a.shape, np.empty(a.shape, a.dtype).strides).copy()
+
+
+def _recorded(agents: np.ndarray) -> np.ndarray:
+    return np.any(agents != 0, axis=-1)  # [B, N, T]: a step with any nonzero feature
+
+
+def _forward_filled(agents: np.ndarray) -> np.ndarray:
+    out = np.array(agents, dtype=np.float64)
+    recorded = _recorded(out)
+    seen = recorded[..., 0].copy()
+    for t in range(1, out.shape[2]):
+        hole = ~recorded[..., t] & seen
+        out[:, :, t][hole] = out[:, :, t - 1][hole]
+        seen |= recorded[..., t]
+    return out
+
+
+def _packed(agents: np.ndarray) -> np.ndarray:
+    a = np.array(agents, dtype=np.float64)
+    out = np.zeros_like(a)
+    recorded = _recorded(a)
+    for i, j in np.ndindex(a.shape[:2]):
+        steps = np.flatnonzero(recorded[i, j])
+        if steps.size:
+            out[i, j, a.shape[2] - steps.size:] = a[i, j, steps]
+    return out
+
+
+def _read_inputs(batch, bug):
+    """The batch as a port with an input bug `bug` (INPUT_BUGS) reads it."""
+    out = dict(batch)
+    if bug == "strides_ignored":
+        return {k: _strides_ignored(np.asarray(v)) for k, v in batch.items()}
+    if bug == "positions_as_float64":
+        out.update({k: _as_read_by(np.asarray(batch[k]), np.float64) for k in ("agents", "lanes")})
+    elif bug == "attributes_as_int64":
+        out["lane_attributes"] = _as_read_by(np.asarray(batch["lane_attributes"]), np.int64)
+    elif bug == "unsigned_attributes_refused":
+        raw = np.asarray(batch["lane_attributes"])
+        cleaned = np.where(np.asarray(batch["lanes_mask"])[..., None], raw, np.array(-1).astype(raw.dtype))
+        if np.any(cleaned > 99):
+            raise ValueError(f"batch['lane_attributes']: value {cleaned.max()} is outside [-1, classes - 1]")
+    elif bug == "heading_wrapped":
+        for key, index in (("agents", 4), ("lanes", 2)):
+            a = np.array(batch[key], dtype=np.float64)
+            if a.shape[-1] > index:
+                a[..., index] = np.arctan2(np.sin(a[..., index]), np.cos(a[..., index]))
+            out[key] = a
+    elif bug == "gaps_forward_filled":
+        out["agents"] = _forward_filled(np.asarray(batch["agents"]))
+    elif bug == "history_packed":
+        out["agents"] = _packed(np.asarray(batch["agents"]))
+    return out
 
 
 def _relu(x):
@@ -91,6 +187,8 @@ def _lstm(x, w_in, w_rec, bias, bug):
 def _layer_norm(x, gamma, beta, eps, bug):
     if bug == "ln_eps":
         eps = 1e-5
+    if bug == "ln_eps_keras":
+        eps = 1e-3
     if bug == "ln_no_affine":
         gamma, beta = np.ones_like(gamma), np.zeros_like(beta)
     if bug == "ln_unbiased":
@@ -164,8 +262,8 @@ def _block(query, attended, p, eps, bug):
     return _layer_norm(x + ffn, p["norm2.weight"], p["norm2.bias"], eps, bug)
 
 
-def _mlp(x, p, act):
-    n = len([k for k in p if k.endswith(".weight")])
+def _mlp(x, p, act, bug=None):
+    n = 4 if bug == "decoder_depth_of_paper" else len([k for k in p if k.endswith(".weight")])
     for i in range(n):
         x = linear(x, p[f"layers.{i}.weight"], p[f"layers.{i}.bias"])
         if i < n - 1:
@@ -177,7 +275,13 @@ def broken_forward(weights, batch, config, bug: str | None = None, dtype=np.floa
     """The reference's forward pass with the porting bug `bug` (a key of FORWARD_BUGS, or None)."""
     if bug is not None and bug not in FORWARD_BUGS:
         raise ValueError(f"bug: expected one of {sorted(FORWARD_BUGS)}, got {bug!r}")
+    if bug in INPUT_BUGS:
+        batch = _read_inputs(batch, bug)
     x = validate_batch(batch, config)
+    if bug == "state_of_paper":
+        x["agents"][..., 5:] = 0.0
+    if bug == "waypoint_of_paper":
+        x["lanes"][..., 3:] = 0.0
     if bug == "padding_not_cleared":
         x["agents"] = np.asarray(batch["agents"], dtype=np.float64)
         x["lanes"] = np.asarray(batch["lanes"], dtype=np.float64)
@@ -211,7 +315,9 @@ def broken_forward(weights, batch, config, bug: str | None = None, dtype=np.floa
     pm = subtree(w, "map_encoder")
     e = act(linear(lanes, pm["waypoint.weight"], pm["waypoint.bias"]))  # [B, L, W, P]
     g = (np.mean if bug == "mean_pool" else np.max)(e, axis=-2, keepdims=True)  # [B, L, 1, P]
-    if bug == "onehot_negative_index":
+    if bug == "attribute_classes_of_paper":
+        onehot = one_hot_lane_attributes(attributes[..., :3], (3, 2, 2))
+    elif bug == "onehot_negative_index":
         onehot = np.concatenate([np.eye(c)[attributes[..., i]] for i, c in enumerate(config.lane_attribute_classes)], -1)
     else:
         onehot = one_hot_lane_attributes(attributes, config.lane_attribute_classes)
@@ -248,14 +354,14 @@ def broken_forward(weights, batch, config, bug: str | None = None, dtype=np.floa
     if bug == "decoder_input_order":
         parts = [parts[1], parts[0], parts[2]]
     decoder_input = np.concatenate(parts, axis=-1)  # [B, M, 3E]
-    y = _mlp(decoder_input, subtree(w, "trajectory_decoder"), act)  # [B, M, 2 T_f]
+    y = _mlp(decoder_input, subtree(w, "trajectory_decoder"), act, bug)  # [B, M, 2 T_f]
     if bug == "trajectory_reshape":
         trajectories = np.swapaxes(y.reshape(b, k, 2, config.future_steps), -1, -2)
     else:
         trajectories = y.reshape(b, k, config.future_steps, 2)
     if bug == "trajectory_cumsum":
         trajectories = np.cumsum(trajectories, axis=2)
-    scores = _mlp(decoder_input, subtree(w, "score_decoder"), act)[..., 0]  # [B, M]
+    scores = _mlp(decoder_input, subtree(w, "score_decoder"), act, bug)[..., 0]  # [B, M]
     if bug == "probabilities_batch_axis":
         probabilities = softmax(scores, axis=0)
     elif bug == "mode_axis_by_size":
@@ -287,4 +393,4 @@ def broken_forward(weights, batch, config, bug: str | None = None, dtype=np.floa
     }
 
 
-__all__ = ["FORWARD_BUGS", "broken_forward"]
+__all__ = ["FORWARD_BUGS", "INPUT_BUGS", "broken_forward"]

@@ -20,9 +20,10 @@ from mmtp.conformance import brute_force
 from mmtp.conformance.checks._predictions import hand_worked_losses
 from mmtp.conformance.checks.base import scaled_weights
 from mmtp.conformance.runner import run_suite
-from mmtp.conformance.strategies import BatchSpec, PredictionSpec, constructed_batch_specs
+from mmtp.conformance.strategies import (BatchSpec, PredictionSpec, constructed_batch_specs, constructed_configs,
+                                         domain_batch_specs)
 from mmtp.reference import evaluate, forward, loss
-from mmtp.spec import init_weights, small_config
+from mmtp.spec import domains, init_weights, small_config
 
 CONFIG = small_config()
 OUTPUTS = ("trajectories", "probabilities", "scores", "agent_attention", "map_attention")
@@ -39,6 +40,16 @@ def test_the_catalogue_has_40_or_more_bugs_in_every_class():
 # ---- witnesses: each bug differs from the reference on some valid input ----------------------------------
 
 def _forward_inputs(witness: str):
+    """(batch, weights, config) on which a forward bug shows."""
+    if witness == "domain":  # every dtype, layout, gap pattern, slot pattern and angle convention
+        for spec in domain_batch_specs(CONFIG):
+            yield spec.build(CONFIG), init_weights(CONFIG, 0), CONFIG
+        return
+    if witness == "configs":  # every field the model reads, varied
+        for config in constructed_configs(CONFIG):
+            for spec in constructed_batch_specs(config)[:2]:
+                yield spec.build(config), init_weights(config, 0), config
+        return
     specs = constructed_batch_specs(CONFIG) + [
         BatchSpec(4, 6, 7, 4, 0.3, 0.3, "realistic", True, 5), BatchSpec(2, 3, 0, 4, 0.3, 0.3, "realistic", True, 6),
         BatchSpec(2, 3, 4, 4, 0.3, 1.0, "realistic", True, 7)]  # lanes, every one padded
@@ -46,7 +57,7 @@ def _forward_inputs(witness: str):
     for spec in specs:
         batch = spec.build(CONFIG)
         batch["agents"][~batch["agents_mask"]] = np.nan  # padded slots hold anything
-        yield batch, weights
+        yield batch, weights, CONFIG
 
 
 def _relative_error(actual: dict, expected: dict) -> float:
@@ -66,11 +77,26 @@ def _forward_witness(bug) -> tuple[float, float]:
     """(the bug's largest relative error against the reference, a correct port's in the same precision)."""
     worst_bug, worst_ok = 0.0, 0.0
     with np.errstate(all="ignore"):
-        for batch, weights in _forward_inputs(bug.witness):
-            ref = forward(weights, batch, CONFIG)
-            worst_bug = max(worst_bug, _relative_error(broken_forward(weights, batch, CONFIG, bug.name, bug.dtype), ref))
-            worst_ok = max(worst_ok, _relative_error(broken_forward(weights, batch, CONFIG, None, bug.dtype), ref))
+        for batch, weights, config in _forward_inputs(bug.witness):
+            ref = forward(weights, batch, config)
+            try:
+                worst_bug = max(worst_bug, _relative_error(broken_forward(weights, batch, config, bug.name, bug.dtype), ref))
+            except (ValueError, IndexError, KeyError):  # raising on a valid input differs too
+                worst_bug = np.inf
+            worst_ok = max(worst_ok, _relative_error(broken_forward(weights, batch, config, None, bug.dtype), ref))
     return worst_bug, worst_ok
+
+
+def _modifies_its_inputs(name: str) -> bool:
+    """Whether the adapter of bug `name` changes a float32 batch it is handed (padded slots hold NaN)."""
+    adapter = broken_adapters.BROKEN[name](CONFIG)
+    adapter.load_weights(init_weights(CONFIG, 0))
+    batch = constructed_batch_specs(CONFIG)[0].build(CONFIG)
+    batch["agents"] = batch["agents"].astype(np.float32)
+    batch["agents"][~batch["agents_mask"]] = np.nan
+    before = batch["agents"].copy()
+    adapter.forward(batch)
+    return not np.array_equal(before, batch["agents"], equal_nan=True)
 
 
 def _prediction_inputs():
@@ -81,6 +107,9 @@ def _prediction_inputs():
     yield base.replace(ties="none", alpha=2.5, beta=0.1, seed=42)
     yield base.replace(ties="none", logit_scale=1000.0, seed=43)
     yield base.replace(batch_size=1, ties="duplicate", beta=30.0, seed=44)
+    yield base.replace(ties="none", scale="kilometres", seed=45)  # every FDE past 745 m
+    yield base.replace(ties="none", alpha=0.0, seed=46)
+    yield base.replace(ties="none", alpha=2.5, beta=0.5, number_type="numpy", seed=47)
 
 
 def _metric_inputs():
@@ -92,6 +121,8 @@ def _metric_inputs():
     yield base.replace(ties="none", near_threshold=True, miss_threshold=2.0, seed=54), False, 6
     yield base.replace(ties="none", seed=55, num_modes=8), True, 6
     yield base.replace(ties="none", near_threshold=True, miss_threshold=3.0, seed=56), True, 6
+    yield base.replace(ties="none", near_threshold=True, miss_threshold=0.0, seed=57), True, 6
+    yield base.replace(ties="none", number_type="numpy", seed=58), True, 3
 
 
 def _differs(actual: dict, expected: dict, keys) -> bool:
@@ -109,6 +140,9 @@ def _differs(actual: dict, expected: dict, keys) -> bool:
 @pytest.mark.parametrize("name", sorted(CATALOGUE))
 def test_each_bug_differs_from_the_reference_on_its_witness(name):
     bug = CATALOGUE[name]
+    if bug.witness == "in place":
+        assert _modifies_its_inputs(name) and not _modifies_its_inputs("relu")
+        return
     if bug.kind == "forward":
         worst_bug, worst_ok = _forward_witness(bug)
         assert worst_bug > max(10.0 * worst_ok, 1e-9), (worst_bug, worst_ok)
@@ -131,7 +165,7 @@ def test_each_bug_differs_from_the_reference_on_its_witness(name):
             x = spec.build()
             p = x["probabilities"] if with_p else None
             args = (x["trajectories"], x["future"], p)
-            kwargs = {"k": k, "miss_threshold": spec.miss_threshold}
+            kwargs = {"k": domains.as_number_type(k, spec.number_type), "miss_threshold": spec.number("miss_threshold")}
             if name.startswith("av2_"):  # every mode scored: K at least M
                 kwargs.update(convention="argoverse2", k=max(k, spec.num_modes))
             found.append(_differs(adapter.metrics(*args, **kwargs), evaluate(*args, **kwargs),
@@ -142,7 +176,7 @@ def test_each_bug_differs_from_the_reference_on_its_witness(name):
     with np.errstate(all="ignore"):
         for spec in _prediction_inputs():
             x = spec if isinstance(spec, dict) else spec.build()
-            alpha, beta = (0.5, 1.0) if isinstance(spec, dict) else (spec.alpha, spec.beta)
+            alpha, beta = (0.5, 1.0) if isinstance(spec, dict) else (spec.number("alpha"), spec.number("beta"))
             args = (x["trajectories"], x["scores"], x["future"])
             if bug.kind == "loss":
                 found.append(_differs(adapter.loss(*args, alpha=alpha, beta=beta), loss(*args, alpha=alpha, beta=beta),
@@ -172,10 +206,11 @@ def test_each_bug_is_killed_by_its_primary_check_in_the_ci_profile(name):
         pytest.importorskip("torch")
     report = run_suite(broken_adapters.BROKEN[name], profile="ci", seed=0, shrink=False, checks=[bug.primary])
     result = report.result(bug.primary)
-    assert result.status == "failed", (result.status, result.message)
-    assert result.falsifying_example and result.reproduce and any(not c.passed for c in result.comparisons)
+    assert result.status == bug.outcome, (result.status, result.message)
+    assert result.falsifying_example and result.reproduce
+    assert bug.outcome == "error" or any(not c.passed for c in result.comparisons)
     assert not report.passed and report.exit_code == 1
-    assert f"FAILED: {bug.primary} " in report.table()
+    assert f"{bug.outcome.upper()}: {bug.primary} " in report.table()
 
 
 def test_a_correct_float32_numpy_port_passes_the_model_checks():
