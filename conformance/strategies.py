@@ -41,8 +41,9 @@ import numpy as np
 from hypothesis import strategies as st
 
 from mmtp.spec import Config, domains
-from mmtp.spec.domains import (ANGLE_CONVENTIONS, ATTRIBUTE_VALUES, CONFIG_FIELDS, HISTORY_GAPS, INPUT_DTYPES, INT_DTYPES,
-                               LAYOUTS, MODEL_FIELDS, REAL_DTYPES, SLOT_PATTERNS, arrange, as_dtype, value_key)
+from mmtp.spec.domains import (ANGLE_CONVENTIONS, ATTRIBUTE_VALUES, CONFIG_FIELDS, DIMENSIONS, HISTORY_GAPS, INPUT_DTYPES,
+                               INT_DTYPES, LAYOUTS, MODEL_FIELDS, REAL_DTYPES, SLOT_PATTERNS, arrange, as_dtype,
+                               value_key)
 from mmtp.reference.layers import softmax
 
 from .batches import SCALES, build_batch
@@ -82,6 +83,17 @@ class Drawn:
 
 DRAWN = Drawn()
 record = DRAWN.record
+OFFERED: dict[str, set[str]] = {}
+"""{dimension: the values a strategy offered hypothesis for it}: every draw of a declared dimension
+goes through `choice`, so a test can see that each is drawn from all of its declared values."""
+
+
+def choice(draw, dimension: str, values=None, canonical: bool = False):
+    """Draw a value of `dimension` (`mmtp.spec.domains.DIMENSIONS`): from all its declared values, or
+    from `values` where a check restricts them; with `canonical`, None (the canonical form) half the time."""
+    values = tuple(DIMENSIONS[dimension].values if values is None else values)
+    OFFERED.setdefault(dimension, set()).update(value_key(v) for v in values)
+    return draw(st.sampled_from(((None,) * len(values) if canonical else ()) + values))
 
 
 def _pairs(value) -> dict:
@@ -163,17 +175,19 @@ def shape_cases(spec: BatchSpec, config: Config) -> list[str]:
     return cases or ["typical"]
 
 
-def forms_of(seed: int) -> tuple[tuple, tuple]:
-    """(dtypes, layouts) of a BatchSpec from one number (one hypothesis draw instead of twenty):
-    0 is the canonical forms (where hypothesis shrinks to); otherwise each input keeps its
-    canonical dtype and C layout half the time and takes any the contract admits else."""
-    if seed == 0:
-        return (), ()
-    rng = np.random.default_rng(seed)
-    dtypes = tuple((key, str(rng.choice(INT_DTYPES if key == "lane_attributes" else REAL_DTYPES)))
-                   for key in ("agents", "lanes", "future", "lane_attributes") if rng.random() < 0.5)
-    layouts = tuple((key, str(rng.choice(LAYOUTS))) for key in INPUT_DTYPES if rng.random() < 0.5)
-    return dtypes, layouts
+def _forms(draw) -> tuple[tuple, tuple]:
+    """(dtypes, layouts) of a BatchSpec: each input keeps its canonical dtype and C layout half the
+    time, and takes any the contract admits else (hypothesis shrinks towards the canonical)."""
+    dtypes, layouts = [], []
+    for key in ("agents", "lanes", "future", "lane_attributes"):
+        dtype = choice(draw, f"{key}.dtype", canonical=True)
+        if dtype is not None:
+            dtypes.append((key, dtype))
+    for key in INPUT_DTYPES:
+        layout = choice(draw, f"{key}.layout", canonical=True)
+        if layout is not None:
+            layouts.append((key, layout))
+    return tuple(dtypes), tuple(layouts)
 
 
 @st.composite
@@ -216,10 +230,11 @@ def batch_specs(draw, config: Config, *, min_batch_size: int = 1, max_batch_size
             lanes = batch_size
         elif coincide == "waypoints" and waypoints is None:
             w = batch_size
-        frame = draw(st.sampled_from(("centred", "centred", "moved")))
-    dtypes, layouts = forms_of(draw(st.integers(0, 2**32 - 1))) if forms else ((), ())
-    agent_pattern = draw(st.sampled_from(SLOT_PATTERNS))
-    lane_pattern = draw(st.sampled_from(SLOT_PATTERNS))
+        frame = choice(draw, "batch.frame")
+    dtypes, layouts = _forms(draw) if forms else ((), ())
+    agent_pattern = choice(draw, "agents_mask.pattern")
+    lane_pattern = choice(draw, "lanes_mask.pattern")
+    gaps = choice(draw, "agents.history_gaps", HISTORY_GAPS[1:] + HISTORY_GAPS[:1])  # shrinks to "leading"
     if lane_pattern == "none_present" and min_lanes > 0:
         lane_pattern = "random"  # a check that needs a lane slot may still have every one padded (padding 1.0)
     return BatchSpec(
@@ -229,17 +244,17 @@ def batch_specs(draw, config: Config, *, min_batch_size: int = 1, max_batch_size
         waypoints=w,
         agent_padding=draw(st.sampled_from(paddings)),
         lane_padding=draw(st.sampled_from(paddings)),
-        scale=draw(st.sampled_from(scales)),
-        partial_histories=draw(st.booleans()),
+        scale=choice(draw, "batch.scale", scales),
+        partial_histories=gaps != "none",
         seed=draw(st.integers(0, 2**32 - 1)),
         frame=frame,
         slots=slots,
-        gaps=draw(st.sampled_from(HISTORY_GAPS[1:] + HISTORY_GAPS[:1])),
+        gaps="leading" if gaps == "none" else gaps,
         agent_pattern=agent_pattern,
         lane_pattern=lane_pattern,
-        headings=draw(st.sampled_from(ANGLE_CONVENTIONS)),
-        directions=draw(st.sampled_from(ANGLE_CONVENTIONS)),
-        attributes=draw(st.sampled_from(ATTRIBUTE_VALUES)),
+        headings=choice(draw, "agents.angles"),
+        directions=choice(draw, "lanes.angles"),
+        attributes=choice(draw, "lane_attributes.values"),
         dtypes=dtypes,
         layouts=layouts,
     )
@@ -312,7 +327,7 @@ def constructed_configs(base: Config) -> list[Config]:
 @st.composite
 def configs(draw, base: Config) -> Config:
     """`base` with each field the model reads drawn from its probes (a kernel no longer than the history)."""
-    values = {name: draw(st.sampled_from(CONFIG_FIELDS[name].probes)) for name in MODEL_FIELDS}
+    values = {name: choice(draw, f"config.{name}") for name in MODEL_FIELDS}
     if values["conv_kernel"] > values["history_steps"]:
         values["conv_kernel"] = values["history_steps"]
     return base.replace(**values)
@@ -515,21 +530,21 @@ def prediction_specs(draw, *, min_batch_size: int = 1, max_batch_size: int = 4, 
         batch_size=draw(st.integers(min_batch_size, max_batch_size)),
         num_modes=draw(st.integers(min_modes, max_modes)),
         steps=draw(st.integers(min_steps, max_steps)),
-        scale=draw(st.sampled_from(tuple(scales))),
-        ties=draw(st.sampled_from(tuple(ties))),
-        near_threshold=draw(st.booleans()) if near_threshold is None else bool(near_threshold),
+        scale=choice(draw, "predictions.scale", scales),
+        ties=choice(draw, "predictions.ties", ties),
+        near_threshold=choice(draw, "predictions.near_threshold") if near_threshold is None else bool(near_threshold),
         seed=draw(st.integers(0, 2**32 - 1)),
-        miss_threshold=draw(st.sampled_from(tuple(thresholds))),
-        confidences=draw(st.sampled_from(tuple(confidences))),
-        logit_scale=draw(st.sampled_from(tuple(logit_scales))),
+        miss_threshold=choice(draw, "metrics.miss_threshold", thresholds),
+        confidences=choice(draw, "predictions.confidences", confidences),
+        logit_scale=choice(draw, "predictions.logit_scale", logit_scales),
         k=k,
-        alpha=draw(st.sampled_from(tuple(alphas))),
-        beta=draw(st.sampled_from(tuple(betas))),
-        mode_order=draw(st.sampled_from(domains.MODE_ORDERS)),
-        sample_order=draw(st.sampled_from(domains.SAMPLE_ORDERS)),
-        dtype=draw(st.sampled_from(("float64",) + domains.PREDICTION_DTYPES)) if forms else "float64",
-        layout=draw(st.sampled_from(("C",) + LAYOUTS)) if forms else "C",
-        number_type=draw(st.sampled_from(domains.NUMBER_TYPES)),
+        alpha=choice(draw, "loss.alpha", alphas),
+        beta=choice(draw, "loss.beta", betas),
+        mode_order=choice(draw, "predictions.mode_order"),
+        sample_order=choice(draw, "predictions.sample_order"),
+        dtype=(choice(draw, "predictions.dtype", canonical=True) or "float64") if forms else "float64",
+        layout=(choice(draw, "predictions.layout", canonical=True) or "C") if forms else "C",
+        number_type=choice(draw, "arguments.number_type"),
     )
 
 
@@ -538,7 +553,7 @@ def predictions(**kwargs) -> st.SearchStrategy[dict[str, np.ndarray]]:
     return prediction_specs(**kwargs).map(lambda spec: spec.build())
 
 
-__all__ = ["ALPHAS", "BETAS", "BatchSpec", "CONFIDENCES", "DRAWN", "Drawn", "LOGIT_SCALES", "MISS_THRESHOLDS", "PADDINGS",
+__all__ = ["ALPHAS", "BETAS", "BatchSpec", "CONFIDENCES", "DRAWN", "Drawn", "OFFERED", "choice", "LOGIT_SCALES", "MISS_THRESHOLDS", "PADDINGS",
            "PREDICTION_SCALES", "PredictionSpec", "THRESHOLD_DELTA", "TIES", "batch_specs", "batches", "configs",
            "constructed_batch_specs", "constructed_configs", "domain_batch_specs", "prediction_specs", "predictions",
-           "forms_of", "record", "record_config", "shape_cases", "writable"]
+           "record", "record_config", "shape_cases", "writable"]

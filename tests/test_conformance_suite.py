@@ -51,6 +51,22 @@ def test_reference_passes_the_ci_profile(reference_report):
     assert reference_report.seconds > 0
 
 
+def test_the_ci_profile_constructs_every_value_of_the_domain_and_draws_it(reference_report):
+    """Every value of every dimension of `mmtp.spec.domains` is built by a constructed example of
+    the CI profile (so no verdict depends on the seed), and is in what the profile ran; the
+    report carries the counts (`mmtp conform --stats` prints them)."""
+    from collections import Counter
+
+    from mmtp.spec.domains import undrawn
+
+    drawn, built = reference_report.drawn["drawn"], reference_report.drawn["constructed"]
+    assert undrawn(built) == [], "never constructed"
+    assert undrawn(Counter(drawn) + Counter(built)) == []
+    assert sum(drawn.values()) > sum(built.values()) > 0
+    assert reference_report.to_dict()["drawn"] == reference_report.drawn
+    assert "never drawn:" in reference_report.coverage() and "never constructed: none" in reference_report.coverage()
+
+
 def test_cli_torch_passes_and_prints_the_table(capsys, tmp_path):
     pytest.importorskip("torch")
     path = tmp_path / "torch.json"

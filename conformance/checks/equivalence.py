@@ -76,7 +76,7 @@ def configuration_examples(ctx: Context) -> list:
     B = K and on one of the domain's constructed batches, on weights of seed 0 and the scaled seed."""
     from .base import SCALED_WEIGHTS
 
-    out = []
+    out = [(ctx.config, constructed_batch_specs(ctx.config)[1], 0)]  # the profile's own values of the fields
     for i, config in enumerate(constructed_configs(ctx.config)):
         domain = domain_batch_specs(config)
         out += [(config, constructed_batch_specs(config)[0], 0), (config, domain[i % len(domain)], SCALED_WEIGHTS)]
@@ -140,7 +140,8 @@ def conditioning_spread(ctx: Context, batch: dict, weights_seed: int, seed: int,
           "reference's own spread under float32 rounding of inputs and weights",
           strategy=lambda ctx: st.tuples(batch_specs(ctx.config, scales=("far",), vary_shapes=True),
                                          st.sampled_from(ctx.weight_seeds),
-                                         st.integers(0, 2**32 - 1)), budget=0.25)
+                                         st.integers(0, 2**32 - 1)), budget=0.25,
+          examples=lambda ctx: [(spec.replace(scale="far"), seed, 5) for spec, seed in constructed_examples(ctx)[:2]])
 def far_scale(ctx: Context, example) -> list[Comparison]:
     spec, weights_seed, seed = example
     batch = spec.build(ctx.config)

@@ -59,7 +59,8 @@ def _extreme_cases() -> list[PredictionSpec]:
                          number_type="numpy", mode_order="reversed", sample_order="reversed"),
             base.replace(ties="duplicate", seed=27, dtype="int32", layout="strided", beta=3.0, alpha=0.3,
                          mode_order="by_probability"),
-            base.replace(scale="tiny", seed=28, dtype="int64", layout="readonly", beta=0.5, number_type="numpy")]
+            base.replace(scale="tiny", seed=28, dtype="int64", layout="readonly", beta=0.5, number_type="numpy"),
+            base.replace(scale="far", ties="all", seed=29, alpha=1.0)]
 
 
 @register("loss.brute_force", "loss terms, best mode, soft targets and FDEs equal their brute-force definitions "

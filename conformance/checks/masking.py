@@ -64,7 +64,8 @@ def _run(ctx: Context, example, agents: bool) -> list[Comparison]:
     dirty = writable(clean)
     present = np.argwhere(~padded)
     source = clean[data_key][tuple(present[0])] if fill == "copy" and len(present) else None
-    dirty[data_key][padded] = _fill_values(fill, dirty[data_key][padded].shape, rng, source)
+    with np.errstate(over="ignore"):  # 1e30 in a float16 array is inf: padded slots hold anything
+        dirty[data_key][padded] = _fill_values(fill, dirty[data_key][padded].shape, rng, source)
     if not agents:
         info = np.iinfo(dirty["lane_attributes"].dtype)  # out of range, as far as the drawn dtype can hold
         garbage = rng.choice(np.array([99, -7, 2**40, -2**40]).clip(info.min, info.max),

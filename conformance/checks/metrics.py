@@ -35,7 +35,7 @@ from hypothesis import strategies as st
 
 from .. import brute_force
 from ..compare import Comparison, compare, compare_exact, condition
-from ..strategies import CONFIDENCES, MISS_THRESHOLDS, PredictionSpec, prediction_specs
+from ..strategies import CONFIDENCES, MISS_THRESHOLDS, PredictionSpec, choice, prediction_specs
 from ..strategies import record
 from ._predictions import best_mode_comparison, hand_worked_losses, inputs, number, rotate, unique_best
 from .base import Context, Example, register
@@ -114,8 +114,15 @@ def _metrics_strategy(ks=KS, **kwargs):
     miss threshold and the kind of confidences drawn too (issue 15, gaps 5 to 7)."""
     kwargs.setdefault("thresholds", MISS_THRESHOLDS)
     kwargs.setdefault("confidences", CONFIDENCES)
-    return st.sampled_from(tuple(ks)).flatmap(
-        lambda k: st.tuples(prediction_specs(k=k, **kwargs), st.booleans(), st.just(k)))
+    @st.composite
+    def draw_k(draw):
+        return choice(draw, "metrics.k", tuple(ks))
+
+    @st.composite
+    def with_probabilities(draw):
+        return choice(draw, "metrics.probabilities")
+
+    return draw_k().flatmap(lambda k: st.tuples(prediction_specs(k=k, **kwargs), with_probabilities(), st.just(k)))
 
 
 def constructed_cases() -> list[tuple]:
@@ -242,9 +249,24 @@ def ties(ctx: Context, example) -> list[Comparison]:
     return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k, threshold=threshold_of(spec))
 
 
+def mode_count_cases() -> list[tuple]:
+    """Run every time: every K of the domain, with fewer, as many and more modes than K by turns,
+    at every miss threshold, with and without probabilities, scales and ties varied."""
+    from mmtp.spec.domains import KS, MISS_THRESHOLDS, PREDICTION_SCALES, TIES
+
+    out = []
+    for i, k in enumerate(KS):
+        m = max(1, k + (i % 3) - 1)  # K - 1, K, K + 1
+        spec = PredictionSpec(batch_size=2, num_modes=m, steps=3, scale=PREDICTION_SCALES[i % len(PREDICTION_SCALES)],
+                              ties=TIES[i % len(TIES)], near_threshold=i % 2 == 0, seed=60 + i, k=k,
+                              miss_threshold=MISS_THRESHOLDS[i % len(MISS_THRESHOLDS)], confidences="unnormalised")
+        out.append((spec, i % 4 != 3, k))
+    return out
+
+
 @register("metrics.mode_count", "fewer, as many or more modes than K: the first K (by probability) are scored",
           strategy=lambda ctx: _metrics_strategy(ks=range(1, 9), min_modes=1, max_modes=12),
-          requires=("metrics",), uses_model=False)
+          requires=("metrics",), uses_model=False, examples=lambda ctx: mode_count_cases())
 def mode_count(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
     x = inputs(ctx, spec)

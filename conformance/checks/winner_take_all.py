@@ -24,7 +24,7 @@ from hypothesis import assume
 
 from .. import brute_force
 from ..compare import Comparison, compare, condition
-from ..strategies import ALPHAS, BETAS, LOGIT_SCALES, batch_specs, prediction_specs
+from ..strategies import ALPHAS, BETAS, LOGIT_SCALES, batch_specs, prediction_specs, record
 from ._predictions import inputs, number
 from .base import Context, register
 
@@ -56,6 +56,8 @@ def _prepared(ctx: Context, spec):
     _no_near_tie(ctx, fdes)
     # drawn: several wrong formulations coincide at 0.5 and 1
     alpha, beta = number(spec, "alpha", ALPHA), number(spec, "beta", BETA)
+    record("loss.alpha", float(alpha))
+    record("loss.beta", float(beta))
     got = ctx.call("loss_gradients", x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     want = brute_force.loss_gradients(x["trajectories"], x["scores"], x["future"], alpha=alpha, beta=beta)
     return x, fdes, got, want
