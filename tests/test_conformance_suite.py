@@ -173,6 +173,16 @@ def test_cli_list(capsys):
     assert code == 0 and "equivalence.outputs" in out and "winner_take_all.model_gradients" in out
 
 
+def test_cli_stats_prints_what_was_drawn_of_each_dimension(capsys):
+    code, out, _ = _cli(capsys, "--impl", "reference", "--check", "metrics.ties", "--stats", "--quiet")
+    assert code == 0
+    table = out.split("dimension")[-1]
+    row = next(line for line in table.splitlines() if line.startswith("predictions.ties") and "'cut'" in line)
+    drawn, constructed = map(int, row.split()[-2:])
+    assert drawn > 0 and constructed > 0  # the ties check draws cut ties and constructs them
+    assert "never drawn:" in out and "agents.history_gaps" in out  # a batch dimension this check never draws
+
+
 def test_cli_xfail_and_skip_lists(capsys, tmp_path):
     xfail = tmp_path / "xfail.txt"
     xfail.write_text("# known bug\nmetrics.miss_threshold\nno.such.check  # stale entry\n")
