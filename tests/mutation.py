@@ -17,6 +17,7 @@ Not part of the default test run (it takes tens of minutes on the 2-core machine
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import re
 import subprocess
@@ -122,21 +123,23 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("groups", nargs="*", help=f"groups to run: {', '.join(GROUPS)} (default: all)")
     parser.add_argument("--report-only", action="store_true", help="write docs/mutation.md from the last results")
+    parser.add_argument("--mutants", metavar="GLOB", action="append", default=[],
+                        help="run only these mutants (mutmut's names, e.g. 'torch_impl.training.state.*'), as a group")
     args = parser.parse_args(argv)
     unknown = [g for g in args.groups if g not in GROUPS]
     if unknown:
         parser.error(f"unknown groups {unknown}; known are {list(GROUPS)}")
-    groups = args.groups or list(GROUPS)
+    groups = [GROUPS[g] for g in (args.groups or ([] if args.mutants else list(GROUPS)))] + args.mutants
     saved = json.loads(RESULTS.read_text()) if RESULTS.exists() else {"results": {}, "seconds": {}}
     if not args.report_only:
-        for group in groups:
+        for glob in groups:
             start = time.perf_counter()
-            run_mutmut([GROUPS[group]])
-            saved["seconds"][group] = round(time.perf_counter() - start)
+            run_mutmut([glob])
+            saved["seconds"][glob] = round(time.perf_counter() - start)
             fresh = read_results()
-            prefix = GROUPS[group][:-1]
-            saved["results"] = {**{k: v for k, v in saved["results"].items() if not k.startswith(prefix)},
-                                **{k: v for k, v in fresh.items() if k.startswith(prefix)}}
+            pattern = re.compile(fnmatch.translate(glob))
+            saved["results"] = {**{k: v for k, v in saved["results"].items() if not pattern.match(k)},
+                                **{k: v for k, v in fresh.items() if pattern.match(k) and v != "not checked"}}
             RESULTS.write_text(json.dumps(saved, indent=1, sort_keys=True) + "\n")
     write_report(saved["results"], saved["seconds"])
     _, below = table(saved["results"])
