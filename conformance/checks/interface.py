@@ -28,13 +28,15 @@ def expected_shapes(ctx: Context, batch: dict) -> dict[str, tuple[int, ...]]:
 
 
 def edge_specs(ctx: Context) -> list[BatchSpec]:
-    """Hand-picked edge cases: target alone and no lanes; all lanes padded; all neighbours padded."""
+    """Hand-picked edge cases: target alone and no lanes; all lanes padded; all neighbours padded;
+    as many samples as modes (B = K: an axis found by its size is then the wrong one)."""
     w = ctx.config.waypoints_per_lane
     base = BatchSpec(batch_size=2, agent_slots=1, lane_slots=0, waypoints=w, agent_padding=0.0, lane_padding=0.0,
                      scale="realistic", partial_histories=False, seed=0)
     return [base, base.replace(agent_slots=4, lane_slots=3, lane_padding=1.0, seed=1),
             base.replace(agent_slots=5, lane_slots=6, agent_padding=1.0, seed=2),
-            base.replace(batch_size=1, agent_slots=11, lane_slots=40, scale="zero", seed=3)]
+            base.replace(batch_size=1, agent_slots=11, lane_slots=40, scale="zero", seed=3),
+            base.replace(batch_size=ctx.config.num_modes, agent_slots=3, lane_slots=2, seed=4)]
 
 
 def _shape(name: str, a: np.ndarray, want: tuple[int, ...]) -> Comparison:
