@@ -78,7 +78,8 @@ def table(results: dict[str, str]) -> tuple[str, list[str]]:
     for name, status in results.items():
         kind = "equivalent" if name in EQUIVALENT and status == "survived" else status
         by_module[module_of(name)][kind] += 1
-    lines = ["| module | mutants | killed | survived | no tests | equivalent | killed of the non-equivalent |",
+    lines = ["| module | mutants | killed (a test failed, or ran past 60x its time) | survived | no tests | equivalent | "
+             "killed of the non-equivalent |",
              "|---|---|---|---|---|---|---|"]
     below = []
     total = Counter()
@@ -90,7 +91,8 @@ def table(results: dict[str, str]) -> tuple[str, list[str]]:
         total.update(c)
         if rate < 0.9:
             below.append(module)
-        lines.append(f"| `{module}` | {sum(c.values())} | {killed} | {c['survived'] + c['suspicious']} | "
+        timeouts = f" ({c['timeout']} by a timeout)" if c["timeout"] else ""
+        lines.append(f"| `{module}` | {sum(c.values())} | {killed}{timeouts} | {c['survived'] + c['suspicious']} | "
                      f"{c['no tests']} | {c['equivalent']} | {100 * rate:.1f}% |")
     killed = total["killed"] + total["timeout"] + total["segfault"]
     counted = sum(total.values()) - total["equivalent"]
