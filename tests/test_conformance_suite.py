@@ -343,7 +343,7 @@ def test_pytest_entry_point_runs_the_checks(tmp_path):
                           "mmtp.conformance.test_conformance", "-k", "metrics or model_gradients or equivalence"],
                          capture_output=True, text=True, env=env, cwd=tmp_path)
     assert run.returncode == 0, run.stdout + run.stderr
-    assert "11 passed, 1 skipped" in run.stdout  # 7 metrics, 4 equivalence checks; model gradients not supported
+    assert "12 passed, 1 skipped" in run.stdout  # 7 metrics, 5 equivalence checks; model gradients not supported
     assert "not supported: the adapter lacks ['model_gradients']" in run.stdout
 
 
