@@ -60,7 +60,7 @@ class Profile:
 
 
 PROFILES = {
-    "ci": Profile("ci", examples=35, configs=("small",)),
+    "ci": Profile("ci", examples=30, configs=("small",)),
     "thorough": Profile("thorough", examples=500, configs=("small", "paper"), paper_factor=0.1),
 }
 

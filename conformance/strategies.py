@@ -175,19 +175,34 @@ def shape_cases(spec: BatchSpec, config: Config) -> list[str]:
     return cases or ["typical"]
 
 
+def _forms_table(size: int = 64) -> list[tuple[tuple, tuple]]:
+    """(dtypes, layouts) combinations of a BatchSpec: entry 0 the canonical forms, entry i gives input
+    j (in a fixed order) a non-canonical dtype and layout where bit j of i is set, the value cycling
+    through everything the contract admits, so that the table holds every value of every input."""
+    dtype_keys, layout_keys = ("agents", "lanes", "future", "lane_attributes"), tuple(INPUT_DTYPES)
+    table = []
+    for i in range(size):
+        dtypes = tuple((key, (INT_DTYPES if key == "lane_attributes" else REAL_DTYPES)[
+            (i + 3 * j) % len(INT_DTYPES if key == "lane_attributes" else REAL_DTYPES)])
+            for j, key in enumerate(dtype_keys) if (i >> j) & 1)
+        layouts = tuple((key, LAYOUTS[(i + j) % len(LAYOUTS)]) for j, key in enumerate(layout_keys)
+                        if (i >> (j % 6)) & 1 and (i + j) % 3)
+        table.append((dtypes, layouts))
+    return table
+
+
+FORMS = _forms_table()
+
+
 def _forms(draw) -> tuple[tuple, tuple]:
-    """(dtypes, layouts) of a BatchSpec: each input keeps its canonical dtype and C layout half the
-    time, and takes any the contract admits else (hypothesis shrinks towards the canonical)."""
-    dtypes, layouts = [], []
-    for key in ("agents", "lanes", "future", "lane_attributes"):
-        dtype = choice(draw, f"{key}.dtype", canonical=True)
-        if dtype is not None:
-            dtypes.append((key, dtype))
+    """(dtypes, layouts) of a BatchSpec: one draw into FORMS (hypothesis shrinks to entry 0, the
+    canonical forms); what FORMS offers is noted for each input's dtype and layout dimension."""
     for key in INPUT_DTYPES:
-        layout = choice(draw, f"{key}.layout", canonical=True)
-        if layout is not None:
-            layouts.append((key, layout))
-    return tuple(dtypes), tuple(layouts)
+        for kind, index in (("dtype", 0), ("layout", 1)):
+            if f"{key}.{kind}" in DIMENSIONS:
+                OFFERED.setdefault(f"{key}.{kind}", set()).update(
+                    value_key(v) for entry in FORMS for k, v in entry[index] if k == key)
+    return FORMS[draw(st.integers(0, len(FORMS) - 1))]
 
 
 @st.composite

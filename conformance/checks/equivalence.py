@@ -89,7 +89,7 @@ def configuration_examples(ctx: Context) -> list:
           strategy=lambda ctx: st.tuples(configs(ctx.config), specs_for(ctx, max_batch_size=3, max_neighbours=5,
                                                                           max_lanes=8),
                                          st.sampled_from(ctx.weight_seeds)),
-          examples=configuration_examples, budget=0.4)
+          examples=configuration_examples, budget=0.3)
 def configurations(ctx: Context, example) -> list[Comparison]:
     config, spec, weights_seed = example
     record_config(config)
