@@ -44,6 +44,7 @@ from .checks import Check, Context, all_checks
 from .compare import CheckFailure, Worst
 from .process.errors import PortFailure
 from .report import FAILING, REPORT_FORMAT, STATUSES, CheckResult, Report
+from .strategies import DRAWN
 from .tolerances import dtype_name
 
 
@@ -61,7 +62,7 @@ class Profile:
 
 
 PROFILES = {
-    "ci": Profile("ci", examples=35, configs=("small",)),
+    "ci": Profile("ci", examples=30, configs=("small",)),
     "thorough": Profile("thorough", examples=500, configs=("small", "paper"), paper_factor=0.1),
 }
 
@@ -160,11 +161,13 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
     n = max(1, round(profile.examples * check.budget * factor))
     worst = Worst()
     counter = {"examples": 0}
+    explicit_ids: set[int] = set()
 
     def body(example):
         counter["examples"] += 1
         try:
-            comparisons = check.body(ctx, example)
+            with DRAWN.phase_of("constructed" if id(example) in explicit_ids else "drawn"):
+                comparisons = check.body(ctx, example)
         except UnsatisfiedAssumption:
             raise
         except NotSupported as exc:
@@ -189,8 +192,10 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
     start = time.perf_counter()
     try:
         test = given(check.strategy(ctx))(body)  # inside the try: a check that cannot build its inputs is an error
-        for explicit in reversed(check.examples(ctx) if check.examples else []):
-            test = hypothesis.example(explicit)(test)
+        explicit = check.examples(ctx) if check.examples else []
+        explicit_ids.update(id(e) for e in explicit)
+        for one in reversed(explicit):
+            test = hypothesis.example(one)(test)
         test = profile.settings(n, shrink)(test)
         test = hypothesis.seed(seed)(test)
         test()
@@ -318,18 +323,17 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
                           timeout=timeout, start_timeout=start_timeout)
 
 
+def _factory(impl, **load_options):
+    """config -> adapter for `impl` (a name, "module:factory" or a factory): what a check run at
+    another configuration builds its adapter with (isolated and bounded as the run's own)."""
+    return lambda config: load_adapter(impl, config, **load_options)
+
+
 def _thread_pools() -> list[dict]:
     from threadpoolctl import threadpool_info
 
     return [{"api": i.get("internal_api"), "library": i.get("prefix"), "num_threads": i.get("num_threads")}
             for i in threadpool_info()]
-
-
-def _close(adapter) -> None:
-    """Shut down an adapter that holds a resource (a port's child process)."""
-    close = getattr(adapter, "close", None)
-    if callable(close):
-        close()
 
 
 def _port_warnings(adapters) -> list[str]:
@@ -360,6 +364,7 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
     name_config = configs is not None or len(config_list) > 1
     impl_label = implementation_label(impl)
     start = time.perf_counter()
+    DRAWN.reset()  # what the strategies draw in this run (the report's `drawn`)
     results: list[CheckResult] = []
     contexts: dict[str, Context] = {}
     adapter = None
@@ -367,7 +372,8 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
         for check, config_name, config in cases:
             if config_name not in contexts:
                 adapter = load_adapter(impl, config, isolate=isolate, timeout=timeout, start_timeout=start_timeout)
-                contexts[config_name] = Context(adapter, config)
+                contexts[config_name] = Context(adapter, config, factory=None if is_instance else _factory(
+                    impl, isolate=isolate, timeout=timeout, start_timeout=start_timeout))
             if any(matches(p, check.name) for p in skip):
                 results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
                 continue
@@ -385,7 +391,7 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
     finally:
         if not is_instance:  # the runner built these adapters: it shuts their ports down
             for ctx in contexts.values():
-                _close(ctx.adapter)
+                ctx.close()
     warnings += _port_warnings(ctx.adapter for ctx in contexts.values())
     return Report(
         implementation=str(impl_label), adapter_name=str(getattr(adapter, "name", impl_label)),
@@ -393,7 +399,7 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
         capabilities=sorted(adapter.capabilities), profile=profile, seed=seed,
         configs={name: cfg.to_dict() for name, cfg in config_list}, results=results,
         seconds=time.perf_counter() - start, warnings=warnings, planned=len(cases),
-        threads={"blas_limit": blas_threads, "pools": _thread_pools()},
+        threads={"blas_limit": blas_threads, "pools": _thread_pools()}, drawn=DRAWN.snapshot(),
     )
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mmtp.cli import main as mmtp_main
-from mmtp.conformance import NotSupported, load_adapter
+from mmtp.conformance import NotSupported, all_checks, load_adapter
 from mmtp.conformance.batches import random_batch
 from mmtp.conformance.process import ProcessAdapter
 from mmtp.conformance.process.frames import encode_frame
@@ -66,7 +66,8 @@ def test_conform_exec_passes_every_check_its_capabilities_cover(binary):
     assert report.dtype == "float32" and report.capabilities == ["attention", "forward", "intermediates"]
     by_status = {s: {r.name for r in report.results if r.status == s} for s in ("passed", "not supported")}
     assert {name.split(".")[0] for name in by_status["passed"]} == FORWARD_CHECKS
-    assert len(by_status["passed"]) == 17 and len(by_status["passed"]) + len(by_status["not supported"]) == 30
+    covered = {c.name for c in all_checks() if set(c.requires) <= {"forward", "attention", "intermediates"}}
+    assert by_status["passed"] == covered and by_status["not supported"] == {c.name for c in all_checks()} - covered
     assert report.worst()[0] < 0.5, report.worst()  # within half of every float32 tolerance
 
 
