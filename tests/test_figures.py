@@ -7,7 +7,8 @@ sensor log (long ids in the title) and an Argoverse 2 scenario.
   states the share of that mode's attention its drawn waypoints hold, which equals the
   share computed here from the outputs;
 - Fig. 3: every mode is in the legend with its probability, labels at the trajectories' ends
-  do not overlap; each mode has one colour, the same in Fig. 3 and Fig. 4.
+  do not overlap and are drawn in a white outline; each mode has one colour, the same in
+  Fig. 3 and Fig. 4.
 
 The weights are the suite's seed 3 pushed large (attention logits x9): random weights of
 the paper's size spread the attention almost uniformly (1/400 a waypoint, below the 0.01
@@ -25,6 +26,7 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
+from matplotlib import patheffects  # noqa: E402
 from matplotlib.colors import to_hex  # noqa: E402
 from matplotlib.text import Text  # noqa: E402
 
@@ -136,6 +138,10 @@ def test_figures_keep_text_inside_and_show_all_the_attention(kind, predictor):
     renderer = figure.canvas.get_renderer()
     labels = [t for t in ax.texts if re.fullmatch(r"\d\.\d\d", t.get_text())]
     assert labels, "no probability is written at a trajectory's end"
+    for t in labels:  # each in a white outline (a stroke under the glyphs), readable over dark lines
+        strokes = [e for e in t.get_path_effects() if isinstance(e, patheffects.withStroke)]
+        assert strokes and all(to_hex(e._gc["foreground"]) == "#ffffff" and e._gc["linewidth"] >= 2
+                               for e in strokes), (t.get_text(), t.get_path_effects())
     boxes = [t.get_window_extent(renderer) for t in labels]
     assert not [(i, j) for i in range(len(boxes)) for j in range(i) if boxes[i].overlaps(boxes[j])]
     assert len(set(map(to_hex, (mode_colour(m) for m in range(len(prob)))))) == len(prob)

@@ -37,6 +37,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import textwrap  # noqa: E402
 
+from matplotlib import patheffects  # noqa: E402
 from matplotlib.colors import LinearSegmentedColormap, Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
@@ -52,6 +53,8 @@ LANE_DOT = dict(color="0.65", s=4, zorder=1, linewidths=0)
 TARGET = dict(color="tab:blue", lw=2.2, zorder=4)
 NEIGHBOUR = dict(color="tab:orange", lw=1.2, alpha=0.9, zorder=3)
 TRUTH = dict(color="tab:red", lw=2.0, ls="--", zorder=5)
+# a white outline around the labels at the trajectories' ends: readable over dark lines
+LABEL_HALO = (patheffects.withStroke(linewidth=2.5, foreground="white"),)
 # one colour per mode, the same in Fig. 3 and Fig. 4: none of the target's blue, the neighbours'
 # orange, the ground truth's red, the lanes' grey or the attention's purple (Dark2, then more)
 MODE_COLOURS = ("#1b9e77", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#4d4d4d", "#17becf", "#8c564b")
@@ -172,9 +175,9 @@ def scene_title(sample: Sample, label: str) -> str:
 
 
 def _label_endpoints(fig: Figure, ax, ends: list[np.ndarray], texts: list[str], colours: list[str]) -> None:
-    """Write each text next to its end point, at the first of a few offsets where it overlaps no
-    label written before and stays inside the axes; a label with no such place is left out
-    (the legend names every mode)."""
+    """Write each text next to its end point, in a white outline (`LABEL_HALO`), at the first of
+    a few offsets where it overlaps no label written before and stays inside the axes; a label
+    with no such place is left out (the legend names every mode)."""
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     frame = ax.get_window_extent(renderer)
@@ -183,7 +186,7 @@ def _label_endpoints(fig: Figure, ax, ends: list[np.ndarray], texts: list[str], 
     for end, text, colour in zip(ends, texts, colours):
         for dx, dy in offsets:
             label = ax.annotate(text, end, xytext=(dx, dy), textcoords="offset points", fontsize=7.5,
-                                color=colour, fontweight="bold", zorder=7)
+                                color=colour, fontweight="bold", zorder=7, path_effects=LABEL_HALO)
             box = label.get_window_extent(renderer)
             inside = frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1
             if inside and not any(box.overlaps(other) for other in placed):
