@@ -5,7 +5,8 @@ environment and a toy user repository outside this one (in a temporary folder) w
 holds its own adapter, and runs the workflow's `run:` steps, as GitHub's bash would
 (`bash -eo pipefail`), in that repository with the environment's `bin/` first on PATH:
 
-- the wheel alone (no extra) refuses `mmtp conform` with a message naming the extra;
+- the wheel alone (no extra) refuses `mmtp conform` with a message naming the extra, and
+  run from a checkout's root (whose ./mmtp shadows it) imports the checkout's sub-packages;
 - with the workflow's install step, a correct port passes: every step exits 0, the JUnit
   XML report is written and lists no failure or error;
 - a broken port (padded lanes not masked) fails the gate step, and the JUnit report says
@@ -166,6 +167,11 @@ def test_workflow_as_pasted_passes_a_correct_port_and_fails_a_broken_one(tmp_pat
     assert refused.returncode == 2, refused.stdout + refused.stderr
     assert "install mmtp[conformance]" in refused.stderr, refused.stderr
     assert "Traceback" not in refused.stderr
+    # the wheel, run from a checkout's root, where ./mmtp shadows the installed package: the
+    # checkout's own sub-packages import (mmtp/__init__.py adds the root to its path)
+    shadowed = run(["python", "-c", "import mmtp.spec, mmtp.reference; print(mmtp.spec.__file__)"], source, env)
+    assert shadowed.returncode == 0, shadowed.stderr
+    assert shadowed.stdout.strip() == str(source / "spec" / "__init__.py"), shadowed.stdout
 
     # 4. the workflow's steps, as pasted, on the correct port
     good = "toyport.conformance_adapter:make_adapter"
