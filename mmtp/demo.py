@@ -9,8 +9,8 @@ Six steps, each with a progress bar or a one-line status:
 1. scenes: training, validation and held-out synthetic junction scenes (where the futures
    branch), encoded by `mmtp.scenes` (with --data: the items under PATH, the last one held out);
 2. training: `DEMO_CONFIG` (a small model, six modes) with `mmtp train`'s own trainer
-   (`mmtp.torch_impl.training.train`), about a minute on a 2-core CPU; best checkpoint by
-   validation minFDE;
+   (`mmtp.torch_impl.training.train`), 10 epochs of 201 steps; best checkpoint by validation
+   minFDE;
 3. evaluation on the held-out scenes: minADE, minFDE, brier-minFDE and MR at K = 6 and K = 1
    for the model, constant velocity and the six-mode physics baseline (probabilities fitted on
    the training scenes), all by `mmtp evaluate`'s code (`evaluate_model`);
@@ -22,6 +22,13 @@ Six steps, each with a progress bar or a one-line status:
 6. report: Fig. 3 and Fig. 4 (`mmtp.viz`) of a held-out sample, the learning curves,
    summary.json (metrics, baselines, agreement, verdict, timings) and summary.md, in the
    output folder, whose path is printed last.
+
+Deterministic: every seed is fixed (the scenes, the weights, the sample order, the suite's
+examples) and everything runs on one thread (torch, and NumPy's BLAS), so the same version
+prints the same numbers on every run of a machine of the same kind; only the times and the
+folder's name change. Measured on a 2-core CPU machine shared with other jobs (load average
+about 12): 3 min of CPU (2 min 10 s of it training), 22 min wall; without other work it
+takes about the CPU time.
 
 `run_demo(...)` is the same as a function; its size arguments let a test run it shorter.
 """
@@ -61,18 +68,23 @@ class DemoSize:
     batch_size: int = 16
     learning_rate: float = 1e-3  # the paper's 1e-4 (batch 64) is for 100 epochs on 200k scenarios
     agreement_samples: int = 32
-    seed: int = 0
-    threads: int = 1  # torch threads for the whole demo (see run_demo)
+    seed: int = 0  # scenes (seed + 1, + 2, + 3), weights, sample order, the suite's examples
+    threads: int = 1  # torch and BLAS threads for the whole demo (see run_demo)
     suite_checks: tuple[str, ...] | None = None  # the suite's checks to run (None: the whole CI profile)
-
-
-# The shorter run of tests/test_demo.py: a tenth of the training steps, one section of the suite.
-QUICK = DemoSize(train_scenes=100, val_scenes=8, test_scenes=30, epochs=3, suite_checks=("determinism",))
 
 
 def _status(step: int, text: str) -> None:
     """The one status line of demo step `step`."""
     print(f"[{step}/{STEPS}] {text}", flush=True)
+
+
+def _shown(path: str | Path) -> str:
+    """A path as printed: relative to the working directory when inside it."""
+    path = Path(path)
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def _fresh_out_dir() -> Path:
@@ -263,19 +275,23 @@ def run_demo(out: str | Path | None = None, data: str | Path | None = None, *, s
              config: Config = DEMO_CONFIG, suite: bool = True, progress: bool = True) -> dict[str, Any]:
     """Run the six steps (module docstring); write everything into `out`; return the summary.
 
-    Torch runs on `size.threads` threads (1 by default) for the demo's duration: this model's
-    operations are small, and on a 2-core machine shared with other work a second intra-op
-    thread spins more than it computes (measured: 0.06 s of CPU per training step on one
-    thread, 0.48 s on two, this project's 2-core dev machine under load).
+    Torch and the BLAS / OpenMP pools (NumPy's, SciPy's: `threadpoolctl`) run on `size.threads`
+    threads (1 by default) for the demo's duration, and every seed is `size.seed` (or derived
+    from it): the printed numbers are then the same on every run. One thread is also the faster
+    choice here: this model's operations are small, and on a 2-core machine shared with other
+    work a second intra-op thread spins more than it computes (measured: 0.06 s of CPU per
+    training step on one thread, 0.48 s on two, this project's 2-core dev machine under load).
     """
     import torch
+    from threadpoolctl import threadpool_limits
 
     threads = torch.get_num_threads()
     torch.set_num_threads(size.threads)
     try:
-        demo = DemoRun(Path(out) if out is not None else _fresh_out_dir(), size, config, progress)
-        demo.out.mkdir(parents=True, exist_ok=True)
-        return _run_demo(demo, data, suite)
+        with threadpool_limits(limits=size.threads):
+            demo = DemoRun(Path(out) if out is not None else _fresh_out_dir(), size, config, progress)
+            demo.out.mkdir(parents=True, exist_ok=True)
+            return _run_demo(demo, data, suite)
     finally:
         torch.set_num_threads(threads)
 
@@ -333,7 +349,7 @@ def _training(demo: DemoRun, splits: Splits):
         model = load_model(result.best_checkpoint)
     _status(2, f"training: {result.epoch} epochs, {result.step} steps in {demo.seconds['training']:.0f} s "
                f"({demo.cpu['training']:.0f} s of CPU); best epoch "
-               f"{result.best_epoch + 1} (validation minFDE {result.best_min_fde:.2f} m); {result.best_checkpoint}")
+               f"{result.best_epoch + 1} (validation minFDE {result.best_min_fde:.2f} m); {_shown(result.best_checkpoint)}")
     return settings, result, model
 
 
@@ -371,7 +387,8 @@ def _conformance(demo: DemoRun) -> dict[str, Any]:
     with demo.timed("conformance"):
         bar = tqdm(total=len(all_checks()) if checks is None else None, desc="conformance (ci)", unit="check",
                    disable=not demo.progress, leave=False, dynamic_ncols=True)
-        report = run_suite("torch", "ci", checks=checks, progress=lambda r: bar.update(1))
+        report = run_suite("torch", "ci", seed=demo.size.seed, checks=checks, progress=lambda r: bar.update(1),
+                           blas_threads=demo.size.threads)
         bar.close()
         report.write_json(demo.out / "conformance.json")
     conformance = {"verdict": "passed" if report.passed else "failed", "counts": report.counts(),
@@ -451,7 +468,7 @@ def _json_default(value):
 
 def _demo(args: argparse.Namespace) -> int:
     summary = run_demo(args.out, args.data)
-    print(summary["out"])
+    print(_shown(summary["out"]))
     return 0
 
 
