@@ -11,8 +11,8 @@ Default run (fast):
 
 Slow profile (`python -m pytest -m slow`): each page's blocks are run, in order, in a fresh
 folder, as a user would: a ```python block whose first line is a comment naming a file
-(`# mypkg/port_adapter.py`) is written to that file; the others run in one namespace per
-page; each `mmtp` command line then runs in a shell in that folder, after the substitutions
+(`# mypkg/port_adapter.py`) is written to that file before anything runs (a page may show
+the command before the file it uses); the others run in order, in one namespace per page; each `mmtp` command line then runs in a shell in that folder, after the substitutions
 of `SUBSTITUTIONS` (small sizes, the shared data for placeholders; each with its reason).
 docs/walkthrough.md's Python is run by tests/test_walkthrough.py, which also compares what
 it prints. The commands in `NOT_RUN` are parsed but not run, each for the reason given.
@@ -235,20 +235,25 @@ SUBSTITUTIONS = [
     (r"--workers \d+", "--workers 1", "the test machine's cores"),
     (r"--device cuda", "--device cpu", "no GPU"),
     (r"--synthetic 1000\b", "--synthetic 20", "small sizes"),
-    (r"^(mmtp train .*)$", r"\1 --config small --epochs 1 --max-steps 4 --no-progress",
-     "small sizes: a tiny model, four steps (the commands after it use its checkpoint)"),
+    (r"^(mmtp scenes encode (?!.*--config).*)$", r"\1 --config small",
+     "small sizes: the caches that the training commands read hold the tiny model's sizes"),
+    (r"^(mmtp train .*)$", r"\1 --config small --epochs 1 --batch-size 256 --no-progress",
+     "small sizes: one epoch of a tiny model in batches of 256 (a hundred steps on the shared sensor logs), "
+     "so that the commands after it have its best.pt"),
     (r"vectors export DIR --config paper", "vectors export golden-paper --config small",
      "the paper's set is 51 MB a weight file"),
     (r"\bDIR\b", "golden", "a placeholder: the set the page exported"),
 ]
 NOT_RUN = {
-    "mmtp demo": ".ci/run runs it, exactly as the README says",
+    "mmtp demo": "tests/test_demo.py (slow) runs it as the README says, in a fresh folder, and compares what it "
+                 "prints with the README's block",
 }
 # files a page's commands use that the page takes as given
 FIXTURES = {
     "mypkg/__init__.py": "",
     "trained.npz": "weights",
     "mypkg/port.py": "README.md: # mypkg/port_adapter.py",
+    "mypkg/port_adapter.py": "README.md: # mypkg/port_adapter.py",
 }
 
 
@@ -281,14 +286,16 @@ def _run_page(page: str, folder: Path) -> list[str]:
     env = dict(os.environ, PYTHONPATH=str(folder), MPLBACKEND="Agg",
                PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
     namespace: dict = {"__name__": "docs"}
+    for lang, body, line in fenced(page):  # the page's files first: its commands may come before them
+        target = FILE_BLOCK.match(body) if lang == "python" else None
+        if target:
+            path = folder / target.group(1)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(body)
+            (path.parent / "__init__.py").touch()
     for lang, body, line in fenced(page):
         if lang == "python":
-            target = FILE_BLOCK.match(body)
-            if target:
-                path = folder / target.group(1)
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_text(body)
-                (path.parent / "__init__.py").touch()
+            if FILE_BLOCK.match(body):
                 continue
             if page in PYTHON_TESTED_ELSEWHERE:
                 continue
