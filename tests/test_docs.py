@@ -243,7 +243,20 @@ SUBSTITUTIONS = [
     (r"vectors export DIR --config paper", "vectors export golden-paper --config small",
      "the paper's set is 51 MB a weight file"),
     (r"\bDIR\b", "golden", "a placeholder: the set the page exported"),
+    (r"^(mmtp conform --impl (?:onnx|keras|mypkg\.conformance_adapter:make_adapter)\b(?!.*--check).*)$",
+     r"\1 --check equivalence.outputs",
+     "the whole suite on the ONNX and Keras ports takes minutes (export, XLA compilation) and runs in "
+     "tests/test_ports_onnx.py and tests/test_ports_keras.py; here: that the command, the adapter and its runtime "
+     "work (the ONNX adapter of docs/conformance.md exports the model again at each load_weights)"),
 ]
+# (pattern, replacement, why): applied to each Python block before it runs
+PYTHON_SUBSTITUTIONS = [
+    (r'run_suite\("mypkg\.conformance_adapter:make_adapter", profile="ci"\)',
+     'run_suite("mypkg.conformance_adapter:make_adapter", profile="ci", checks=["equivalence.outputs"])',
+     "as for its command line: the ONNX adapter of docs/conformance.md exports the model again at each "
+     "load_weights, minutes for the whole suite"),
+]
+COMMAND_TIMEOUT_S = 900  # one command of a page, wall-clock
 NOT_RUN = {
     "mmtp demo": "tests/test_demo.py (slow) runs it as the README says, in a fresh folder, and compares what it "
                  "prints with the README's block",
@@ -281,6 +294,11 @@ def _fixtures(folder: Path) -> None:
             target.write_text(what)
 
 
+def _text(output) -> str:
+    """A subprocess's captured output as text (a timeout may hand it back as bytes)."""
+    return output.decode(errors="replace") if isinstance(output, bytes) else (output or "")
+
+
 def _run_page(page: str, folder: Path) -> list[str]:
     problems = []
     env = dict(os.environ, PYTHONPATH=str(folder), MPLBACKEND="Agg",
@@ -299,6 +317,8 @@ def _run_page(page: str, folder: Path) -> list[str]:
                 continue
             if page in PYTHON_TESTED_ELSEWHERE:
                 continue
+            for pattern, replacement, _ in PYTHON_SUBSTITUTIONS:
+                body = re.sub(pattern, replacement, body)
             try:
                 with contextlib.redirect_stdout(io.StringIO()):
                     exec(compile(body, f"{page}, block at line {line}", "exec"), namespace)
@@ -309,8 +329,14 @@ def _run_page(page: str, folder: Path) -> list[str]:
                 for command in mmtp_commands(shell_line):
                     if any(command.startswith(skip) for skip in NOT_RUN):
                         continue
-                    ran = subprocess.run(["bash", "-c", _substitute(command)], cwd=folder, env=env,
-                                         capture_output=True, text=True, timeout=900)
+                    try:
+                        ran = subprocess.run(["bash", "-c", _substitute(command)], cwd=folder, env=env,
+                                             capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
+                    except subprocess.TimeoutExpired as exc:
+                        tail = (_text(exc.stdout) + _text(exc.stderr)).strip().splitlines()[-3:]
+                        problems.append(f"{page}, block at line {line}: `{command}` -> `{_substitute(command)}` "
+                                        f"ran past {COMMAND_TIMEOUT_S} s:\n    " + "\n    ".join(tail))
+                        continue
                     if ran.returncode != 0:
                         tail = (ran.stdout + ran.stderr).strip().splitlines()[-3:]
                         problems.append(f"{page}, block at line {line}: `{command}` -> `{_substitute(command)}` "
