@@ -267,6 +267,7 @@ FIXTURES = {
     "trained.npz": "weights",
     "mypkg/port.py": "README.md: # mypkg/port_adapter.py",
     "mypkg/port_adapter.py": "README.md: # mypkg/port_adapter.py",
+    "town/0001.tracks.json": "tracks",  # docs/scenes.md's reader example reads it
 }
 
 
@@ -286,6 +287,10 @@ def _fixtures(folder: Path) -> None:
         target.parent.mkdir(parents=True, exist_ok=True)
         if what == "weights":
             save_weights(target, init_weights(Config(), seed=0), Config())
+        elif what == "tracks":
+            from test_scenes_readers_registry import write_tracks  # the reader's tests' straight drive
+
+            write_tracks(target)
         elif what.startswith("README.md: "):
             first = what.split(": ", 1)[1]
             (body,) = [b for lang, b, _ in fenced("README.md") if lang == "python" and b.startswith(first)]
@@ -365,11 +370,16 @@ def test_every_block_of_the_page_runs(page, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
     _fixtures(tmp_path)
+    from mmtp.scenes import sources
+
     torch = sys.modules.get("torch")
     threads = torch.get_num_threads() if torch is not None else None
+    readers = list(sources.READERS)  # a page may register a reader (docs/scenes.md)
     try:
         problems = _run_page(page, tmp_path)
     finally:
+        sources.READERS[:] = readers
+        sys.modules.pop("my_tracks", None)
         torch = sys.modules.get("torch")
         if torch is not None and threads is not None:
             torch.set_num_threads(threads)
