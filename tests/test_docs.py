@@ -11,8 +11,8 @@ Default run (fast):
 
 Slow profile (`python -m pytest -m slow`): each page's blocks are run, in order, in a fresh
 folder, as a user would: a ```python block whose first line is a comment naming a file
-(`# mypkg/port_adapter.py`) is written to that file; the others run in one namespace per
-page; each `mmtp` command line then runs in a shell in that folder, after the substitutions
+(`# mypkg/port_adapter.py`) is written to that file before anything runs (a page may show
+the command before the file it uses); the others run in order, in one namespace per page; each `mmtp` command line then runs in a shell in that folder, after the substitutions
 of `SUBSTITUTIONS` (small sizes, the shared data for placeholders; each with its reason).
 docs/walkthrough.md's Python is run by tests/test_walkthrough.py, which also compares what
 it prints. The commands in `NOT_RUN` are parsed but not run, each for the reason given.
@@ -229,26 +229,46 @@ SUBSTITUTIONS = [
     (r"\bDATA/train\b", "$MMTP_ARGOVERSE2_DIR/sensor_logs", "a placeholder: the shared Argoverse 2 sensor logs"),
     (r"\bDATA/val\b", "$MMTP_ARGOVERSE2_DIR/scenarios", "a placeholder: the shared Argoverse 2 scenario"),
     (r"/data/av2/(train|val|test)\b", "$MMTP_ARGOVERSE2_DIR/scenarios", "a placeholder for the Argoverse 2 splits"),
-    (r"/data/av1/\w+/data --av1-map \S+", "$MMTP_ARGOVERSE2_DIR/sensor_logs",
+    (r"/data/av1/\w+/data\b", "$MMTP_ARGOVERSE2_DIR/sensor_logs",
      "Argoverse 1 data and its map API are not shipped: the chain after it runs on sensor logs"),
+    (r" --av1-map \S+", "", "the Argoverse 1 map API, not shipped (the sensor logs hold their maps)"),
     (r"(?<![\w/])tests/data/", f"{ROOT}/tests/data/", "the repository's committed files (the page runs in a fresh folder)"),
     (r"--workers \d+", "--workers 1", "the test machine's cores"),
     (r"--device cuda", "--device cpu", "no GPU"),
     (r"--synthetic 1000\b", "--synthetic 20", "small sizes"),
-    (r"^(mmtp train .*)$", r"\1 --config small --epochs 1 --max-steps 4 --no-progress",
-     "small sizes: a tiny model, four steps (the commands after it use its checkpoint)"),
+    (r"^(mmtp scenes encode (?!.*--config).*)$", r"\1 --config small",
+     "small sizes: the caches that the training commands read hold the tiny model's sizes"),
+    (r"^(mmtp train .*)$", r"\1 --config small --epochs 1 --batch-size 256 --no-progress",
+     "small sizes: one epoch of a tiny model in batches of 256 (a hundred steps on the shared sensor logs), "
+     "so that the commands after it have its best.pt"),
     (r"vectors export DIR --config paper", "vectors export golden-paper --config small",
      "the paper's set is 51 MB a weight file"),
     (r"\bDIR\b", "golden", "a placeholder: the set the page exported"),
+    (r"^(mmtp conform --impl (?:onnx|keras|mypkg\.conformance_adapter:make_adapter)\b(?!.*--check).*)$",
+     r"\1 --check equivalence.outputs",
+     "the whole suite on the ONNX and Keras ports takes minutes (export, XLA compilation) and runs in "
+     "tests/test_ports_onnx.py and tests/test_ports_keras.py; here: that the command, the adapter and its runtime "
+     "work (the ONNX adapter of docs/conformance.md exports the model again at each load_weights)"),
 ]
+# (pattern, replacement, why): applied to each Python block before it runs
+PYTHON_SUBSTITUTIONS = [
+    (r'run_suite\("mypkg\.conformance_adapter:make_adapter", profile="ci"\)',
+     'run_suite("mypkg.conformance_adapter:make_adapter", profile="ci", checks=["equivalence.outputs"])',
+     "as for its command line: the ONNX adapter of docs/conformance.md exports the model again at each "
+     "load_weights, minutes for the whole suite"),
+]
+COMMAND_TIMEOUT_S = 900  # one command of a page, wall-clock
 NOT_RUN = {
-    "mmtp demo": ".ci/run runs it, exactly as the README says",
+    "mmtp demo": "tests/test_demo.py (slow) runs it as the README says, in a fresh folder, and compares what it "
+                 "prints with the README's block",
 }
 # files a page's commands use that the page takes as given
 FIXTURES = {
     "mypkg/__init__.py": "",
     "trained.npz": "weights",
     "mypkg/port.py": "README.md: # mypkg/port_adapter.py",
+    "mypkg/port_adapter.py": "README.md: # mypkg/port_adapter.py",
+    "town/0001.tracks.json": "tracks",  # docs/scenes.md's reader example reads it
 }
 
 
@@ -268,6 +288,10 @@ def _fixtures(folder: Path) -> None:
         target.parent.mkdir(parents=True, exist_ok=True)
         if what == "weights":
             save_weights(target, init_weights(Config(), seed=0), Config())
+        elif what == "tracks":
+            from test_scenes_readers_registry import write_tracks  # the reader's tests' straight drive
+
+            write_tracks(target)
         elif what.startswith("README.md: "):
             first = what.split(": ", 1)[1]
             (body,) = [b for lang, b, _ in fenced("README.md") if lang == "python" and b.startswith(first)]
@@ -276,22 +300,31 @@ def _fixtures(folder: Path) -> None:
             target.write_text(what)
 
 
+def _text(output) -> str:
+    """A subprocess's captured output as text (a timeout may hand it back as bytes)."""
+    return output.decode(errors="replace") if isinstance(output, bytes) else (output or "")
+
+
 def _run_page(page: str, folder: Path) -> list[str]:
     problems = []
     env = dict(os.environ, PYTHONPATH=str(folder), MPLBACKEND="Agg",
                PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
     namespace: dict = {"__name__": "docs"}
+    for lang, body, line in fenced(page):  # the page's files first: its commands may come before them
+        target = FILE_BLOCK.match(body) if lang == "python" else None
+        if target:
+            path = folder / target.group(1)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(body)
+            (path.parent / "__init__.py").touch()
     for lang, body, line in fenced(page):
         if lang == "python":
-            target = FILE_BLOCK.match(body)
-            if target:
-                path = folder / target.group(1)
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_text(body)
-                (path.parent / "__init__.py").touch()
+            if FILE_BLOCK.match(body):
                 continue
             if page in PYTHON_TESTED_ELSEWHERE:
                 continue
+            for pattern, replacement, _ in PYTHON_SUBSTITUTIONS:
+                body = re.sub(pattern, replacement, body)
             try:
                 with contextlib.redirect_stdout(io.StringIO()):
                     exec(compile(body, f"{page}, block at line {line}", "exec"), namespace)
@@ -302,8 +335,14 @@ def _run_page(page: str, folder: Path) -> list[str]:
                 for command in mmtp_commands(shell_line):
                     if any(command.startswith(skip) for skip in NOT_RUN):
                         continue
-                    ran = subprocess.run(["bash", "-c", _substitute(command)], cwd=folder, env=env,
-                                         capture_output=True, text=True, timeout=900)
+                    try:
+                        ran = subprocess.run(["bash", "-c", _substitute(command)], cwd=folder, env=env,
+                                             capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
+                    except subprocess.TimeoutExpired as exc:
+                        tail = (_text(exc.stdout) + _text(exc.stderr)).strip().splitlines()[-3:]
+                        problems.append(f"{page}, block at line {line}: `{command}` -> `{_substitute(command)}` "
+                                        f"ran past {COMMAND_TIMEOUT_S} s:\n    " + "\n    ".join(tail))
+                        continue
                     if ran.returncode != 0:
                         tail = (ran.stdout + ran.stderr).strip().splitlines()[-3:]
                         problems.append(f"{page}, block at line {line}: `{command}` -> `{_substitute(command)}` "
@@ -332,11 +371,16 @@ def test_every_block_of_the_page_runs(page, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
     _fixtures(tmp_path)
+    from mmtp.scenes import sources
+
     torch = sys.modules.get("torch")
     threads = torch.get_num_threads() if torch is not None else None
+    readers = list(sources.READERS)  # a page may register a reader (docs/scenes.md)
     try:
         problems = _run_page(page, tmp_path)
     finally:
+        sources.READERS[:] = readers
+        sys.modules.pop("my_tracks", None)
         torch = sys.modules.get("torch")
         if torch is not None and threads is not None:
             torch.set_num_threads(threads)
