@@ -7,7 +7,11 @@ A scenario folder holds `scenario_<id>.parquet` (one row per track and timestep,
   `velocity_x/y` and `heading` as the dataset gives them (the heading field, not the
   displacement: stationary agents keep a meaningful heading); `present` from the rows that
   exist (a timestep without a row is a gap, zero-padded in histories). The `observed` column
-  only sets the default current step: the focal track's last observed step (49).
+  only sets the default current step: the focal track's last observed step (49). A test-split
+  scenario (50 observed steps, no rows after them) ends at that step: its scene has no future
+  (`Scene.has_future`), and it encodes samples without one.
+- scored tracks: `object_category` 2 (SCORED_TRACK), the multi-agent challenge's targets
+  beside the focal track (category 3), as `Scene.scored_ids`.
 - object types: the dataset's own (`vehicle`, `pedestrian`, ...); an unrecognised type string
   becomes "unknown".
 - focal track: `focal_track_id` (one value per file, and it must be one of the tracks).
@@ -51,6 +55,7 @@ SCENARIO_TYPES = {"track_id": "string", "object_type": "string", "timestep": "in
                   "observed": "bool", "focal_track_id": "string", "object_category": "int", "scenario_id": "string",
                   "city": "string"}
 CENTERLINE_SOURCES = ("auto", "stored", "boundaries")
+SCORED_CATEGORY = 2  # av2's TrackCategory.SCORED_TRACK: the multi-agent challenge scores these and the focal track
 
 
 def _number(value) -> bool:
@@ -202,8 +207,12 @@ def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
                          f"{len(ids)} tracks")
     observed = column(table, "observed", path)
     focal_rows = (track_id == focal_id) & observed
+    scored = set()
+    if "object_category" in columns:  # av2's TrackCategory: 2 SCORED_TRACK, 3 FOCAL_TRACK
+        scored = set(track_id[column(table, "object_category", path) == SCORED_CATEGORY].tolist()) - {focal_id}
     info = {
         "focal_id": focal_id,
+        "scored_ids": tuple(i for i in ids if i in scored),
         "default_current_step": int(timestep[focal_rows].max()) if np.any(focal_rows) else None,
         "city": str(column(table, "city", path)[0]) if "city" in columns else "",
         "scenario_id": str(column(table, "scenario_id", path)[0]) if "scenario_id" in columns else "",
@@ -225,7 +234,8 @@ def load_scenario(path: str | Path, *, map_path: str | Path | None = None, lane_
     if info["default_current_step"] is None:
         notes.append("the focal track has no observed rows: no default current step")
     return Scene(scene_id=scene_id, source="argoverse2", tracks=tracks, lane_map=lane_set,
-                 focal_id=info["focal_id"], default_current_step=info["default_current_step"], city=info["city"],
+                 focal_id=info["focal_id"], default_current_step=info["default_current_step"],
+                 scored_ids=info["scored_ids"], city=info["city"],
                  path=str(parquet), heading_source="dataset heading column",
                  velocity_source="dataset velocity_x/velocity_y columns", notes=notes)
 

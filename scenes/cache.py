@@ -15,6 +15,9 @@ Layout (numpy .npz, no pickled objects anywhere):
 
     agents (S, N, T_h, 5), lanes (S, L, W, 3), future (S, T_f, 2)   float32 (or float64: `dtype`)
     agents_mask (S, N), lanes_mask (S, L)                          bool
+    has_future (S,)                                                bool: False where the sample has no
+                                                                   future (a test split's); its future
+                                                                   rows are zeros, not a future
     lane_attributes (S, L, 3)                                      int8 (-1 .. 2)
     origin (S, 2), heading (S,)                                    float64, the frame in the city
     current_step (S,)                                              int64
@@ -27,6 +30,9 @@ Layout (numpy .npz, no pickled objects anywhere):
 float32 stores positions to about 4 micrometres at 50 m; use float64 to keep them exact. A
 sample holding a value that float32 cannot hold (|x| > 3.4e38 m, a lane that far from the
 target) is a ValueError naming the array, never an inf in the file.
+
+Format versions: 2 added `has_future`. Version 1 files (every sample with a future) are still
+read: `load_cache_file` gives them a `has_future` of all True.
 """
 
 from __future__ import annotations
@@ -45,7 +51,8 @@ from mmtp.spec import SAMPLE_KEYS, Config, read_npz
 
 from .encoding import Sample
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # 1: before `has_future` (every sample had a future)
 DTYPES = ("float32", "float64")
 _HOST = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname()) or "host"
 TMP_NAME = re.compile(r"\..+\.tmp-(?:(?P<host>[A-Za-z0-9_]+)-)?(?P<pid>[0-9]+)")
@@ -73,20 +80,24 @@ def sample_arrays(samples: Iterable[Sample], config: Config, dtype: str = "float
     out["origin"] = np.zeros((count, 2), dtype=np.float64)
     out["heading"] = np.zeros(count, dtype=np.float64)
     out["current_step"] = np.zeros(count, dtype=np.int64)
+    out["has_future"] = np.zeros(count, dtype=bool)
     agent_ids, lane_ids = [], []
     limit = float(np.finfo(dtype).max)
     for k, s in enumerate(samples):
         if k >= count:
             raise ValueError(f"sample_arrays: more than the {count} samples announced")
         for key in _FLOAT_KEYS:
+            if getattr(s, key) is None:  # a sample without a future: zero rows, has_future False
+                continue
             value = np.asarray(getattr(s, key))
             if np.any(np.abs(value) > limit):
                 raise ValueError(f"sample {k} (target {s.target_id} at step {s.current_step}): {key} holds "
                                  f"{float(np.max(np.abs(value))):.3g}, beyond what {dtype} can hold "
                                  f"({limit:.3g}); store float64 (--dtype float64)")
-        for key in SAMPLE_KEYS:
+        for key in s.inputs():
             out[key][k] = getattr(s, key)
         out["origin"][k], out["heading"][k], out["current_step"][k] = s.origin, s.heading, s.current_step
+        out["has_future"][k] = s.has_future
         agent_ids.append(s.agent_ids)
         lane_ids.append(s.lane_ids)
     if len(agent_ids) != count:
@@ -154,15 +165,21 @@ def load_cache_file(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
         raise ValueError(f"cache file: {str(path)!r} has an unreadable meta entry ({exc})") from None
     if not isinstance(meta, dict):
         raise ValueError(f"cache file: {str(path)!r} has a meta entry that is not a JSON object")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: cache format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}")
-    missing = [k for k in SAMPLE_KEYS + ("current_step",) if k not in arrays]
+    version = meta.get("format_version")
+    if version not in READABLE_VERSIONS or isinstance(version, bool):
+        raise ValueError(f"{path}: cache format version {version!r}, expected one of {READABLE_VERSIONS}")
+    missing = [k for k in SAMPLE_KEYS + ("current_step",) + (("has_future",) if version >= 2 else ()) if k not in arrays]
     if missing:
         raise ValueError(f"{path}: missing arrays {missing}")
     count = arrays["current_step"].shape[0] if arrays["current_step"].ndim == 1 else -1
-    wrong = [k for k in SAMPLE_KEYS if arrays[k].ndim < 1 or arrays[k].shape[0] != count]
+    if version == 1:
+        arrays["has_future"] = np.ones(max(count, 0), dtype=bool)  # version 1: every sample had a future
+    wrong = [k for k in SAMPLE_KEYS + ("has_future",) if arrays[k].ndim < 1 or arrays[k].shape[0] != count]
     if count < 0 or wrong:
         raise ValueError(f"{path}: arrays {wrong or ['current_step']} do not hold one row per sample")
+    if arrays["has_future"].dtype != np.bool_ or arrays["has_future"].ndim != 1:
+        raise ValueError(f"{path}: has_future must be a bool array of one value per sample, got "
+                         f"{arrays['has_future'].dtype} of shape {arrays['has_future'].shape}")
     return arrays, meta
 
 
@@ -172,6 +189,18 @@ def count_samples(path: str | Path) -> int:
     if "current_step" not in arrays or arrays["current_step"].ndim != 1:
         raise ValueError(f"cache file: {str(path)!r} has no current_step array of one row per sample")
     return int(arrays["current_step"].shape[0])
+
+
+def count_without_future(path: str | Path) -> int:
+    """The number of samples without a future in a cache file, reading only its `has_future`
+    array (0 for a version 1 file, which has none: every sample of it had a future)."""
+    arrays = read_npz(path, "cache file", only=("has_future",))
+    flags = arrays.get("has_future")
+    if flags is None:
+        return 0
+    if flags.dtype != np.bool_ or flags.ndim != 1:
+        raise ValueError(f"cache file: {str(path)!r} has a has_future array that is not one bool per sample")
+    return int(flags.size - np.count_nonzero(flags))
 
 
 def slot_ids(arrays: dict[str, np.ndarray], row: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -193,11 +222,12 @@ def load_samples(path: str | Path) -> list[Sample]:
         out.append(Sample(
             agents=arrays["agents"][k], agents_mask=arrays["agents_mask"][k], lanes=arrays["lanes"][k],
             lane_attributes=arrays["lane_attributes"][k].astype(np.int64), lanes_mask=arrays["lanes_mask"][k],
-            future=arrays["future"][k], scene_id=meta.get("scene_id", ""), source=meta.get("source", ""),
+            future=arrays["future"][k] if arrays["has_future"][k] else None,
+            scene_id=meta.get("scene_id", ""), source=meta.get("source", ""),
             target_id=agent_ids[0], current_step=int(arrays["current_step"][k]),
             origin=arrays["origin"][k], heading=float(arrays["heading"][k]), agent_ids=agent_ids, lane_ids=lane_ids))
     return out
 
 
-__all__ = ["DTYPES", "FORMAT_VERSION", "TMP_NAME", "count_samples", "load_cache_file", "load_samples",
+__all__ = ["DTYPES", "FORMAT_VERSION", "READABLE_VERSIONS", "TMP_NAME", "count_samples", "count_without_future", "load_cache_file", "load_samples",
            "sample_arrays", "save_samples", "slot_ids", "temporary_name", "write_npz_atomic", "write_text_atomic"]

@@ -12,19 +12,24 @@ page cache, whatever the order (benchmarks/loader_throughput.py measures both la
 
 Layout of `out/` (written into `.out.tmp-<pid>` beside it, then renamed into place):
 
-    layout.json          {"format": "mmtp-consolidated", "version": 1, "count": S, "config": {...},
+    layout.json          {"format": "mmtp-consolidated", "version": 2, "count": S, "config": {...},
                           "files": [cache file names, in order], "file_sizes": [samples per file],
-                          "sources": [cache folders], "manifests": [their manifest.json], "scene_ids": [...]}
+                          "sources": [cache folders], "manifests": [their manifest.json], "scene_ids": [...],
+                          "without_future": number of samples without a future}
     agents.npy (S, N, T_h, 5), lanes.npy (S, L, W, 3), future.npy (S, T_f, 2)   as stored (float32 or float64)
     agents_mask.npy (S, N), lanes_mask.npy (S, L)                               bool
     lane_attributes.npy (S, L, 3)                                               int8
     origin.npy (S, 2), heading.npy (S,)                                         float64
     current_step.npy (S,)                                                       int64
+    has_future.npy (S,)                                                         bool: False where a sample
+                                                                                has no future (zeros in future.npy)
     scene_index.npy (S,)                                                        int32 row of scene_ids
     target_ids.npy (S,)                                                         fixed-width unicode
 
 Samples are in the order of `EncodedDataset` over the folders given (file-name order within a
 folder, folders in the order given), so file-grouped orders stay valid on it.
+
+Versions: 2 added `has_future.npy`; a version 1 folder (every sample with a future) is still read.
 """
 
 from __future__ import annotations
@@ -43,9 +48,10 @@ from mmtp.spec import Config
 from .cache import count_samples, load_cache_file
 
 FORMAT = "mmtp-consolidated"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)  # 1: before has_future.npy (every sample had a future)
 ARRAYS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask", "future", "origin", "heading",
-          "current_step")
+          "current_step", "has_future")
 
 
 def _cache_files(root: Path) -> list[Path]:
@@ -106,7 +112,8 @@ def consolidate(cache_dirs: Sequence[str | os.PathLike], out: str | os.PathLike)
         del arrays
         np.save(tmp / "scene_index.npy", scene_index)
         np.save(tmp / "target_ids.npy", np.array(targets, dtype=np.str_))
-        layout = {"format": FORMAT, "version": VERSION, "count": total, "sizes": sizes_of,
+        without = int(total - np.count_nonzero(np.load(tmp / "has_future.npy", mmap_mode="r")))
+        layout = {"format": FORMAT, "version": VERSION, "count": total, "sizes": sizes_of, "without_future": without,
                   "config": manifests[0].get("config", {}),
                   "files": [f"{root.name}/{path.name}" for (root, path), _ in keep], "file_sizes": [n for _, n in keep],
                   "sources": [str(r) for r in roots], "manifests": manifests, "scene_ids": scene_ids}
@@ -124,8 +131,8 @@ def is_consolidated(path: str | os.PathLike) -> bool:
 
 class ConsolidatedDataset:
     """The samples of a consolidated folder, memory-mapped (a map-style dataset: `len`, `[i]`).
-    Items are `EncodedDataset`'s: the model's arrays, origin, heading, current_step, scene_id,
-    target_id; lane_attributes as int64."""
+    Items are `EncodedDataset`'s: the model's arrays, origin, heading, current_step, has_future,
+    scene_id, target_id; lane_attributes as int64."""
 
     def __init__(self, root: str | os.PathLike, *, config: Config | None = None) -> None:
         self.root = Path(root)
@@ -135,8 +142,10 @@ class ConsolidatedDataset:
             layout = json.loads((self.root / "layout.json").read_text())
         except (OSError, ValueError) as exc:
             raise ValueError(f"{self.root}: no readable layout.json ({exc})") from None
-        if not isinstance(layout, dict) or layout.get("format") != FORMAT or layout.get("version") != VERSION:
-            raise ValueError(f"{self.root}: layout.json is not {FORMAT} version {VERSION}")
+        version = layout.get("version") if isinstance(layout, dict) else None
+        if (not isinstance(layout, dict) or layout.get("format") != FORMAT or version not in READABLE_VERSIONS
+                or isinstance(version, bool)):
+            raise ValueError(f"{self.root}: layout.json is not {FORMAT} of a version in {READABLE_VERSIONS}")
         self.layout = layout
         self.count = int(layout["count"])
         if config is not None:
@@ -149,6 +158,9 @@ class ConsolidatedDataset:
                                  f"{diff}")
         self.arrays = {}
         for k in ARRAYS + ("scene_index", "target_ids"):
+            if k == "has_future" and version == 1:
+                self.arrays[k] = np.ones(self.count, dtype=bool)  # version 1: every sample had a future
+                continue
             try:
                 a = np.load(self.root / f"{k}.npy", mmap_mode="r", allow_pickle=False)
             except (OSError, ValueError) as exc:
@@ -162,6 +174,10 @@ class ConsolidatedDataset:
     def __len__(self) -> int:
         return self.count
 
+    def without_future(self) -> int:
+        """The number of samples without a future (a test split's)."""
+        return int(self.count - np.count_nonzero(self.arrays["has_future"]))
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = int(index)
         if not -self.count <= index < self.count:
@@ -174,4 +190,5 @@ class ConsolidatedDataset:
         return item
 
 
-__all__ = ["ARRAYS", "ConsolidatedDataset", "FORMAT", "VERSION", "consolidate", "is_consolidated"]
+__all__ = ["ARRAYS", "ConsolidatedDataset", "FORMAT", "READABLE_VERSIONS", "VERSION", "consolidate",
+           "is_consolidated"]

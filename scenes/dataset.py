@@ -7,9 +7,13 @@
 
 Each item is a dict of numpy arrays in the model's format (mmtp.spec.batch) plus provenance:
 agents (N, T_h, 5), agents_mask (N,), lanes (L, W, 3), lane_attributes (L, 3) int64,
-lanes_mask (L,), future (T_f, 2), origin (2,), heading (), current_step (), and the strings
-scene_id, target_id. `collate` stacks them with a leading B: floats become float32 tensors (or
-`dtype`), masks bool, attributes and steps int64; strings stay lists.
+lanes_mask (L,), future (T_f, 2), origin (2,), heading (), current_step (), has_future (), and
+the strings scene_id, target_id. `collate` stacks them with a leading B: floats become float32
+tensors (or `dtype`), masks and has_future bool, attributes and steps int64; strings stay lists.
+
+A sample without a future (a test split's) has `has_future` False and a future of zeros, which
+is no ground truth: `without_future()` counts them, and evaluation refuses them
+(`mmtp.torch_impl.training.evaluate.require_futures`).
 
 A cache file holds all of one scenario's samples (for a sensor log, thousands), and npz members
 cannot be memory-mapped, so `EncodedDataset` keeps the last `cache_files` files it read in
@@ -32,10 +36,10 @@ from torch.utils.data import Dataset, Sampler
 
 from mmtp.spec import SAMPLE_KEYS, Config
 
-from .cache import count_samples, load_cache_file
+from .cache import count_samples, count_without_future, load_cache_file
 from .encoding import Sample
 
-ITEM_ARRAYS = SAMPLE_KEYS + ("origin", "heading", "current_step")
+ITEM_ARRAYS = SAMPLE_KEYS + ("origin", "heading", "current_step", "has_future")
 
 
 def _read_json(path: Path) -> dict:
@@ -78,6 +82,7 @@ class EncodedDataset(Dataset):
         self.offsets = np.concatenate([[0], np.cumsum(self.counts)])
         self.cache_files = max(1, cache_files)
         self._cache: OrderedDict[int, tuple[dict[str, np.ndarray], dict[str, Any]]] = OrderedDict()
+        self._without_future: int | None = None
         if in_memory:
             self.cache_files = max(len(self.files), 1)
             for f in range(len(self.files)):
@@ -85,6 +90,12 @@ class EncodedDataset(Dataset):
 
     def __len__(self) -> int:
         return int(self.offsets[-1])
+
+    def without_future(self) -> int:
+        """The number of samples without a future (a test split's), from each file's has_future."""
+        if self._without_future is None:
+            self._without_future = sum(count_without_future(self.root / name) for name in self.files)
+        return self._without_future
 
     def _file(self, f: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         if f in self._cache:
@@ -115,19 +126,28 @@ class EncodedDataset(Dataset):
 
 
 class SampleDataset(Dataset):
-    """An in-memory list of `Sample`s, e.g. `synthetic_samples(config, n, seed)`."""
+    """An in-memory list of `Sample`s, e.g. `synthetic_samples(config, n, seed)`. A sample
+    without a future gets a future of zeros of the others' length (of none when no sample has
+    one), and has_future False."""
 
     def __init__(self, samples: Sequence[Sample]) -> None:
         self.samples = list(samples)
+        steps = {len(s.future) for s in self.samples if s.has_future}
+        self._no_future = np.zeros((max(steps, default=0), 2))
 
     def __len__(self) -> int:
         return len(self.samples)
 
+    def without_future(self) -> int:
+        return sum(1 for s in self.samples if not s.has_future)
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         s = self.samples[index]
         item = {k: getattr(s, k) for k in SAMPLE_KEYS}
+        if not s.has_future:
+            item["future"] = self._no_future
         item.update(origin=np.asarray(s.origin), heading=np.float64(s.heading), current_step=np.int64(s.current_step),
-                    scene_id=s.scene_id, target_id=s.target_id)
+                    has_future=np.bool_(s.has_future), scene_id=s.scene_id, target_id=s.target_id)
         return item
 
 

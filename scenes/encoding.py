@@ -19,11 +19,19 @@ For target i at current step c, with frame F = (origin p_i(c), heading h_i(c)) (
                     each resampled to W waypoints, (F(x, y), F(direction)); padding zero
     lane_attributes (L, 3) int: turn direction, in intersection, traffic control; -1 unknown,
                     and -1 in padding slots (as `validate_batch` writes them)
-    future          (T_f, 2): F(x, y) of the target at steps c + 1 .. c + T_f, all observed
+    future          (T_f, 2): F(x, y) of the target at steps c + 1 .. c + T_f, all observed;
+                    None in a sample without a future (`future="none"`)
 
 A target is eligible at step c when its type is a target type, it is observed at c (and at
 every step of the history window if `target_history="full"`, the default, as the paper's
-and Argoverse's targets are), and it is observed at every future step c + 1 .. c + T_f.
+and Argoverse's targets are), and, when samples carry a future, it is observed at every
+future step c + 1 .. c + T_f.
+
+Samples without a future are what a model is asked about where nobody knows the answer yet:
+a test split (Argoverse 2: 50 observed steps; Argoverse 1: 20), a log cut at its present, a
+scene a program builds now. `EncodingOptions.future="auto"` (the default) makes them for a
+scene that has no future (`Scene.has_future`: a test split's scenes) and requires the future
+everywhere else; "none" makes them from any scene (the recorded future is then ignored).
 """
 
 from __future__ import annotations
@@ -35,14 +43,15 @@ from typing import Any
 
 import numpy as np
 
-from mmtp.spec import SAMPLE_KEYS, WINDOWS, Config
+from mmtp.spec import INPUT_KEYS, SAMPLE_KEYS, WINDOWS, Config
 
 from .frame import Frame
 from .scene import DYNAMIC_TYPES, OBJECT_TYPES, Scene
 
-TARGET_MODES = ("default", "focal", "all")
-STEP_MODES = ("default", "all")
+TARGET_MODES = ("default", "focal", "scored", "all")
+STEP_MODES = ("default", "present", "all")
 HISTORY_MODES = ("full", "current")
+FUTURE_MODES = ("auto", "required", "none")
 
 
 def windows_config(name: str = "paper", base: Config | None = None) -> Config:
@@ -55,9 +64,17 @@ class EncodingOptions:
     """What to sample from a scene (sizes come from the model Config).
 
     targets       "default": the focal track when the source has one, else every eligible
-                  track; "focal"; "all" (every eligible track)
+                  track; "focal"; "scored": the focal track and the source's scored tracks
+                  (`Scene.scored_ids`: the Argoverse 2 multi-agent challenge's targets), focal
+                  first; "all" (every eligible track)
     steps         "default": the source's own current step when it has one (Argoverse 2: 49,
-                  Argoverse 1: 19), else every eligible step; "all"
+                  Argoverse 1: 19), else the last step of a scene without a future, else every
+                  eligible step; "present": the source's own current step, else the scene's
+                  last step (the present of a test split or of a log cut there); "all"
+    future        "auto": samples carry the ground-truth future unless the scene has none
+                  (`Scene.has_future` False: a test split); "required": they must (a scene
+                  without one is a ValueError); "none": no sample carries one, and no target
+                  needs one (for prediction where the future is unknown)
     step_stride   with every eligible step: keep steps c with (c - T_h + 1) % step_stride == 0
     target_types / neighbour_types   canonical object types (scene.OBJECT_TYPES)
     target_history "full": the target is observed over its whole history window; "current":
@@ -72,10 +89,11 @@ class EncodingOptions:
     neighbour_types: tuple[str, ...] = DYNAMIC_TYPES
     target_history: str = "full"
     max_samples_per_scene: int | None = None
+    future: str = "auto"
 
     def __post_init__(self) -> None:
         for name, allowed in (("targets", TARGET_MODES), ("steps", STEP_MODES),
-                              ("target_history", HISTORY_MODES)):
+                              ("target_history", HISTORY_MODES), ("future", FUTURE_MODES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"EncodingOptions.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
         if not isinstance(self.step_stride, int) or self.step_stride < 1:
@@ -120,7 +138,8 @@ class Sample:
     """One encoded sample: the model's inputs (see mmtp.spec.batch) and where it came from.
 
     `origin` (city, metres) and `heading` (rad) define the sample's frame: `frame()` inverts it.
-    `agent_ids` / `lane_ids` name each slot ("" for padding).
+    `agent_ids` / `lane_ids` name each slot ("" for padding). `future` is None in a sample
+    without a future (`has_future` False: a test split's, or one made to predict from).
     """
 
     agents: np.ndarray  # (N, T_h, 5)
@@ -128,7 +147,7 @@ class Sample:
     lanes: np.ndarray  # (L, W, 3)
     lane_attributes: np.ndarray  # (L, 3)
     lanes_mask: np.ndarray  # (L,)
-    future: np.ndarray  # (T_f, 2)
+    future: np.ndarray | None  # (T_f, 2), or None: no ground truth
     scene_id: str
     source: str
     target_id: str
@@ -138,19 +157,30 @@ class Sample:
     agent_ids: tuple[str, ...]
     lane_ids: tuple[str, ...]
 
+    @property
+    def has_future(self) -> bool:
+        return self.future is not None
+
     def inputs(self) -> dict[str, np.ndarray]:
-        """The model's inputs and the ground-truth future (`mmtp.spec.SAMPLE_KEYS`)."""
-        return {key: getattr(self, key) for key in SAMPLE_KEYS}
+        """The model's inputs and the ground-truth future (`mmtp.spec.SAMPLE_KEYS`; the inputs
+        alone, `INPUT_KEYS`, for a sample without a future)."""
+        return {key: getattr(self, key) for key in (SAMPLE_KEYS if self.has_future else INPUT_KEYS)}
 
     def frame(self) -> Frame:
         return Frame(tuple(self.origin), self.heading)
 
 
 def stack_samples(samples: Sequence[Sample], *, meta: bool = False) -> dict[str, np.ndarray]:
-    """A batch (leading B) of the model's inputs; with `meta`, the provenance arrays too."""
+    """A batch (leading B) of the model's inputs and futures (the inputs alone for samples
+    without a future; a mix of both kinds is a ValueError); with `meta`, the provenance
+    arrays too."""
     if len(samples) == 0:
         raise ValueError("stack_samples: no samples")
-    batch = {key: np.stack([getattr(s, key) for s in samples]) for key in SAMPLE_KEYS}
+    without = [k for k, s in enumerate(samples) if not s.has_future]
+    if without and len(without) < len(samples):
+        raise ValueError(f"stack_samples: samples {without[:5]} have no future and the others have one; stack "
+                         f"samples of one kind (a test split's apart from a validation split's)")
+    batch = {key: np.stack([getattr(s, key) for s in samples]) for key in (INPUT_KEYS if without else SAMPLE_KEYS)}
     if meta:
         batch.update(sample_meta(samples))
     return batch
@@ -162,6 +192,7 @@ def sample_meta(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
         "origin": np.array([s.origin for s in samples], dtype=np.float64).reshape(-1, 2),
         "heading": np.array([s.heading for s in samples], dtype=np.float64),
         "current_step": np.array([s.current_step for s in samples], dtype=np.int64),
+        "has_future": np.array([s.has_future for s in samples], dtype=bool),
         "target_id": np.array([s.target_id for s in samples], dtype=np.str_),
         "scene_id": np.array([s.scene_id for s in samples], dtype=np.str_),
         "source": np.array([s.source for s in samples], dtype=np.str_),
@@ -192,6 +223,15 @@ class SceneEncoder:
         self._target_type = np.array([t in self.options.target_types for t in tr.types], dtype=bool)
         self._neighbour_type = np.array([t in self.options.neighbour_types for t in tr.types], dtype=bool)
         self._eligible: np.ndarray | None = None
+        self.with_future = self._future_mode()
+
+    def _future_mode(self) -> bool:
+        """Whether these samples carry a future: `options.future` checked against the scene."""
+        future, scene = self.options.future, self.scene
+        if future == "required" and not scene.has_future:
+            raise ValueError(f"{scene.path or scene.scene_id}: the {scene.source} scene has no future (it ends at its "
+                             f"present, as a test split does); encode it with future='none' (--split test)")
+        return future == "required" or (future == "auto" and scene.has_future)
 
     # ---- which samples ---------------------------------------------------------------
     def eligible(self) -> np.ndarray:
@@ -199,7 +239,7 @@ class SceneEncoder:
         if self._eligible is None:
             present = self.scene.tracks.present
             t_h, t_f = self.config.history_steps, self.config.future_steps
-            future_ok = _window_counts(present, t_f, 1) == t_f
+            future_ok = _window_counts(present, t_f, 1) == t_f if self.with_future else True
             if self.options.target_history == "full":
                 history_ok = _window_counts(present, t_h, -(t_h - 1)) == t_h
             else:
@@ -218,11 +258,13 @@ class SceneEncoder:
             return f"{name}: type {tr.types[track]!r} is not a target type {self.options.target_types}"
         if not tr.present[track, step]:
             return f"{name}: the track is not observed at the current step"
-        if step + t_f >= tr.num_steps:
-            return f"{name}: a {t_f}-step future needs steps up to {step + t_f}, the scene ends at {tr.num_steps - 1}"
-        missing = [s for s in range(step + 1, step + t_f + 1) if not tr.present[track, s]]
-        if missing:
-            return f"{name}: the future has missing steps {missing[:10]}" + (" ..." if len(missing) > 10 else "")
+        if self.with_future:
+            if step + t_f >= tr.num_steps:
+                return (f"{name}: a {t_f}-step future needs steps up to {step + t_f}, the scene ends at "
+                        f"{tr.num_steps - 1}")
+            missing = [s for s in range(step + 1, step + t_f + 1) if not tr.present[track, s]]
+            if missing:
+                return f"{name}: the future has missing steps {missing[:10]}" + (" ..." if len(missing) > 10 else "")
         if self.options.target_history == "full":
             missing = [s for s in range(step - t_h + 1, step + 1) if s < 0 or not tr.present[track, s]]
             if missing:
@@ -238,35 +280,53 @@ class SceneEncoder:
         return self._capped(pairs)
 
     def _target_mode(self) -> str:
-        """"focal" or "all": what targets="default" means for this scene, checked against it."""
+        """"focal", "scored" or "all": what targets="default" means for this scene, checked against it."""
         scene, targets = self.scene, self.options.targets
         if targets == "default":
             targets = "focal" if scene.focal_id is not None else "all"
         if targets == "focal" and scene.focal_id is None:
             raise ValueError(f"{scene.path or scene.scene_id}: targets='focal' but the {scene.source} scene has no "
                              f"focal track; use targets='all'")
+        if targets == "scored" and scene.focal_id is None and not scene.scored_ids:
+            raise ValueError(f"{scene.path or scene.scene_id}: targets='scored' but the {scene.source} scene has no "
+                             f"focal or scored tracks; use targets='all'")
         return targets
+
+    def _required(self, targets: str) -> list[int]:
+        """The tracks that must be targets at the source's own step: the focal track, the scored ones."""
+        scene, tr = self.scene, self.scene.tracks
+        focal = [] if scene.focal_id is None else [tr.index(scene.focal_id)]
+        return focal + ([tr.index(i) for i in scene.scored_ids] if targets == "scored" else [])
 
     def _current_steps(self, targets: str) -> list[int]:
         """The candidate current steps: the source's own, or every step on the stride."""
         scene, opts = self.scene, self.options
-        if opts.steps == "default" and scene.default_current_step is not None:
+        last = scene.tracks.num_steps - 1
+        if opts.steps != "all" and scene.default_current_step is not None:
             step = scene.default_current_step
-            if targets == "focal":
-                reason = self.why_not(scene.tracks.index(scene.focal_id), step)
-                if reason is not None:
-                    raise ValueError(f"{scene.path or scene.scene_id}: the focal track cannot be the target at the "
-                                     f"default step: {reason}")
+        elif opts.steps == "present" or (opts.steps == "default" and not scene.has_future):
+            step = last  # the present of a scene that ends there
+        else:
+            step = None
+        if step is not None:
+            if targets in ("focal", "scored"):
+                for track in self._required(targets):
+                    reason = self.why_not(track, step)
+                    if reason is not None:
+                        which = "focal" if scene.tracks.ids[track] == scene.focal_id else "scored"
+                        raise ValueError(f"{scene.path or scene.scene_id}: the {which} track cannot be the target "
+                                         f"at the default step: {reason}")
             return [step]
         offset = self.config.history_steps - 1
         return [c for c in range(scene.tracks.num_steps) if (c - offset) % opts.step_stride == 0]
 
     def _targets_at(self, step: int, targets: str) -> list[int]:
-        """The eligible targets at `step`: the focal track alone, or all of them, focal first."""
+        """The eligible targets at `step`: the focal track alone, it and the scored ones, or all
+        of them; focal first."""
         scene, eligible = self.scene, self.eligible()
         focal = scene.tracks.index(scene.focal_id) if scene.focal_id is not None else -1
-        if targets == "focal":
-            return [focal] if eligible[focal, step] else []
+        if targets in ("focal", "scored"):
+            return [a for a in self._required(targets) if eligible[a, step]]
         tracks = np.flatnonzero(eligible[:, step]).tolist()
         if focal in tracks:
             tracks.remove(focal)
@@ -298,7 +358,8 @@ class SceneEncoder:
         if lane_indices is None:
             lane_indices = scene.lane_map.nearest(origin, self.config.num_lanes)[0]
         lanes, attributes, lanes_mask, lane_ids = self._lanes(lane_indices, frame)
-        future = frame.points_to_local(tr.states[i, step + 1: step + 1 + self.config.future_steps, :2])  # (T_f, 2)
+        future = (frame.points_to_local(tr.states[i, step + 1: step + 1 + self.config.future_steps, :2])  # (T_f, 2)
+                  if self.with_future else None)
         return Sample(agents=agents, agents_mask=agents_mask, lanes=lanes, lane_attributes=attributes,
                       lanes_mask=lanes_mask, future=future, scene_id=scene.scene_id, source=scene.source,
                       target_id=tr.ids[i], current_step=step, origin=origin, heading=frame.heading,
@@ -383,19 +444,20 @@ def encode_scene(scene: Scene, config: Config, options: EncodingOptions | None =
 def encode_sample(scene: Scene, config: Config, target: int | str | None = None, step: int | None = None,
                   options: EncodingOptions | None = None) -> Sample:
     """One sample: `target` (track id or index; default the focal track) at `step` (default the
-    scene's current step). Raises ValueError, saying why, when that target cannot be encoded."""
+    scene's current step; the last step of a scene without a future). Raises ValueError, saying
+    why, when that target cannot be encoded."""
     if target is None:
         if scene.focal_id is None:
             raise ValueError(f"{scene.scene_id}: no target given and the scene has no focal track")
         target = scene.focal_id
     if step is None:
-        if scene.default_current_step is None:
+        if scene.default_current_step is None and scene.has_future:
             raise ValueError(f"{scene.scene_id}: no step given and the {scene.source} scene has no default step")
-        step = scene.default_current_step
+        step = scene.default_current_step if scene.default_current_step is not None else scene.tracks.num_steps - 1
     return SceneEncoder(scene, config, options).sample(target, step)
 
 
 __all__ = [
-    "EncodingOptions", "Sample", "SceneEncoder", "WINDOWS", "check_config", "encode_sample",
+    "EncodingOptions", "FUTURE_MODES", "Sample", "SceneEncoder", "WINDOWS", "check_config", "encode_sample",
     "encode_scene", "sample_meta", "stack_samples", "windows_config",
 ]

@@ -85,8 +85,14 @@ class Scene:
     """Tracks + map + what the source says about them.
 
     `focal_id`: the source's designated target (Argoverse 2 focal track, Argoverse 1 AGENT),
-    or None. `default_current_step`: the source's own "now" (Argoverse 2: the focal track's
-    last observed step, 49; Argoverse 1: step 19), or None when every step is as good.
+    or None. `scored_ids`: the other tracks the source scores (Argoverse 2's SCORED_TRACK
+    category, the multi-agent challenge's targets beside the focal track), in track order.
+    `default_current_step`: the source's own "now" (Argoverse 2: the focal track's last
+    observed step, 49; Argoverse 1: step 19), or None when every step is as good.
+    `has_future`: False for a scene that ends at its present (a test split: nothing was
+    recorded after it), whose samples carry no ground-truth future. None (the default) decides
+    from the data: False exactly when the scene's last step is its default current step
+    (an Argoverse 2 test scenario's 50 steps, an Argoverse 1 test sequence's 20).
     `heading_source` / `velocity_source`: where those state columns came from, for reports.
     `lane_map`: a `LaneSet`, or any `LaneMap`, which is validated into one here.
     """
@@ -97,6 +103,8 @@ class Scene:
     lane_map: LaneSet
     focal_id: str | None = None
     default_current_step: int | None = None
+    scored_ids: tuple[str, ...] = ()
+    has_future: bool | None = None
     city: str = ""
     path: str = ""
     step_seconds: float = 0.1
@@ -114,6 +122,14 @@ class Scene:
         if self.default_current_step is not None and not 0 <= self.default_current_step < self.tracks.num_steps:
             raise ValueError(f"{self.scene_id}: default current step {self.default_current_step} outside "
                              f"[0, {self.tracks.num_steps})")
+        self.scored_ids = tuple(str(i) for i in self.scored_ids)
+        unknown = [i for i in self.scored_ids if i not in self.tracks.ids]
+        if unknown:
+            raise ValueError(f"{self.path or self.scene_id}: scored tracks {unknown[:5]} are not among the "
+                             f"{self.tracks.num_tracks} tracks")
+        if self.has_future is None:
+            self.has_future = self.default_current_step != self.tracks.num_steps - 1
+        self.has_future = bool(self.has_future)
 
 
 __all__ = ["DYNAMIC_TYPES", "OBJECT_TYPES", "STATE_FIELDS", "Scene", "Tracks"]

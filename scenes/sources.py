@@ -220,10 +220,14 @@ def load_item(item: SourceItem, config: Config | None = None, *, av1_map: Any = 
               on_bad_lane: str = "error") -> Scene:
     """Load one item as a Scene, by its kind's reader. `config` sizes generated scenes (T_h + T_f
     steps); `av1_map` is the Argoverse 1 map (a LaneMap, a city -> LaneMap callable, or a
-    `module:factory` text, see `argoverse1.resolve_map_factory`)."""
+    `module:factory` text, see `argoverse1.resolve_map_factory`). A reader whose `has_future`
+    is False gives scenes without a future (`Scene.has_future`)."""
     reader = reader_of(item.kind)
-    return reader.load(item, config if config is not None else Config(), av1_map=av1_map,
-                       allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
+    scene = reader.load(item, config if config is not None else Config(), av1_map=av1_map,
+                        allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
+    if not reader.has_future:  # the source ends at the present: no sample of it has a future
+        scene.has_future = False
+    return scene
 
 
 __all__ = ["KINDS", "READERS", "SourceItem", "check_load_options", "describe_kinds", "detect", "discover", "kinds",

@@ -355,5 +355,5 @@ def test_cache_module_never_imports_torch():
     code = ("import sys, mmtp.scenes, mmtp.scenes.cache, mmtp.scenes.cli; "
             "assert 'torch' not in sys.modules and 'pyarrow' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
-    assert cache_module.FORMAT_VERSION == 1
+    assert cache_module.FORMAT_VERSION == 2 and cache_module.READABLE_VERSIONS == (1, 2)
     assert SourceItem("synthetic", "synthetic:5").key == "synthetic-5"
