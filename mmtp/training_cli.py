@@ -10,7 +10,7 @@ imports torch (its `__init__` does), and building the `mmtp` parser must not
     mmtp train --synthetic 512 --val-synthetic 128 --out RUN --config small.json
     torchrun --nproc-per-node 4 -m mmtp train --train ... --out RUN --device cuda      (DDP, one process per GPU)
     mmtp evaluate RUN/best.pt|WEIGHTS.npz DATA [DATA ...] [--train DIR ...] [--convention argoverse2] [--json]
-    mmtp predict RUN/best.pt DATA [DATA ...] OUT.parquet|OUT.jsonl
+    mmtp predict RUN/best.pt DATA [DATA ...] OUT.parquet|OUT.jsonl [--layout multi-agent] [--latest-per-track]
     mmtp export-weights RUN/best.pt OUT.npz
     mmtp consolidate CACHE [CACHE ...] OUT                 one memory-mapped .npy per array (any folder argument
                                                            above may be such a folder)
@@ -131,16 +131,17 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_predict(args) -> int:
-    from mmtp.torch_impl.training.evaluate import ModelPredictor
-    from mmtp.torch_impl.training.predict import predictions, write_jsonl, write_submission
+    from mmtp.torch_impl import Predictor
+    from mmtp.torch_impl.training.predict import latest_per_track, predictions, write_jsonl, write_submission
 
-    model = _load(args.model, args)
-    records = predictions(ModelPredictor(model, args.device), [str(p) for p in args.data], model.config,
-                          args.batch_size)
+    predictor = Predictor.from_checkpoint(args.model, device=args.device)
+    records = predictions(predictor, [str(p) for p in args.data], predictor.config, args.batch_size)
+    if args.latest_per_track:
+        records = latest_per_track(records)
     out = Path(args.out)
     if out.suffix == ".parquet":
-        n = write_submission(records, out, require_av2_horizon=not args.any_horizon)
-        print(f"{n} tracks -> {out} (Argoverse 2 submission parquet)")
+        n = write_submission(records, out, layout=args.layout, require_av2_horizon=not args.any_horizon)
+        print(f"{n} tracks -> {out} (Argoverse 2 submission parquet, {args.layout} layout)")
     else:
         n = write_jsonl(records, out)
         print(f"{n} predictions -> {out} (JSON lines, city frame)")
@@ -210,10 +211,18 @@ def _add_evaluate_and_predict(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
-    p = subparsers.add_parser("predict", help="predictions in the city frame: .parquet (AV2 submission) or .jsonl")
+    p = subparsers.add_parser("predict", help="predictions in the city frame: .parquet (AV2 submission) or .jsonl",
+                              description="Predict every sample of the cache folders (with or without a future) "
+                                          "in the city frame.")
     p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
-    p.add_argument("data", nargs="+", help="cache folders")
-    p.add_argument("out", help="OUT.parquet (Argoverse 2 submission) or OUT.jsonl")
+    p.add_argument("data", nargs="+", help="cache folders (a test split: `mmtp scenes encode ... --split test`)")
+    p.add_argument("out", help="OUT.parquet (Argoverse 2 submission) or OUT.jsonl (one line per (track, step))")
+    p.add_argument("--layout", choices=("single-agent", "multi-agent"), default="single-agent",
+                   help="parquet: single-agent (one track per scenario, its own probabilities) or multi-agent (the "
+                        "scenario's tracks share one probability vector over joint worlds, as av2's reader keeps it)")
+    p.add_argument("--latest-per-track", action="store_true",
+                   help="keep each track's sample at its latest step (the one a challenge scores): a sensor log "
+                        "encodes every track at many steps, a submission holds one per track")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="cpu")
     p.add_argument("--any-horizon", action="store_true",

@@ -12,6 +12,7 @@ Modules, one concept each:
     lanes         polyline resampling, centrelines from boundaries, turn direction, distances
     map_protocol  the map protocol (Lane, LaneMap) and the query-ready LaneSet
     scene         Tracks + map: the common form every loader produces
+    arrays        a Scene from NumPy arrays (tracks and lane polylines): what a program builds
     kinematics    velocities and headings for sources without them
     tables        row tables -> track grids (columns, first-appearance order, one row per step)
     encoding      the single encoder: scene + target + step -> Sample
@@ -32,6 +33,7 @@ Every encoding choice is documented in docs/scenes.md.
 """
 
 from .argoverse1 import Argoverse1Map, load_argoverse1
+from .arrays import scene_from_arrays
 from .argoverse2 import load_av2_map, load_scenario
 from .cache import load_samples, save_samples
 from .encoding import (WINDOWS, EncodingOptions, Sample, SceneEncoder, encode_sample, encode_scene, stack_samples,
@@ -50,5 +52,5 @@ __all__ = [
     "READERS", "Reader", "Sample", "Scene", "SceneEncoder", "SourceItem", "Tracks", "WINDOWS", "detect", "discover",
     "encode_dataset", "encode_sample", "encode_scene", "generate_scene", "load_argoverse1", "load_av2_map",
     "load_item", "load_samples", "load_scenario", "load_sensor_log", "register_reader", "save_samples",
-    "stack_samples", "synthetic_batch", "synthetic_samples", "windows_config", "wrap_angle",
+    "scene_from_arrays", "stack_samples", "synthetic_batch", "synthetic_samples", "windows_config", "wrap_angle",
 ]

@@ -8,6 +8,7 @@ and any reader registered since), or a folder holding any number of items. The h
     mmtp scenes inspect synthetic:3 --windows av2
     mmtp scenes encode ../shared/data/argoverse2/sensor_logs out/logs --workers 2
     mmtp scenes encode synthetic out/synthetic --synthetic 1000 --workers 2
+    mmtp scenes encode /data/av2/test out/av2-test --windows av2 --split test   samples without a future
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 
 from mmtp.spec import CONFIG_METAVAR, WINDOWS, Config, named_configs_help, validate_batch, windows_help
 
-from .encoding import EncodingOptions, SceneEncoder, stack_samples
+from .encoding import STEP_MODES, TARGET_MODES, EncodingOptions, SceneEncoder, stack_samples
 from . import sources, synthetic
 from .sources import describe_kinds, detect, discover, load_item, parse_shard, synthetic_items
 
@@ -35,13 +36,22 @@ def _config(args: argparse.Namespace) -> Config:
 
 
 OPTION_FLAGS = {"targets": "--targets", "steps": "--steps", "step_stride": "--stride",
-                "target_history": "--target-history", "max_samples_per_scene": "--max-samples-per-scene"}
+                "target_history": "--target-history", "max_samples_per_scene": "--max-samples-per-scene",
+                "future": "--split"}
+SPLITS = ("train", "val", "test")
 
 
 def _options(args: argparse.Namespace) -> EncodingOptions:
+    """The flags as EncodingOptions. `--split test`: samples without a future at each scene's
+    present (its own current step, else its last step); `--split train|val`: the future required;
+    no --split: each scene's own (a test-split scene has none)."""
+    split = getattr(args, "split", None)
+    future = {None: "auto", "test": "none"}.get(split, "required")
+    steps = "present" if split == "test" and args.steps == "default" else args.steps
     try:
-        return EncodingOptions(targets=args.targets, steps=args.steps, step_stride=args.stride,
-                               target_history=args.target_history, max_samples_per_scene=args.max_samples_per_scene)
+        return EncodingOptions(targets=args.targets, steps=steps, step_stride=args.stride,
+                               target_history=args.target_history, max_samples_per_scene=args.max_samples_per_scene,
+                               future=future)
     except ValueError as exc:  # name the flag, not the field
         message = str(exc)
         for field, flag in OPTION_FLAGS.items():
@@ -74,14 +84,16 @@ def _item_summary(item, args, config, options) -> dict:
                                  (("unknown", -1), ("no", 0), ("yes", 1))},
         "windows": {"history_steps": config.history_steps, "future_steps": config.future_steps},
         "samples": len(pairs), "eligible_targets": len({a for a, _ in pairs}), "notes": scene.notes,
+        "scored_ids": list(scene.scored_ids), "has_future": scene.has_future, "samples_have_future": encoder.with_future,
     }
     if pairs:
         a, c = pairs[0]
         sample = encoder.sample(a, c)
-        validate_batch(stack_samples([sample]), config, require_future=True)
+        validate_batch(stack_samples([sample]), config, require_future=sample.has_future)
         summary["first_sample"] = {"target_id": sample.target_id, "current_step": sample.current_step,
                                    "neighbours": int(sample.agents_mask.sum()) - 1, "lanes": int(sample.lanes_mask.sum()),
-                                   "future_end_m": [round(float(v), 2) for v in sample.future[-1]]}
+                                   "future_end_m": None if sample.future is None else
+                                   [round(float(v), 2) for v in sample.future[-1]]}
     return summary
 
 
@@ -92,19 +104,22 @@ def _print_summary(s: dict) -> None:
     obs = s["observed_steps_per_track"]
     print(f"  observed steps per track: min {obs['min']}, median {obs['median']:g}, max {obs['max']}; "
           f"tracks with gaps {s['tracks_with_gaps']}")
-    print(f"  focal track {s['focal_id']}, default current step {s['default_current_step']}")
+    print(f"  focal track {s['focal_id']}, scored tracks {len(s['scored_ids'])}, default current step "
+          f"{s['default_current_step']}" + ("" if s["has_future"] else "; no future (the scene ends at its present)"))
     print(f"  headings: {s['heading_source']}; velocities: {s['velocity_source']}")
     print(f"  lanes {s['lanes']} (skipped {s['lanes_skipped']}); turn " +
           ", ".join(f"{k} {v}" for k, v in s["lane_turn_direction"].items()) +
           f"; in intersection {s['lanes_in_intersection']}; traffic control " +
           ", ".join(f"{k} {v}" for k, v in s["lane_traffic_control"].items()))
     w = s["windows"]
-    print(f"  samples ({w['history_steps']} history / {w['future_steps']} future steps): {s['samples']} "
+    future = f"{w['future_steps']} future steps" if s["samples_have_future"] else "no future"
+    print(f"  samples ({w['history_steps']} history steps / {future}): {s['samples']} "
           f"from {s['eligible_targets']} target tracks")
     if "first_sample" in s:
         f = s["first_sample"]
+        end = "no future" if f["future_end_m"] is None else f"future ends at {f['future_end_m']} m"
         print(f"  first sample: target {f['target_id']} at step {f['current_step']}, {f['neighbours']} neighbours, "
-              f"{f['lanes']} lanes, future ends at {f['future_end_m']} m")
+              f"{f['lanes']} lanes, {end}")
     for note in s["notes"]:
         print(f"  note: {note}")
 
@@ -166,10 +181,17 @@ def _encode(args: argparse.Namespace) -> int:
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--windows", choices=tuple(WINDOWS), help=windows_help() + " (default: the configuration's)")
     p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
-    p.add_argument("--targets", choices=("default", "focal", "all"), default="default",
-                   help="default: the focal track if the source has one, else every eligible track")
-    p.add_argument("--steps", choices=("default", "all"), default="default",
-                   help="default: the source's current step if it has one (AV2 49, AV1 19), else every eligible step")
+    p.add_argument("--targets", choices=TARGET_MODES, default="default",
+                   help="default: the focal track if the source has one, else every eligible track; scored: the "
+                        "focal track and the scored ones (the Argoverse 2 multi-agent challenge's targets)")
+    p.add_argument("--steps", choices=STEP_MODES, default="default",
+                   help="default: the source's current step if it has one (AV2 49, AV1 19), else every eligible step "
+                        "(the last step of a scene without a future); present: the source's current step, else the "
+                        "scene's last step")
+    p.add_argument("--split", choices=SPLITS,
+                   help="test: samples without a future, at each scene's present (--steps present), as a test split "
+                        "is predicted; train/val: every sample must have its future; default: each scene's own (a "
+                        "test-split scenario, which ends at its present, gets samples without a future)")
     p.add_argument("--stride", type=int, default=1, help="with every step: keep every N-th current step")
     p.add_argument("--target-history", choices=("full", "current"), default="full",
                    help="full: the target is observed over its whole history window (default)")

@@ -28,7 +28,9 @@ Stable interfaces (used by `mmtp demo` and `mmtp plot`):
   (baselines): NumPy, batch -> (trajectories (B, K, T_f, 2), probabilities (B, K)).
 - `evaluate_model(model, data, config=None, train_data=None, conventions=("argoverse1",))`,
   `evaluate_predictors`, `format_table`, `ModelPredictor` (evaluate).
-- `predictions`, `write_jsonl`, `write_submission`, `read_submission`, `to_city` (predict).
+- `predictions`, `latest_per_track`, `write_jsonl`, `write_submission(layout=)`, `read_submission`, `to_city`
+  (predict); `require_futures` (evaluate: data without a future is refused, naming the folder).
+- Online prediction from a scene is `mmtp.torch_impl.Predictor` (outside this package).
 - `plot_learning_curves(metrics.jsonl, out.png)` (curves).
 - Every data argument also takes a folder written by `mmtp consolidate` (`mmtp.scenes.consolidated`:
   one memory-mapped .npy per array, for fast random access over single-sample scenario splits).
@@ -45,9 +47,9 @@ from .baselines import PHYSICS_MODES, PhysicsBaseline, constant_velocity, fit_ph
 from .checkpoint import Checkpoint, export_weights, load_checkpoint, load_model
 from .curves import plot_learning_curves
 from .data import TrainingData, as_dataset, epoch_order, step_batches
-from .evaluate import ModelPredictor, evaluate_model, evaluate_predictors, fit_physics, format_table
+from .evaluate import ModelPredictor, evaluate_model, evaluate_predictors, fit_physics, format_table, require_futures
 from .metrics_log import read_metrics
-from .predict import predictions, read_submission, to_city, write_jsonl, write_submission
+from .predict import latest_per_track, predictions, read_submission, to_city, write_jsonl, write_submission
 from .settings import TrainSettings
 from .state import TrainState
 from .trainer import TrainResult, train
@@ -55,7 +57,7 @@ from .trainer import TrainResult, train
 __all__ = [
     "Checkpoint", "ModelPredictor", "PHYSICS_MODES", "PhysicsBaseline", "TrainResult", "TrainSettings", "TrainState",
     "TrainingData", "as_dataset", "constant_velocity", "epoch_order", "evaluate_model", "evaluate_predictors",
-    "export_weights", "fit_physics", "fit_physics_probabilities", "format_table", "load_checkpoint", "load_model",
-    "plot_learning_curves", "predictions", "read_metrics", "read_submission", "step_batches", "to_city", "train", "write_jsonl",
-    "write_submission",
+    "export_weights", "fit_physics", "fit_physics_probabilities", "format_table", "latest_per_track", "load_checkpoint",
+    "load_model", "plot_learning_curves", "predictions", "read_metrics", "read_submission", "require_futures",
+    "step_batches", "to_city", "train", "write_jsonl", "write_submission",
 ]

@@ -96,6 +96,7 @@ def iterate_batches(data: TrainingData, batch_size: int, workers: int = 0):
 def fit_physics(train_data, config: Config, batch_size: int = 512, limit: int | None = 20000) -> PhysicsBaseline:
     """The physics baseline with probabilities fitted on (at most `limit` samples of) `train_data`."""
     data = as_dataset(train_data, config)
+    require_futures(data, "fitting the physics baseline's probabilities")
 
     def batches():
         seen = 0
@@ -108,6 +109,19 @@ def fit_physics(train_data, config: Config, batch_size: int = 512, limit: int | 
     return PhysicsBaseline(fit_physics_probabilities(batches()), config.future_steps)
 
 
+def require_futures(data: TrainingData, purpose: str = "evaluation") -> None:
+    """Refuse data holding samples without a future (a test split's), naming the folder: their
+    future is zeros, not a ground truth, and no metric or loss may read it."""
+    parts = getattr(data.dataset, "parts", [data.dataset])
+    sources = data.sources if len(data.sources) == len(parts) else [str(s) for s in parts]
+    for source, part in zip(sources, parts):
+        count = part.without_future() if hasattr(part, "without_future") else 0
+        if count:
+            raise ValueError(f"{source}: {count} of {len(part)} samples have no future (a test split, or data "
+                             f"encoded with --split test); {purpose} needs the ground truth: use a validation "
+                             f"split, or `mmtp predict` to predict these")
+
+
 def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Config, *,
                         conventions: tuple[str, ...] = ("argoverse1",), ks: tuple[int, ...] = KS,
                         batch_size: int = 256, miss_threshold: float | None = None, workers: int = 0,
@@ -118,6 +132,7 @@ def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Confi
         if c not in CONVENTIONS:
             raise ValueError(f"convention: expected one of {CONVENTIONS}, got {c!r}")
     data = as_dataset(data, config)
+    require_futures(data)
     threshold = config.miss_threshold if miss_threshold is None else float(miss_threshold)
     sums: dict = {}
     n = 0
@@ -126,6 +141,10 @@ def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Confi
         from tqdm import tqdm
         batches = tqdm(batches, total=-(-len(data) // batch_size), unit="batch", desc="evaluate", dynamic_ncols=True)
     for batch in batches:
+        if "has_future" in batch and not np.all(batch["has_future"]):  # a dataset that cannot count them up front
+            scenes = sorted({s for s, f in zip(batch["scene_id"], np.asarray(batch["has_future"])) if not f})
+            raise ValueError(f"data {data.sources}: samples of scenes {scenes[:3]} have no future; evaluation needs "
+                             f"the ground truth")
         future = np.asarray(batch["future"], dtype=np.float64)
         n += len(future)
         for name, predictor in predictors.items():
@@ -182,4 +201,5 @@ def format_table(results: Mapping[str, Any]) -> str:
 
 
 __all__ = ["KS", "METRIC_KEYS", "SAMPLE_KEYS", "ModelPredictor", "Predictor", "argoverse2_order", "evaluate_model",
-           "evaluate_predictors", "fit_physics", "format_table", "iterate_batches", "k_label", "score"]
+           "evaluate_predictors", "fit_physics", "format_table", "iterate_batches", "k_label", "require_futures",
+           "score"]
