@@ -219,6 +219,22 @@ def latency_onnx(options):
     return _port({**options, "repeats": options["latency_repeats"]}, "onnx", batch_size=1)
 
 
+def latency_predictor(options):
+    """One target through `mmtp.torch_impl.Predictor`, as an online caller asks: a synthetic
+    junction scene's focal track encoded at its present (no future), the contract's checks,
+    the forward pass (inference mode, reused input buffers), back to the city frame; float32."""
+    from mmtp.scenes import generate_scene
+    from mmtp.torch_impl import Predictor
+
+    config = config_of(options)
+    predictor = Predictor.from_weights(init_weights(config, seed=0), config, device=options["device"])
+    scene = generate_scene(0, config.history_steps, config.history_steps)  # ends at its present
+    sync = _sync(options)
+    result = _timed({**options, "repeats": options["latency_repeats"]}, lambda: (predictor(scene), sync()))
+    result.update(target=scene.focal_id, lanes=len(scene.lane_map), tracks=scene.tracks.num_tracks)
+    return result
+
+
 # ---- training and data -----------------------------------------------------------------------
 
 def train_step(options):
@@ -382,6 +398,7 @@ PARTS: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
     "forward.torch_fast": torch_fast, "forward.torch_compiled": torch_compiled,
     "forward.onnx": onnx, "forward.keras": keras,
     "latency.torch_fast": latency_fast, "latency.torch_compiled": latency_compiled, "latency.onnx": latency_onnx,
+    "latency.torch_predictor": latency_predictor,
     "train_step": train_step, "loader": loader,
     "encode.logs_1": encode_logs_1, "encode.logs_workers": encode_logs_workers, "encode.scenario": encode_scenario,
     **{f"suite.{impl}.ci": _suite_part(impl, "ci") for impl in SUITE_IMPLS},
