@@ -44,6 +44,8 @@ from mmtp.torch_impl.training import evaluate_predictors, latest_per_track, writ
 from mmtp.torch_impl.training.evaluate import score
 from mmtp.torch_impl.training.predict import strictly_decreasing
 
+pytestmark = pytest.mark.filterwarnings("ignore:The inplace keyword")  # av2's own reader, under pandas 3
+
 SMALL_AV2 = small_config().with_windows("av2")  # 50 observed steps, 60 predicted, 3 modes
 T_H, T_F = SMALL_AV2.history_steps, SMALL_AV2.future_steps
 
@@ -87,6 +89,15 @@ def _scored(folder: Path, scored: list[str]) -> None:
     d = pq.read_table(parquet).to_pydict()
     d["object_category"] = [3 if t == f else 2 if t in scored else 1 for t, f in zip(d["track_id"], d["focal_track_id"])]
     pq.write_table(pa.table(d), parquet)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """One torch thread: on a shared 2-core machine more are many times slower (docs/training.md)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

@@ -201,11 +201,12 @@ def test_submission_parquet_schema(tmp_path):
         rows = [i for i, s in enumerate(d["scenario_id"]) if s == f"s{k}"]
         assert np.isclose(sum(d["probability"][i] for i in rows), 1.0)
         assert all(len(d["predicted_trajectory_x"][i]) == 60 for i in rows)
-        written = np.array([d["predicted_trajectory_y"][i] for i in rows])
-        assert np.array_equal(written, records[k]["trajectories"][..., 1])
+        written = np.array([d["predicted_trajectory_y"][i] for i in rows])  # modes by descending probability
+        order = np.argsort(-records[k]["probabilities"], kind="stable")
+        assert np.array_equal(written, records[k]["trajectories"][order, :, 1])
     with pytest.raises(ValueError, match="60 future steps"):
         write_submission([dict(records[0], trajectories=records[0]["trajectories"][:, :30])], tmp_path / "x.parquet")
-    with pytest.raises(ValueError, match="predicted twice"):
+    with pytest.raises(ValueError, match="at step 49 is given 2 times"):
         write_submission([records[0], records[0]], tmp_path / "x.parquet")
 
 
