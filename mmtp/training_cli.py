@@ -134,6 +134,10 @@ def cmd_predict(args) -> int:
     from mmtp.torch_impl import Predictor
     from mmtp.torch_impl.training.predict import latest_per_track, predictions, write_jsonl, write_submission
 
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     predictor = Predictor.from_checkpoint(args.model, device=args.device)
     records = predictions(predictor, [str(p) for p in args.data], predictor.config, args.batch_size)
     if args.latest_per_track:
@@ -220,6 +224,7 @@ def _add_evaluate_and_predict(subparsers) -> None:
     p.add_argument("--layout", choices=("single-agent", "multi-agent"), default="single-agent",
                    help="parquet: single-agent (one track per scenario, its own probabilities) or multi-agent (the "
                         "scenario's tracks share one probability vector over joint worlds, as av2's reader keeps it)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--latest-per-track", action="store_true",
                    help="keep each track's sample at its latest step (the one a challenge scores): a sensor log "
                         "encodes every track at many steps, a submission holds one per track")
