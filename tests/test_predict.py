@@ -192,6 +192,46 @@ def test_split_test_on_a_log_takes_every_target_at_its_last_step(tmp_path, synth
     assert EncodedDataset(tmp_path / "v").counts.sum() == 0  # at its last step no target has a future to require
 
 
+def test_an_argoverse1_test_sequence_ends_at_its_present(tmp_path):
+    from mmtp.scenes import load_argoverse1
+    from mmtp.scenes.writers import write_argoverse1_csv
+
+    scene = generate_scene(6, 20, 20)  # the Argoverse 1 test split: 2 s observed, nothing after
+    csv = write_argoverse1_csv(scene, tmp_path / "1.csv")
+    test = load_argoverse1(csv, scene.lane_map)
+    assert not test.has_future and test.default_current_step == 19
+    (sample,) = encode_scene(test, small_config().with_windows("paper"))
+    assert sample.future is None and sample.current_step == 19 and sample.target_id == test.focal_id
+
+
+def test_a_reader_of_a_source_without_a_future_is_one_registry_line(tmp_path, synthetic_sources):
+    """A test-split reader: a module's Reader(has_future=False) and register_reader; its scenes
+    (here full scenarios, in folders named *-now) encode without a future at their present."""
+    from mmtp.scenes import Reader, argoverse2, register_reader, sources
+    from mmtp.scenes.sources import discover, load_item
+
+    saved = list(sources.READERS)
+    try:
+        register_reader(Reader(kind="argoverse2_now", description="an Argoverse 2 scenario held at its present",
+                               load=argoverse2._load_item, folder_item=_now_folder, has_future=False),
+                        before="argoverse2")
+        folder = tmp_path / "x-now"
+        shutil.copytree(synthetic_sources["scenario"], folder)
+        (item,) = discover(tmp_path)
+        scene = load_item(item, SMALL_AV2)
+        assert item.kind == "argoverse2_now" and not scene.has_future and scene.tracks.num_steps == 110
+        (sample,) = encode_scene(scene, SMALL_AV2)
+        assert sample.future is None and sample.current_step == 49
+    finally:
+        sources.READERS[:] = saved
+
+
+def _now_folder(folder: Path) -> bool:
+    from mmtp.scenes.argoverse2 import is_scenario_folder
+
+    return folder.name.endswith("-now") and is_scenario_folder(folder)
+
+
 # ---- the cache, the consolidated layout, datasets ----------------------------------------------
 def _kinds(synthetic_sources, tmp_path):
     """Samples of both kinds from the same scenes: with a future, without, both in one list."""
