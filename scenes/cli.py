@@ -113,7 +113,7 @@ def _print_summary(s: dict) -> None:
           ", ".join(f"{k} {v}" for k, v in s["lane_traffic_control"].items()))
     w = s["windows"]
     future = f"{w['future_steps']} future steps" if s["samples_have_future"] else "no future"
-    print(f"  samples ({w['history_steps']} history steps / {future}): {s['samples']} "
+    print(f"  samples ({w['history_steps']} history / {future}): {s['samples']} "
           f"from {s['eligible_targets']} target tracks")
     if "first_sample" in s:
         f = s["first_sample"]
