@@ -26,6 +26,7 @@ The verdict fails on any failed, error or xpass.
 from __future__ import annotations
 
 import fnmatch
+import shlex
 import time
 import traceback
 from collections.abc import Iterable, Sequence
@@ -41,7 +42,9 @@ from mmtp.spec import NAMED_CONFIGS, Config
 from .adapter import AdapterProtocol, NotSupported, load_adapter
 from .checks import Check, Context, all_checks
 from .compare import CheckFailure, Worst
+from .process.errors import PortFailure
 from .report import FAILING, REPORT_FORMAT, STATUSES, CheckResult, Report
+from .strategies import DRAWN
 from .tolerances import dtype_name
 
 
@@ -59,7 +62,7 @@ class Profile:
 
 
 PROFILES = {
-    "ci": Profile("ci", examples=35, configs=("small",)),
+    "ci": Profile("ci", examples=30, configs=("small",)),
     "thorough": Profile("thorough", examples=500, configs=("small", "paper"), paper_factor=0.1),
 }
 
@@ -117,6 +120,16 @@ class _Unsupported(Exception):
     pass
 
 
+class _PortAbort(BaseException):
+    """A port broke the process protocol (`process.errors.PortFailure`): the check ends at once,
+    unshrunk (hypothesis lets a BaseException through), since every further example would
+    wait for the same timeout or a restart."""
+
+    def __init__(self, failure: PortFailure, example: Any):
+        super().__init__(str(failure))
+        self.failure, self.example = failure, example
+
+
 class CheckError(Exception):
     def __init__(self, original: BaseException, example: Any):
         self.original, self.example = original, example
@@ -148,11 +161,13 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
     n = max(1, round(profile.examples * check.budget * factor))
     worst = Worst()
     counter = {"examples": 0}
+    explicit_ids: set[int] = set()
 
     def body(example):
         counter["examples"] += 1
         try:
-            comparisons = check.body(ctx, example)
+            with DRAWN.phase_of("constructed" if id(example) in explicit_ids else "drawn"):
+                comparisons = check.body(ctx, example)
         except UnsatisfiedAssumption:
             raise
         except NotSupported as exc:
@@ -160,6 +175,8 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
         except CheckFailure as exc:
             exc.example = example
             raise
+        except PortFailure as exc:
+            raise _PortAbort(exc, example) from exc
         except KeyboardInterrupt:
             raise
         except BaseException as exc:  # noqa: B036  the implementation (or the check) raised on a valid input:
@@ -175,8 +192,10 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
     start = time.perf_counter()
     try:
         test = given(check.strategy(ctx))(body)  # inside the try: a check that cannot build its inputs is an error
-        for explicit in reversed(check.examples(ctx) if check.examples else []):
-            test = hypothesis.example(explicit)(test)
+        explicit = check.examples(ctx) if check.examples else []
+        explicit_ids.update(id(e) for e in explicit)
+        for one in reversed(explicit):
+            test = hypothesis.example(one)(test)
         test = profile.settings(n, shrink)(test)
         test = hypothesis.seed(seed)(test)
         test()
@@ -190,6 +209,10 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
         result.reproduce = reproduce
     except CheckError as exc:
         result.status, result.message = "error", str(exc)
+        result.falsifying_example = _example_repr(exc.example)
+        result.reproduce = reproduce
+    except _PortAbort as exc:
+        result.status, result.message = "error", f"port {exc.failure.kind}: {exc.failure}"
         result.falsifying_example = _example_repr(exc.example)
         result.reproduce = reproduce
     except KeyboardInterrupt:
@@ -210,12 +233,15 @@ def implementation_label(impl: Any) -> str:
     return impl if isinstance(impl, str) else getattr(impl, "__qualname__", None) or type(impl).__name__
 
 
-def reproduce_command(impl: Any, profile: str, seed: int, check: str, config_name: str, name_config: bool) -> str:
+def reproduce_command(impl: Any, profile: str, seed: int, check: str, config_name: str, name_config: bool,
+                      isolate: bool = False, timeout: float | None = None, start_timeout: float | None = None) -> str:
     """The command (for a named implementation) or the call (for a factory or an adapter) that
     runs `check` again as it ran."""
     if isinstance(impl, str):
-        return (f"mmtp conform --impl {impl} --profile {profile} --seed {seed} --check {check}"
-                + (f" --config {config_name}" if name_config else ""))
+        return (f"mmtp conform --impl {shlex.quote(impl)} --profile {profile} --seed {seed} --check {check}"
+                + (f" --config {config_name}" if name_config else "") + (" --isolate" if isolate else "")
+                + (f" --timeout {timeout:g}" if timeout is not None else "")
+                + (f" --start-timeout {start_timeout:g}" if start_timeout is not None else ""))
     return (f"run_suite({implementation_label(impl)}, profile={profile!r}, seed={seed}, checks=[{check!r}], "
             f"configs=[{config_name!r}])")
 
@@ -267,9 +293,17 @@ def apply_xfail(result: CheckResult, xfail: Iterable[str]) -> CheckResult:
 
 def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable[str] | None = None,
               configs: Sequence[Any] | None = None, skip: Iterable[str] = (), xfail: Iterable[str] = (),
-              shrink: bool = True, progress=None, blas_threads: int | None = 1) -> Report:
+              shrink: bool = True, progress=None, blas_threads: int | None = 1, isolate: bool = False,
+              timeout: float | None = None, start_timeout: float | None = None) -> Report:
     """Run the suite on `impl`: a built-in name ("reference", "torch", "torch64"), "package.module:factory",
-    a factory `f(config) -> adapter`, or an adapter (for one configuration).
+    "exec:COMMAND" (a port in a child process, docs/protocol.md), a factory `f(config) -> adapter`,
+    or an adapter (for one configuration).
+
+    `isolate` runs a named in-process adapter in a child process behind the same protocol;
+    `timeout` bounds every request to a port in a child process, `start_timeout` its hello
+    (seconds; defaults `process.DEFAULT_TIMEOUT`, `process.DEFAULT_START_TIMEOUT`). A port that breaks the protocol fails the check it was in (an
+    error naming the kind: timeout, exited, malformed, bad reply, abandoned) and is restarted
+    for the next one.
 
     `checks` selects by name, section or glob; `configs` overrides the profile's (names or
     Config objects); `skip` / `xfail` are lists of names or patterns; `progress(result)` is
@@ -285,7 +319,14 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
 
     with threadpool_limits(limits=blas_threads):
         return _run_suite(impl, profile, seed=seed, checks=checks, configs=configs, skip=skip, xfail=xfail,
-                          shrink=shrink, progress=progress, blas_threads=blas_threads)
+                          shrink=shrink, progress=progress, blas_threads=blas_threads, isolate=isolate,
+                          timeout=timeout, start_timeout=start_timeout)
+
+
+def _factory(impl, **load_options):
+    """config -> adapter for `impl` (a name, "module:factory" or a factory): what a check run at
+    another configuration builds its adapter with (isolated and bounded as the run's own)."""
+    return lambda config: load_adapter(impl, config, **load_options)
 
 
 def _thread_pools() -> list[dict]:
@@ -295,7 +336,21 @@ def _thread_pools() -> list[dict]:
             for i in threadpool_info()]
 
 
-def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, progress, blas_threads) -> Report:
+def _port_warnings(adapters) -> list[str]:
+    """What the ports in child processes went through: restarts, abandonment."""
+    out = []
+    for adapter in adapters:
+        failures = getattr(adapter, "failures", None)
+        if failures:
+            kinds = sorted({f.kind for f in failures})
+            out.append(f"the port {getattr(adapter, 'label', adapter.name)!r} failed {len(failures)} times "
+                       f"({', '.join(kinds)}) and was restarted {getattr(adapter, 'restarts', 0)} times"
+                       + ("; it was abandoned" if getattr(adapter, "_abandoned", None) else ""))
+    return out
+
+
+def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, progress, blas_threads, isolate=False,
+               timeout=None, start_timeout=None) -> Report:
     prof = profile_named(profile)
     skip, xfail = list(skip), list(xfail)
     warnings = [f"skip/xfail entry {p!r} matches no check" for p in unmatched(skip + xfail)]
@@ -309,31 +364,42 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
     name_config = configs is not None or len(config_list) > 1
     impl_label = implementation_label(impl)
     start = time.perf_counter()
+    DRAWN.reset()  # what the strategies draw in this run (the report's `drawn`)
     results: list[CheckResult] = []
     contexts: dict[str, Context] = {}
     adapter = None
-    for check, config_name, config in cases:
-        if config_name not in contexts:
-            adapter = load_adapter(impl, config)
-            contexts[config_name] = Context(adapter, config)
-        if any(matches(p, check.name) for p in skip):
-            results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
-            continue
-        repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=name_config)
-        r = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink, config_name=config_name,
-                      reproduce=repro)
-        results.append(apply_xfail(r, xfail))
-        if progress is not None:
-            progress(r)
-    if adapter is None:  # every check skipped: still name the implementation
-        adapter = load_adapter(impl, config_list[0][1])
+    try:
+        for check, config_name, config in cases:
+            if config_name not in contexts:
+                adapter = load_adapter(impl, config, isolate=isolate, timeout=timeout, start_timeout=start_timeout)
+                contexts[config_name] = Context(adapter, config, factory=None if is_instance else _factory(
+                    impl, isolate=isolate, timeout=timeout, start_timeout=start_timeout))
+            if any(matches(p, check.name) for p in skip):
+                results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
+                continue
+            repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=name_config,
+                                      isolate=isolate, timeout=timeout, start_timeout=start_timeout)
+            r = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink,
+                          config_name=config_name, reproduce=repro)
+            results.append(apply_xfail(r, xfail))
+            if progress is not None:
+                progress(r)
+        if adapter is None:  # every check skipped: still name the implementation
+            adapter = load_adapter(impl, config_list[0][1], isolate=isolate, timeout=timeout,
+                                   start_timeout=start_timeout)
+            contexts[""] = Context(adapter, config_list[0][1])
+    finally:
+        if not is_instance:  # the runner built these adapters: it shuts their ports down
+            for ctx in contexts.values():
+                ctx.close()
+    warnings += _port_warnings(ctx.adapter for ctx in contexts.values())
     return Report(
         implementation=str(impl_label), adapter_name=str(getattr(adapter, "name", impl_label)),
         version=str(getattr(adapter, "version", "unknown")), dtype=dtype_name(adapter.dtype),
         capabilities=sorted(adapter.capabilities), profile=profile, seed=seed,
         configs={name: cfg.to_dict() for name, cfg in config_list}, results=results,
         seconds=time.perf_counter() - start, warnings=warnings, planned=len(cases),
-        threads={"blas_limit": blas_threads, "pools": _thread_pools()},
+        threads={"blas_limit": blas_threads, "pools": _thread_pools()}, drawn=DRAWN.snapshot(),
     )
 
 

@@ -51,6 +51,22 @@ def test_reference_passes_the_ci_profile(reference_report):
     assert reference_report.seconds > 0
 
 
+def test_the_ci_profile_constructs_every_value_of_the_domain_and_draws_it(reference_report):
+    """Every value of every dimension of `mmtp.spec.domains` is built by a constructed example of
+    the CI profile (so no verdict depends on the seed), and is in what the profile ran; the
+    report carries the counts (`mmtp conform --stats` prints them)."""
+    from collections import Counter
+
+    from mmtp.spec.domains import undrawn
+
+    drawn, built = reference_report.drawn["drawn"], reference_report.drawn["constructed"]
+    assert undrawn(built) == [], "never constructed"
+    assert undrawn(Counter(drawn) + Counter(built)) == []
+    assert sum(drawn.values()) > sum(built.values()) > 0
+    assert reference_report.to_dict()["drawn"] == reference_report.drawn
+    assert "never drawn:" in reference_report.coverage() and "never constructed: none" in reference_report.coverage()
+
+
 def test_cli_torch_passes_and_prints_the_table(capsys, tmp_path):
     pytest.importorskip("torch")
     path = tmp_path / "torch.json"
@@ -155,6 +171,16 @@ def test_cli_refuses_a_json_path_it_cannot_write_before_running(capsys, tmp_path
 def test_cli_list(capsys):
     code, out, _ = _cli(capsys, "--list")
     assert code == 0 and "equivalence.outputs" in out and "winner_take_all.model_gradients" in out
+
+
+def test_cli_stats_prints_what_was_drawn_of_each_dimension(capsys):
+    code, out, _ = _cli(capsys, "--impl", "reference", "--check", "metrics.ties", "--stats", "--quiet")
+    assert code == 0
+    table = out.split("dimension")[-1]
+    row = next(line for line in table.splitlines() if line.startswith("predictions.ties") and "'cut'" in line)
+    drawn, constructed = map(int, row.split()[-2:])
+    assert drawn > 0 and constructed > 0  # the ties check draws cut ties and constructs them
+    assert "never drawn:" in out and "agents.history_gaps" in out  # a batch dimension this check never draws
 
 
 def test_cli_xfail_and_skip_lists(capsys, tmp_path):
@@ -317,7 +343,7 @@ def test_pytest_entry_point_runs_the_checks(tmp_path):
                           "mmtp.conformance.test_conformance", "-k", "metrics or model_gradients or equivalence"],
                          capture_output=True, text=True, env=env, cwd=tmp_path)
     assert run.returncode == 0, run.stdout + run.stderr
-    assert "11 passed, 1 skipped" in run.stdout  # 7 metrics, 4 equivalence checks; model gradients not supported
+    assert "12 passed, 1 skipped" in run.stdout  # 7 metrics, 5 equivalence checks; model gradients not supported
     assert "not supported: the adapter lacks ['model_gradients']" in run.stdout
 
 

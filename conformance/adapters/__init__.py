@@ -39,6 +39,8 @@ ADAPTERS: dict[str, BuiltinAdapter] = {
                            "the ONNX export run by ONNX Runtime, float32", "ports"),
     "keras": BuiltinAdapter("mmtp.conformance.adapters.keras:make_adapter",
                             "the Keras 3 port on the JAX backend, float32", "ports"),
+    "c": BuiltinAdapter("mmtp.conformance.adapters.c_port:make_adapter",
+                        "the C port (ports/c), compiled with cc, over the process protocol, float32", ""),
 }
 
 

@@ -106,7 +106,7 @@ class TorchAdapter(Adapter):
 
     # ---- loss and metrics ------------------------------------------------------------------------
     def _tensor(self, a) -> torch.Tensor:
-        return torch.tensor(np.asarray(a), dtype=self.torch_dtype)
+        return torch.tensor(np.array(a, order="C"), dtype=self.torch_dtype)  # positive strides (torch refuses negative)
 
     @_threads
     def loss(self, trajectories, scores, future, alpha=0.5, beta=1.0):
