@@ -39,6 +39,7 @@ from mmtp.scenes.dataset import EncodedDataset, SampleDataset, collate
 from mmtp.scenes.lanes import turn_direction
 from mmtp.scenes.writers import write_av2_scenario, write_sensor_log
 from mmtp.spec import init_weights, save_weights, small_config, validate_batch
+from mmtp.spec.schema import SAMPLE_MIN_ADE, SAMPLE_MIN_FDE
 from mmtp.torch_impl import Predictor
 from mmtp.torch_impl.training import evaluate_predictors, latest_per_track, write_submission
 from mmtp.torch_impl.training.evaluate import score
@@ -453,9 +454,9 @@ def test_a_test_split_folder_gives_a_parquet_av2_reads_back_identically(kind, tm
         assert np.allclose(compute_ade(tracks[full.target_id], truth), errors.mean(axis=1))
         assert np.allclose(compute_fde(tracks[full.target_id], truth), errors[:, -1])
     ours = score(local[None], np.array(focal[0]["probabilities"])[None], full.future[None], 3, "argoverse2", 2.0)
-    assert np.isclose(ours["min_fde"][0], errors[:, -1].min(), atol=1e-6)
+    assert np.isclose(ours[SAMPLE_MIN_FDE][0], errors[:, -1].min(), atol=1e-6)
     best = np.argmin(errors[:, -1])  # minADE is the ADE of the mode of least final error
-    assert np.isclose(ours["min_ade"][0], errors[best].mean(), atol=1e-6)
+    assert np.isclose(ours[SAMPLE_MIN_ADE][0], errors[best].mean(), atol=1e-6)
     # the log: each target's prediction scored against the log's own rows after the cut
     whole = load_sensor_log(run["log"])
     for r in log:
