@@ -236,7 +236,7 @@ SUBSTITUTIONS = [
     (r"--workers \d+", "--workers 1", "the test machine's cores"),
     (r"--device cuda", "--device cpu", "no GPU"),
     (r"--synthetic 1000\b", "--synthetic 20", "small sizes"),
-    (r"^(mmtp scenes encode (?!.*--config).*)$", r"\1 --config small",
+    (r"^(mmtp scenes encode (?!.*--config).*)$", r"\1 --config small --no-progress",
      "small sizes: the caches that the training commands read hold the tiny model's sizes"),
     (r"^(mmtp train .*)$", r"\1 --config small --epochs 1 --batch-size 256 --no-progress",
      "small sizes: one epoch of a tiny model in batches of 256 (a hundred steps on the shared sensor logs), "
