@@ -170,20 +170,36 @@ def test_eval_is_deterministic_and_train_applies_dropout():
     assert torch.equal(run(no_dropout, batch)["trajectories"], first["trajectories"])
 
 
+# Inference runs the LSTM fused, gradient runs stepwise (torch_impl/layers/lstm.py): the two
+# agree to rounding, within the model's documented agreement with the reference (observed
+# 2.6e-6 in float32, on the lone sequence's scores).
+GRAD_MODES_AGREE = TOLERANCE
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
 @pytest.mark.parametrize("attention", ["fast", "literal"])
-def test_inference_and_gradient_runs_agree_bit_for_bit(attention):
-    """The gradient of a run is the gradient of the outputs an inference run gives, even for a
-    lone sequence (B = N = 1) with no lanes, where every mode is the same and the best mode
-    is decided by exact ties."""
+def test_inference_and_gradient_runs_agree_to_rounding(attention, dtype):
+    """The gradient of a run is that of the outputs an inference run gives, to rounding. For a
+    lone sequence (B = N = 1) with no lanes the modes tie to rounding, and each run's best
+    mode is a minimum of the other run's FDEs to rounding (which one wins a tie decided by
+    the last bit may differ between the two runs)."""
+    from mmtp.torch_impl import loss
+
     config = small_config()
-    model = make_model(config, dtype=torch.float32, attention=attention)
+    model = make_model(config, dtype=dtype, attention=attention)
     for batch in (random_batch(config, 1, seed=0, num_agents=1, num_lanes=0), random_batch(config, 4, seed=1)):
-        x = batch_to_tensors(batch)
+        x = batch_to_tensors(batch, dtype=dtype)
         with torch.no_grad():
             inference = model(*(x[k] for k in INPUTS))
         with_grad = model(*(x[k] for k in INPUTS))
         for key in ALL_KEYS:
-            assert torch.equal(inference[key], with_grad[key].detach()), key
+            assert scaled_error(inference[key], with_grad[key].detach().numpy()) <= GRAD_MODES_AGREE[dtype], key
+        terms = [loss(out["trajectories"].detach(), out["scores"].detach(), x["future"])
+                 for out in (inference, with_grad)]
+        fdes = [t["final_displacement_errors"].double() for t in terms]
+        for mine, other in ((0, 1), (1, 0)):
+            chosen = fdes[other].gather(1, terms[mine]["best_mode"][:, None])[:, 0]
+            assert torch.allclose(chosen, fdes[other].min(dim=1).values, rtol=GRAD_MODES_AGREE[dtype], atol=0)
 
 
 class _KeepAll:

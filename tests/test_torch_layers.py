@@ -105,11 +105,49 @@ def test_lstm_matches_reference_and_gradients_match_finite_differences():
     assert [n for n, _ in cell.named_parameters()] == ["weight_ih", "weight_hh", "bias"]  # one bias
 
 
-def test_lstm_inference_and_gradient_runs_agree_bit_for_bit():
+# The LSTM's two computations (fused in inference, stepwise when autograd records) round
+# differently; the bound is the documented one (torch_impl/layers/lstm.py), measured 4.4e-7 / 1.3e-15.
+LSTM_PATHS_AGREE = {torch.float32: 1e-6, torch.float64: 1e-13}
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
+@pytest.mark.parametrize("sizes", [(6, 16, 6), (64, 256, 16)], ids=["small", "paper"])
+def test_lstm_fused_and_stepwise_agree_with_the_reference(dtype, sizes):
+    """Both computations against the float64 reference, on 1, 3 and 40 sequences; and
+    against each other within the documented bound."""
+    c, h, t = sizes
     torch.manual_seed(0)
-    cell = LSTM(input_size=6, hidden_size=16)
-    for sequences in (1, 3):
-        x = torch.randn(sequences, 6, 6)
+    cell = LSTM(input_size=c, hidden_size=h).to(dtype)
+    args = [p.detach().double().numpy().T for p in (cell.weight_ih, cell.weight_hh)] + [cell.bias.detach().double().numpy()]
+    for sequences in (1, 3, 40):
+        x = torch.randn(sequences, t, c, dtype=dtype) * 3
+        ref_outputs, ref_last = reference_lstm(x.double().numpy(), *args)
         with torch.no_grad():
-            inference = cell(x)[1]
-        assert torch.equal(inference, cell(x)[1].detach())
+            fused_outputs, fused_last = cell(x)
+        stepwise_outputs, stepwise_last = cell(x)  # parameters require grad: the stepwise path
+        assert stepwise_last.requires_grad and not fused_last.requires_grad
+        for outputs, last in ((fused_outputs, fused_last), (stepwise_outputs.detach(), stepwise_last.detach())):
+            assert np.abs(outputs.double().numpy() - ref_outputs).max() <= LSTM_PATHS_AGREE[dtype]
+            assert np.abs(last.double().numpy() - ref_last).max() <= LSTM_PATHS_AGREE[dtype]
+            assert torch.equal(last, outputs[:, -1])
+        assert float((fused_outputs - stepwise_outputs.detach()).abs().max()) <= LSTM_PATHS_AGREE[dtype]
+
+
+def test_lstm_runs_fused_only_where_autograd_records_nothing(monkeypatch):
+    cell = LSTM(input_size=4, hidden_size=5)
+    calls = []
+    for path in ("_fused", "_stepwise"):
+        real = getattr(LSTM, path)
+        monkeypatch.setattr(LSTM, path, lambda self, x, seq, _real=real, _p=path: (calls.append(_p), _real(self, x, seq))[1])
+    x = torch.randn(2, 3, 4)
+    with torch.no_grad():
+        cell(x)
+    with torch.inference_mode():
+        cell(x)
+    cell(x)  # grad mode, parameters require grad
+    cell.requires_grad_(False)
+    cell(x)  # grad mode, nothing requires grad
+    cell(x.requires_grad_(True))  # an input that requires grad
+    assert calls == ["_fused", "_fused", "_stepwise", "_fused", "_stepwise"]
+    outputs, last = cell(x.detach(), return_sequences=False)
+    assert outputs is None and last.shape == (2, 5)

@@ -43,8 +43,10 @@ def masked_softmax(scores: Tensor, key_mask: Tensor) -> Tensor:
     the gradient are those of the plain softmax); masked entries get exactly 0 and an
     all-masked row gets all zeros. Scores at masked positions never enter the arithmetic,
     so whatever they hold (inf, NaN) changes neither the values nor the gradients; they are
-    replaced by s_max, so that nothing exponentiated overflows (exp(0 - s_max) would be inf
-    for s_max < -88 in float32, and its backward 0 * inf = NaN, which `detect_anomaly` reports).
+    replaced by -inf before the shift, so that they exponentiate to exactly 0 whatever
+    s_max is (nothing masked overflows: exp(0 - s_max) would be inf for s_max < -88 in
+    float32, and its backward 0 * inf = NaN, which `detect_anomaly` reports), and the
+    replacement passes no gradient back to them.
 
     Args:
         scores: (..., K)
@@ -52,14 +54,12 @@ def masked_softmax(scores: Tensor, key_mask: Tensor) -> Tensor:
     """
     if scores.shape[-1] == 0:  # a static shape, not a value: no keys at all, nothing to attend to
         return torch.zeros_like(scores)
-    key_mask = key_mask.expand_as(scores)
-    neg_inf = torch.full((), float("-inf"), dtype=scores.dtype, device=scores.device)
-    s_max = torch.where(key_mask, scores, neg_inf).amax(dim=-1, keepdim=True).detach()  # [..., 1]
-    s_max = torch.where(torch.isfinite(s_max), s_max, torch.zeros_like(s_max))  # all-masked rows
-    safe = torch.where(key_mask, scores, s_max)  # masked positions: exp(0), discarded below
-    e = torch.where(key_mask, torch.exp(safe - s_max), torch.zeros_like(scores))  # [..., K]
-    total = e.sum(dim=-1, keepdim=True)  # [..., 1]
-    return e / torch.where(total > 0, total, torch.ones_like(total))
+    present = torch.where(key_mask, scores, float("-inf"))  # [..., K]: masked scores replaced, never read
+    s_max = present.amax(dim=-1, keepdim=True).detach()  # [..., 1]
+    s_max = torch.where(torch.isfinite(s_max), s_max, 0.0)  # all-masked rows: -inf -> 0
+    e = torch.exp(present - s_max)  # [..., K]: masked positions exp(-inf) = 0 exactly, gradient 0
+    total = e.sum(dim=-1, keepdim=True)  # [..., 1]: >= 1 where a key is present, 0 where none is
+    return e / torch.where(total > 0, total, 1.0)
 
 
 def _check_formulation(formulation: str) -> str:

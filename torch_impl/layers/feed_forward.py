@@ -23,5 +23,5 @@ class FeedForward(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """x (..., E) -> (..., E)."""
-        h = self.dropout(F.elu(self.hidden(x)))  # [..., F]
+        h = self.dropout(F.elu(self.hidden(x), inplace=True))  # [..., F]; in place on the layer's own output
         return self.dropout(self.output(h))  # [..., E]

@@ -41,23 +41,43 @@ class LSTM(nn.Module):
         for p in (self.weight_ih, self.weight_hh, self.bias):
             nn.init.uniform_(p, -bound, bound)
 
-    def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """x (S, T, C), T >= 1 -> outputs (S, T, H), last output h_T (S, H). S is any flattened batch.
+    def forward(self, x: Tensor, return_sequences: bool = True) -> tuple[Tensor | None, Tensor]:
+        """x (S, T, C), T >= 1 -> outputs (S, T, H) (None with `return_sequences=False`), last
+        output h_T (S, H). S is any flattened batch.
 
-        Each step is ONE matmul of the concatenation [x_t, h_{t-1}] with the stacked kernel
-        [W_ih | W_hh]^T, plus the gates: the same z_t as above. The inputs of all steps are
-        not projected ahead in one matmul: that (T, S, 4H) buffer (46 MB for the paper's
-        batch of 64) is written and read back once per forward, and, above the allocator's
-        reuse threshold, page-faulted in afresh each time; per step the (S, 4H) block stays in
-        cache (measured on the 2-core dev machine, 1 thread: ~20% less CPU time for the paper's
-        agent encoder, 704 sequences of 16 steps). T is a static shape, so `torch.compile` /
-        `torch.export` unroll the loop into plain ops (which Inductor fuses).
+        Two computations of the same z_t and gates, chosen by whether autograd records:
 
-        (ATen's fused LSTM kernel, `torch.lstm` with a zero second bias, needs ~20% less CPU
-        time again and in torch 2.13 it compiles and exports, but it is not used: in float32,
-        for a batch of one sequence, its result changes with `torch.is_grad_enabled()`
-        (measured 1.8e-7), so an inference run and a gradient run of the same input could differ.)
+        inference (no gradient is recorded: `torch.no_grad`, `torch.inference_mode`, or no
+        tensor requiring one; and not under `torch.compile` / `torch.export`): ATen's fused
+        LSTM (`torch.lstm` with a zero second bias; oneDNN's RNN kernel in float32 on CPU),
+        one call for all T steps.
+
+        gradient runs, compiled and exported graphs: `_stepwise`, one matmul per step of
+        [x_t, h_{t-1}] with the stacked kernel [W_ih | W_hh]^T and the gates as separate ops
+        (T is a static shape: `torch.compile` / `torch.export` unroll the loop into plain ops,
+        which Inductor fuses, and the ONNX export has no LSTM operator to map).
+
+        The two round differently (the fused kernel sums the input and recurrent products in
+        another order). Measured over the paper's and the small sizes, S = 1, 11, 704, inputs
+        of scale 3: max |fused - stepwise| = 4.4e-7 in float32 and 1.3e-15 in float64, on
+        outputs of magnitude < 1 (tests/test_torch_layers.py allows 1e-6 and 1e-13): far
+        inside the suite's float32 tolerances, but an inference run and a gradient run of the
+        same input agree to rounding, not to the bit (tests/test_torch_forward.py).
+
+        Why not the input projections of all steps in one matmul, with only h W_hh in the
+        loop: the (T, S, 4H) buffer (46 MB for the paper's batch of 64) is written and read
+        back once per forward and, above the allocator's reuse threshold, page-faulted in
+        afresh each time; measured on the 2-core dev machine (1 thread, paper sizes, S = 704):
+        inference 195-210 ms against 150-165 ms stepwise and fused; a gradient run 500 ms
+        against 390 ms stepwise (ATen's fused LSTM with autograd: 480-500 ms, which is why
+        gradient runs stay stepwise). At S = 11 (a batch of one) the fused kernel takes
+        2.8 ms against 5.0 ms stepwise.
         """
+        if _records_gradient(x, self) or torch.compiler.is_compiling():
+            return self._stepwise(x, return_sequences)
+        return self._fused(x, return_sequences)
+
+    def _stepwise(self, x: Tensor, return_sequences: bool) -> tuple[Tensor | None, Tensor]:
         hidden = self.hidden_size
         kernel = torch.cat([self.weight_ih, self.weight_hh], dim=1).t()  # [4H, C + H] -> [C + H, 4H]
         h = x.new_zeros(x.shape[0], hidden)  # [S, H]
@@ -70,4 +90,15 @@ class LSTM(nn.Module):
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
             h = torch.sigmoid(o) * torch.tanh(c)
             outputs.append(h)
-        return torch.stack(outputs, dim=1), h  # [S, T, H], [S, H]
+        return (torch.stack(outputs, dim=1) if return_sequences else None), h  # [S, T, H], [S, H]
+
+    def _fused(self, x: Tensor, return_sequences: bool) -> tuple[Tensor | None, Tensor]:
+        state = x.new_zeros(1, x.shape[0], self.hidden_size)  # h_0 = c_0 = 0: [1 layer, S, H]
+        params = (self.weight_ih, self.weight_hh, self.bias, torch.zeros_like(self.bias))  # b_ih = b, b_hh = 0
+        outputs, h, _ = torch.lstm(x, (state, state), params, True, 1, 0.0, False, False, True)  # batch first
+        return (outputs if return_sequences else None), h[0]  # [S, T, H], [S, H]
+
+
+def _records_gradient(x: Tensor, module: nn.Module) -> bool:
+    """Whether autograd records this call: grad mode on and a tensor that requires a gradient."""
+    return torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in module.parameters()))

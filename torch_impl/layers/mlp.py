@@ -24,5 +24,5 @@ class MLP(nn.Module):
         for i, layer in enumerate(self.layers):
             x = layer(x)  # [..., widths[i + 1]]
             if i < last:
-                x = self.dropout(F.elu(x))
+                x = self.dropout(F.elu(x, inplace=True))  # in place on the layer's own output
         return x

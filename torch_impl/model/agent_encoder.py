@@ -30,5 +30,5 @@ class AgentEncoder(nn.Module):
         x = agents.reshape(b * n, t_h, s).transpose(1, 2)  # [B N, S, T_h]: channels first for Conv1d
         x = self.conv(x).transpose(1, 2)  # [B N, C, T_h - k + 1] -> [B N, T_h - k + 1, C]
         x = F.elu(x)
-        _, last = self.lstm(x)  # [B N, E]
+        _, last = self.lstm(x, return_sequences=False)  # [B N, E]
         return last.view(b, n, -1)  # [B, N, E]

@@ -31,6 +31,12 @@ class MapEncoder(nn.Module):
     W_f split by rows into [W_fe; W_fg; W_fu], [e, g, u] W_f + b_f = e W_fe + (g W_fg + u W_fu + b_f),
     and the bracket is per lane, so it is computed L times instead of L W times.
 
+    Memory: the biases are added inside the matrix products (`addmm`), the per-lane bracket is
+    added and the ELUs applied in place on each product's own output, so an inference
+    forward allocates the (B, L, W, P) and (B, L, W, E) tensors once each (PyTorch's eager CPU
+    path has no public fused linear + ELU kernel; `torch.compile` makes one). In training the
+    dropout after each ELU writes its own output, which autograd needs the ELU's result apart from.
+
     Parameters: waypoint: Linear(D, P); lane_attributes: Linear(sum C, Q); fusion: Linear(2P + Q, E).
     """
 
@@ -46,12 +52,12 @@ class MapEncoder(nn.Module):
     def forward(self, lanes: Tensor, lane_attributes: Tensor) -> Tensor:
         """lanes (B, L, W, D), padded lanes zero; lane_attributes (B, L, A) int, -1 unknown -> (B, L, W, E)."""
         p = self.waypoint.out_features
-        e = self.dropout(F.elu(self.waypoint(lanes)))  # [B, L, W, D] -> [B, L, W, P]
+        e = self.dropout(F.elu(self.waypoint(lanes), inplace=True))  # [B, L, W, D] -> [B, L, W, P]
         g = e.amax(dim=-2)  # [B, L, W, P] -> [B, L, P]
         onehot = one_hot_lane_attributes(lane_attributes, self.attribute_classes, lanes.dtype)  # [B, L, sum C]
-        u = self.dropout(F.elu(self.lane_attributes(onehot)))  # [B, L, Q]
+        u = self.dropout(F.elu(self.lane_attributes(onehot), inplace=True))  # [B, L, Q]
         w_f = self.fusion.weight  # [E, 2P + Q]
         per_lane = F.linear(torch.cat([g, u], dim=-1), w_f[:, p:], self.fusion.bias)  # [B, L, P + Q] -> [B, L, E]
         fused = F.linear(e, w_f[:, :p])  # [B, L, W, P] -> [B, L, W, E]
         fused += per_lane[:, :, None, :]  # in place: saves a (B, L, W, E) temporary; autograd-safe
-        return self.dropout(F.elu(fused))  # [B, L, W, E]
+        return self.dropout(F.elu(fused, inplace=True))  # [B, L, W, E]
