@@ -6,6 +6,8 @@ measured side by side in one run against this machine's float32 matmul rate.
     mmtp bench --json results.json      also write everything as JSON
     mmtp bench --device cuda            the torch parts on a GPU (where one exists)
     mmtp bench --part forward.torch     only the parts whose names start so (repeatable; --list)
+    mmtp bench --baseline main          also time the parts the targets compare with REV's code,
+                                        alternately with this code's (`benchmarks.baseline`)
 
 Each part runs in its own subprocess (`python -m mmtp.benchmarks.parts`), so its peak memory
 is its own; `--in-process` runs them here instead (faster, no per-part peak memory). Threads
@@ -20,6 +22,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -62,7 +65,7 @@ def options_from(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "config": args.config, "batch": args.batch, "device": args.device, "threads": args.threads or _usable_cpus(),
         "repeats": args.repeats or (3 if quick else 7), "slow_repeats": args.slow_repeats or (1 if quick else 3),
-        "warmup": 1, "latency_repeats": 10 if quick else 30, "matmul_size": args.matmul_size,
+        "warmup": 1, "latency_repeats": 10 if quick else 30, "matmul_sizes": list(args.matmul_sizes),
         "loader_scenes": 30 if quick else 100, "workers": args.workers, "data": args.data, "quick": quick,
     }
 
@@ -97,7 +100,28 @@ def _run_isolated(name: str, options: dict[str, Any], timeout_s: float) -> dict[
                 "part_s": time.perf_counter() - start}
 
 
+def pooled(rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    """One part's alternating rounds as one figure: the median of the rounds' medians, the
+    fastest and slowest call of all, every call counted; rates recomputed from the median."""
+    from .parts import RATES
+
+    ok = [r for r in rounds if r.get("status") == "ok"]
+    if not ok:
+        return rounds[0]
+    out = dict(ok[0])
+    out.update(median_s=statistics.median(r["median_s"] for r in ok), min_s=min(r["min_s"] for r in ok),
+               max_s=max(r["max_s"] for r in ok), repeats=sum(r["repeats"] for r in ok),
+               part_s=sum(r.get("part_s", 0) for r in rounds), rounds=[
+                   {k: r.get(k) for k in ("status", "median_s", "min_s", "max_s", "repeats")} for r in rounds])
+    out.pop("times_s", None)
+    for field, count in RATES.get(out.get("part"), ()):
+        if count in out:
+            out[field] = out[count] / out["median_s"]
+    return out
+
+
 def run_bench(args: argparse.Namespace, progress=None) -> dict[str, Any]:
+    from .baseline import BASELINE_PARTS, import_root, run_part_at
     from .flops import FORMULATIONS, flops_per_sample
     from .parts import config_of, run_part
     from .report import derived, targets
@@ -107,15 +131,31 @@ def run_bench(args: argparse.Namespace, progress=None) -> dict[str, Any]:
     machine = {"cpu": _cpu_model(), "cpus": os.cpu_count(), "usable_cpus": _usable_cpus(),
                "platform": platform.platform(), "python": platform.python_version(), "load_before": _load()}
     parts: dict[str, Any] = {}
+    base: dict[str, Any] = {}
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="mmtp-bench-") as scratch:
         options["onnx_model"] = str(Path(scratch) / "model.onnx")  # exported once, by the first ONNX part
+        root = commit = None
+        if args.baseline:
+            root, commit = import_root(args.baseline, Path(scratch) / "baseline")
         for name in plan(args):
-            parts[name] = run_part(name, options) if args.in_process else _run_isolated(name, options, args.part_timeout)
-            if args.in_process:
+            if root is not None and name in BASELINE_PARTS:  # alternately: this code, REV's, this code, ...
+                mine, theirs = [], []
+                for _ in range(args.baseline_rounds):
+                    mine.append({"part": name, **_run_isolated(name, options, args.part_timeout)})
+                    theirs.append({"part": name, **run_part_at(root, name, options, args.part_timeout)})
+                parts[name], base[name] = pooled(mine), pooled(theirs)
+                for result in (parts[name], base[name]):
+                    result.pop("part", None)
+            elif args.in_process:
+                parts[name] = run_part(name, options)
                 parts[name]["peak_rss_bytes"] = None  # the process's peak, shared by every part: not this part's
+            else:
+                parts[name] = _run_isolated(name, options, args.part_timeout)
             if progress:
                 progress(name, parts[name])
+                if name in base:
+                    progress(f"  baseline {name}", base[name])
     del options["onnx_model"]
     machine["load_after"] = _load()
     busy = (machine["load_before"] or [0])[0] > 0.5 * machine["usable_cpus"]
@@ -127,8 +167,10 @@ def run_bench(args: argparse.Namespace, progress=None) -> dict[str, Any]:
         "machine": machine, "options": options, "config": config.to_dict(), "wall_s": time.perf_counter() - start,
         "flops_per_sample": {f: flops_per_sample(config, f) for f in FORMULATIONS},
         "parts": parts,
+        "baseline": ({"revision": args.baseline, "commit": commit, "rounds": args.baseline_rounds, "parts": base}
+                     if args.baseline else None),
         "derived": derived(parts, config, options["batch"]),
-        "targets": targets(parts, config, options["batch"]),
+        "targets": targets(parts, config, options["batch"], base),
     }
     return result
 
@@ -185,6 +227,13 @@ def _positive(text: str) -> int:
     return value
 
 
+def _sizes(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(_positive(t) for t in text.split(","))
+    except (ValueError, argparse.ArgumentTypeError):
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers >= 1, got {text!r}") from None
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="time the implementations, training, data and the suite on this machine",
                               description=__doc__.split("\n\n")[0])
@@ -195,7 +244,8 @@ def register(subparsers) -> None:
     p.add_argument("--repeats", type=_positive, help="timed runs per fast part (7; --quick 3)")
     p.add_argument("--slow-repeats", type=_positive, help="timed runs per slow part: reference, literal, data (3; --quick 1)")
     p.add_argument("--threads", type=_positive, help="threads for every part but the suite (default: usable CPUs)")
-    p.add_argument("--matmul-size", type=_positive, default=2048, help="n of the n x n float32 matmul (2048)")
+    p.add_argument("--matmul-sizes", type=_sizes, default=(512, 1024, 1536, 2048), metavar="N,N,...",
+                   help="n of the n x n float32 matmuls whose best rate is the peak (512,1024,1536,2048)")
     p.add_argument("--workers", type=_positive, default=2, help="worker processes of the parallel encoding (2)")
     p.add_argument("--data", metavar="DIR", help="Argoverse 2 data (default $MMTP_ARGOVERSE2_DIR)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the torch parts run (cpu)")
@@ -203,6 +253,10 @@ def register(subparsers) -> None:
     p.add_argument("--skip", action="append", default=[], metavar="PREFIX|GLOB", help="skip these parts (repeatable)")
     p.add_argument("--part-timeout", type=_positive, default=600, metavar="S",
                    help="stop a part after S seconds and report it as timed out (600)")
+    p.add_argument("--baseline", metavar="REV", help="also time the compared parts with git revision REV's code, "
+                   "in the same run (needs a git checkout)")
+    p.add_argument("--baseline-rounds", type=_positive, default=2, metavar="N",
+                   help="alternations of this code and REV's per compared part (2)")
     p.add_argument("--in-process", action="store_true", help="run the parts in this process (no per-part peak memory)")
     p.add_argument("--list", action="store_true", help="list the parts and exit")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

@@ -44,6 +44,11 @@ def _batch(options: dict[str, Any], batch_size: int | None = None) -> dict[str, 
     return random_batch(config_of(options), batch_size or options["batch"], seed=0)
 
 
+# Rates a part derives from its median: {part: ((field, the count it divides by the median), ...)}.
+RATES = {"train_step": (("samples_per_s", "batch"),), "loader": (("samples_per_s", "samples"),),
+         "encode.scenario": (("scenarios_per_s", "scenarios"),)}
+
+
 def _timed(options: dict[str, Any], fn: Callable[[], Any], slow: bool = False) -> dict[str, Any]:
     repeats = options["slow_repeats"] if slow else options["repeats"]
     return repeat(fn, repeats, options["warmup"])
@@ -51,16 +56,40 @@ def _timed(options: dict[str, Any], fn: Callable[[], Any], slow: bool = False) -
 
 # ---- the machine's limit --------------------------------------------------------------------
 
+MATMUL_LIBRARIES = ("numpy", "torch")
+
+
 def matmul(options: dict[str, Any]) -> dict[str, Any]:
-    """One large float32 matmul (n x n by n x n, 2 n^3 FLOPs) in torch: the CPU's practical peak."""
+    """The CPU's practical float32 peak: square matmuls (2 n^3 FLOPs) of a few sizes in NumPy and torch,
+    each repeated; the peak is the best median rate over sizes and libraries."""
+    rates = []
+    for library in MATMUL_LIBRARIES if options["device"] == "cpu" else ("torch",):
+        for n in options["matmul_sizes"]:
+            run = _matmul_call(library, n, options["device"])
+            timed = _timed(options, run)
+            flops = 2 * n**3
+            rates.append({"library": library, "size": n, **timed,
+                          "gflops": flops / timed["median_s"] / 1e9, "best_gflops": flops / timed["min_s"] / 1e9,
+                          "worst_gflops": flops / timed["max_s"] / 1e9})
+    peak = max(rates, key=lambda r: r["gflops"])
+    return {**{k: peak[k] for k in ("median_s", "min_s", "max_s", "repeats", "warmup", "times_s")},
+            "library": peak["library"], "size": peak["size"], "gflops": peak["gflops"],
+            "best_gflops": max(r["best_gflops"] for r in rates), "rates": rates}
+
+
+def _matmul_call(library: str, n: int, device: str) -> Callable[[], Any]:
+    """One n x n @ n x n float32 product into a preallocated output (no allocation timed)."""
+    if library == "numpy":
+        rng = np.random.default_rng(0)
+        a, b = (rng.standard_normal((n, n), dtype=np.float32) for _ in range(2))
+        out = np.empty((n, n), dtype=np.float32)
+        return lambda: np.matmul(a, b, out=out)
     import torch
 
-    n = options["matmul_size"]
-    a, b = torch.randn(n, n, device=options["device"]), torch.randn(n, n, device=options["device"])
-    sync = _sync(options)
-    result = _timed(options, lambda: (a @ b, sync()))
-    result.update(size=n, gflops=2 * n**3 / result["median_s"] / 1e9, best_gflops=2 * n**3 / result["min_s"] / 1e9)
-    return result
+    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
+    out = torch.empty(n, n, device=device)
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    return lambda: (torch.mm(a, b, out=out), sync())
 
 
 def _sync(options: dict[str, Any]) -> Callable[[], None]:
@@ -122,7 +151,7 @@ def _torch_forward(options, attention="fast", dtype="float32", compiled=False, b
     args = _torch_inputs(options, batch_size, dtype)
     sync = _sync(options)
     extra = {}
-    with torch.no_grad():
+    with torch.inference_mode():
         if compiled:
             model = torch.compile(model, fullgraph=True)
             start = time.perf_counter()

@@ -32,8 +32,13 @@ def repeat(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> dict[str, An
         start = time.perf_counter()
         fn()
         times.append(time.perf_counter() - start)
+    return summary(times, warmup)
+
+
+def summary(times: list[float], warmup: int = 0) -> dict[str, Any]:
+    """Median, min and max of per-call seconds, with the calls themselves (`times_s`)."""
     return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times),
-            "repeats": repeats, "warmup": warmup}
+            "repeats": len(times), "warmup": warmup, "times_s": list(times)}
 
 
 @contextlib.contextmanager
