@@ -251,8 +251,9 @@ def latency_onnx(options):
 # ---- training and data -----------------------------------------------------------------------
 
 def train_step(options):
-    """One optimizer step per batch: forward (train mode, dropout on), L = L_score + alpha L_traj,
-    backward, gradient clipping at the recipe's norm, NAdam at the recipe's rate."""
+    """One optimizer step per batch as the trainer takes it: forward (train mode, dropout on),
+    L = L_score + alpha L_traj (`loss(..., validate=False)`), backward, gradient clipping at the
+    recipe's norm, NAdam at the recipe's rate."""
     import torch
 
     from mmtp.torch_impl import loss
@@ -267,7 +268,8 @@ def train_step(options):
     def step():
         optimizer.zero_grad(set_to_none=True)
         out = model(*args)
-        loss(out["trajectories"], out["scores"], future, config.loss_alpha, config.smooth_l1_beta)[LOSS].backward()
+        loss(out["trajectories"], out["scores"], future, config.loss_alpha, config.smooth_l1_beta,
+             validate=False)[LOSS].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.gradient_clip_norm)
         optimizer.step()
         sync()

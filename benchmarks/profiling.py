@@ -119,7 +119,8 @@ def train_step() -> str:
     def step():
         optimizer.zero_grad(set_to_none=True)
         out = model(*args)
-        loss(out["trajectories"], out["scores"], future, config.loss_alpha, config.smooth_l1_beta)["loss"].backward()
+        loss(out["trajectories"], out["scores"], future, config.loss_alpha, config.smooth_l1_beta,
+             validate=False)["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.gradient_clip_norm)
         optimizer.step()
 

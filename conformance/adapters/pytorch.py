@@ -4,7 +4,7 @@
     mmtp conform --impl torch64          float64, fast
     mmtp conform --impl torch-literal    float32, the literal formulation (and torch64-literal)
 
-Inference runs under `torch.no_grad()` with the model in eval mode (dropout off). The loss
+Inference runs under `torch.inference_mode()` with the model in eval mode (dropout off). The loss
 and the metrics are `mmtp.torch_impl.loss` / `evaluate` on tensors of the adapter's dtype;
 gradients come from autograd: w.r.t. the loss's inputs (`loss_gradients`) and w.r.t. the
 model's named intermediates `map_heads` and `decoder_input` and its outputs
@@ -100,7 +100,7 @@ class TorchAdapter(Adapter):
     @_threads
     def forward(self, batch: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         self.model.eval()
-        with torch.no_grad():
+        with torch.inference_mode():
             out = self.model.forward_batch(self._inputs(batch))
         return {k: _numpy(v) for k, v in out.items()}
 
@@ -110,7 +110,7 @@ class TorchAdapter(Adapter):
 
     @_threads
     def loss(self, trajectories, scores, future, alpha=0.5, beta=1.0):
-        with torch.no_grad():
+        with torch.inference_mode():
             out = self.loss_fn(self._tensor(trajectories), self._tensor(scores), self._tensor(future),
                                alpha=alpha, beta=beta)
         return {k: _numpy(v) for k, v in out.items()}
@@ -118,7 +118,7 @@ class TorchAdapter(Adapter):
     @_threads
     def metrics(self, trajectories, future, probabilities=None, k=6, miss_threshold=2.0, convention="argoverse1"):
         p = None if probabilities is None else self._tensor(probabilities)
-        with torch.no_grad():
+        with torch.inference_mode():
             out = self.evaluate_fn(self._tensor(trajectories), self._tensor(future), p, k=k,
                                    miss_threshold=miss_threshold, convention=convention)
         return {key: _numpy(v) for key, v in out.items()}
