@@ -8,7 +8,7 @@ not against any vectorised code. The conformance checks compare implementations 
     ADE_m      = 1/T sum_t || Y_m[t] - Y_gt[t] ||_2
     j*         = the first m with the smallest FDE_m
     L_traj     = mean_b  1/(2T) sum_{t,c} SmoothL1_beta(Y_{b,j*}[t,c] - Y_gt,b[t,c])
-    p_gt       = softmax_m(-FDE_m)        (a label: no gradient flows through it)
+    p_gt       = softmax_m(-FDE_m / tau)  (a label: no gradient flows through it; tau = 1 m is the paper's)
     L_score    = mean_b  - sum_m p_gt,m log softmax(s)_m
     L          = L_score + alpha L_traj
 """
@@ -53,8 +53,9 @@ def _softmax(values: list[float]) -> list[float]:
     return [x / total for x in e]
 
 
-def loss(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0) -> dict:
-    """The training objective, sample by sample. Returns the keys of `mmtp.reference.loss`."""
+def loss(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0, temperature: float = 1.0) -> dict:
+    """The training objective, sample by sample, soft targets at temperature tau (metres).
+    Returns the keys of `mmtp.reference.loss`."""
     y, s, g = np.asarray(trajectories, float), np.asarray(scores, float), np.asarray(future, float)
     b_count, m_count, t_count, _ = y.shape
     traj_sum, score_sum = 0.0, 0.0
@@ -67,7 +68,7 @@ def loss(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0) ->
             for c in range(2):
                 per_sample += smooth_l1(float(y[b, j, t, c]) - float(g[b, t, c]), beta)
         traj_sum += per_sample / (2 * t_count)
-        p_gt = _softmax([-f for f in fde])
+        p_gt = _softmax([-f / temperature for f in fde])
         log_norm = max(s[b]) + math.log(sum(math.exp(float(v) - max(s[b])) for v in s[b]))
         score_sum += -sum(p_gt[m] * (float(s[b, m]) - log_norm) for m in range(m_count))
         best.append(j)
@@ -79,7 +80,8 @@ def loss(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0) ->
             SOFT_TARGETS: np.array(soft), FINAL_DISPLACEMENT_ERRORS: np.array(fdes)}
 
 
-def loss_gradients(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0) -> dict:
+def loss_gradients(trajectories, scores, future, alpha: float = 0.5, beta: float = 1.0,
+                   temperature: float = 1.0) -> dict:
     """d term / d trajectories and d term / d scores, element by element.
 
         d L_traj / d Y[b,m,t,c]  = SmoothL1'(Y[b,j*,t,c] - Y_gt[b,t,c]) / (2 T B)  if m = j*_b, else 0
@@ -99,7 +101,7 @@ def loss_gradients(trajectories, scores, future, alpha: float = 0.5, beta: float
             for c in range(2):
                 diff = float(y[b, j, t, c]) - float(g[b, t, c])
                 d_traj_y[b, j, t, c] = smooth_l1_derivative(diff, beta) / (2 * t_count * b_count)
-        p_gt = _softmax([-f for f in fde])
+        p_gt = _softmax([-f / temperature for f in fde])
         p = _softmax([float(v) for v in s[b]])
         for m in range(m_count):
             d_score_s[b, m] = (p[m] - p_gt[m]) / b_count

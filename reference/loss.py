@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from mmtp.spec import PAPER
-from mmtp.spec.arguments import loss_arguments, prediction_arrays
+from mmtp.spec.arguments import loss_arguments, prediction_arrays, temperature_argument
 from mmtp.spec.schema import BEST_MODE, FINAL_DISPLACEMENT_ERRORS, LOSS, SCORE_LOSS, SOFT_TARGETS, TRAJECTORY_LOSS
 
 from .layers import softmax
@@ -40,14 +40,15 @@ def log_softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
 
 
 def loss(trajectories: np.ndarray, scores: np.ndarray, future: np.ndarray, alpha: float = PAPER.loss_alpha,
-         beta: float = PAPER.smooth_l1_beta) -> dict[str, np.ndarray]:
+         beta: float = PAPER.smooth_l1_beta, temperature: float = PAPER.score_temperature) -> dict[str, np.ndarray]:
     """L = L_score + alpha * L_traj, with these reductions:
 
         FDE_bm    = || Y_bm[T_f] - Y_gt,b[T_f] ||_2
         j*_b      = argmin_m FDE_bm                      (first index on ties)
         L_traj    = 1/B sum_b 1/(2 T_f) sum_{t, c} SmoothL1_beta(Y_b,j*_b[t, c] - Y_gt,b[t, c])
                     -- mean over every step and both coordinates of the best mode, then over the batch
-        p_gt,b    = softmax_m(-FDE_bm)                   a label: it carries no gradient
+        p_gt,b    = softmax_m(-FDE_bm / tau)             a label: it carries no gradient; tau = temperature
+                    (metres; the paper's softmax(-FDE) is tau = 1, the default)
         L_score   = 1/B sum_b ( - sum_m p_gt,bm log p_bm ),  log p = log_softmax(scores)
                     -- cross entropy summed over modes, mean over the batch
 
@@ -56,20 +57,22 @@ def loss(trajectories: np.ndarray, scores: np.ndarray, future: np.ndarray, alpha
 
     Args:
         trajectories: (B, M, T_f, 2); scores: (B, M) logits (the model's "scores");
-        future: (B, T_f, 2); alpha: weight of L_traj (0.5); beta: smooth-L1 transition (1.0 m).
+        future: (B, T_f, 2); alpha: weight of L_traj (0.5); beta: smooth-L1 transition (1.0 m);
+        temperature: tau of the soft targets (`Config.score_temperature`, 1.0 m).
 
     Returns:
         {"loss", "score_loss", "trajectory_loss"} (scalars), "best_mode" (B,), "soft_targets" (B, M),
         "final_displacement_errors" (B, M).
     """
     alpha, beta = loss_arguments(alpha, beta)  # the checks: mmtp.spec.arguments
+    temperature = temperature_argument(temperature)
     trajectories, future, scores, _ = prediction_arrays(trajectories, future, scores=scores)
     b = trajectories.shape[0]
     fde = final_displacement_errors(trajectories, future)  # [B, M]
     j = np.argmin(fde, axis=1)  # [B]
     best = trajectories[np.arange(b), j]  # [B, T_f, 2]
     trajectory_loss = np.mean(smooth_l1(best - future, beta))  # mean over B, T_f and 2 at once (equal counts)
-    soft_targets = softmax(-fde, axis=1)  # [B, M]
+    soft_targets = softmax(-fde / temperature, axis=1)  # [B, M]
     score_loss = np.mean(-np.sum(soft_targets * log_softmax(scores, axis=1), axis=1))
     return {
         LOSS: score_loss + alpha * trajectory_loss,

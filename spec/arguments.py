@@ -8,7 +8,7 @@ values over as NumPy arrays (a CPU tensor's `.numpy()` is a view, not a copy).
 The rules:
     trajectories (B, M, T, 2), future (B, T, 2), scores (B, M), probabilities (B, M):
         real numbers (not bool, complex or strings), finite, B, M, T >= 1
-    alpha: finite, >= 0          beta: finite, > 0           (the loss)
+    alpha: finite, >= 0          beta: finite, > 0           temperature: finite, > 0   (the loss)
     k: an int >= 1               miss_threshold: finite, >= 0
     convention: "argoverse1" | "argoverse2"                  (the metrics)
     probabilities: >= 0; under Argoverse 2 also <= 1 and M <= k; the modes scored must
@@ -92,6 +92,13 @@ def loss_arguments(alpha, beta) -> tuple[float, float]:
     return float(alpha), float(beta)
 
 
+def temperature_argument(temperature) -> float:
+    """temperature (tau of the soft targets softmax(-FDE / tau), `Config.score_temperature`) finite and > 0."""
+    if not (is_real_number(temperature) and temperature > 0):
+        raise ValueError(f"temperature: expected a finite number > 0 (metres; the paper's is 1), got {temperature!r}")
+    return float(temperature)
+
+
 def metric_arguments(k, miss_threshold, convention, num_modes: int) -> tuple[int, float, str]:
     """k an int >= 1, miss_threshold finite and >= 0, a known convention; Argoverse 2 scores
     at most k of the `num_modes` submitted modes."""
@@ -141,5 +148,5 @@ def prediction_arrays(trajectories, future, scores=None, probabilities=None):
 
 
 __all__ = ["CONVENTIONS", "check_finite", "check_probabilities", "check_real_kind", "check_renormalisable",
-           "dtype_kind", "is_real_number", "loss_arguments", "metric_arguments", "prediction_arrays",
+           "dtype_kind", "is_real_number", "loss_arguments", "temperature_argument", "metric_arguments", "prediction_arrays",
            "prediction_shapes", "real_array"]

@@ -72,6 +72,11 @@ class Config(JsonRecord):
     # --- training objective and recipe (paper, Sec. III-C, IV-A) ---
     loss_alpha: float = 0.5  # L = L_score + alpha * L_traj
     smooth_l1_beta: float = 1.0  # (ours) the Huber/smooth-L1 transition point, metres
+    # (ours) tau of L_score's soft targets p_gt = softmax(-FDE / tau), metres; > 0. The paper writes
+    # softmax(-FDE) with FDE in metres, i.e. tau = 1 m (the default). A smaller tau sharpens the
+    # targets where the modes' final errors differ by less than a metre (slow targets), tau -> 0
+    # approaches the one-hot target of the best mode (docs/training.md, "The score head").
+    score_temperature: float = 1.0
     learning_rate: float = 1e-4  # Nadam
     lr_halving_epochs: int = 20
     gradient_clip_norm: float = 5.0
@@ -115,14 +120,15 @@ class Config(JsonRecord):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 <= value < 1.0):
                 raise ValueError(f"Config.{name}: expected a float in [0, 1), got {value!r}")
-        for name in ("neighbour_radius", "layer_norm_eps", "loss_alpha", "smooth_l1_beta",
+        for name in ("neighbour_radius", "layer_norm_eps", "loss_alpha", "smooth_l1_beta", "score_temperature",
                      "learning_rate", "gradient_clip_norm", "miss_threshold"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool)
                     and math.isfinite(value) and value >= 0):
                 raise ValueError(f"Config.{name}: expected a finite float >= 0, got {value!r}")
-        if self.layer_norm_eps <= 0 or self.smooth_l1_beta <= 0:
-            raise ValueError("Config.layer_norm_eps and Config.smooth_l1_beta must be > 0")
+        for name in ("layer_norm_eps", "smooth_l1_beta", "score_temperature"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"Config.{name}: expected a finite float > 0, got {getattr(self, name)!r}")
 
     # ---- derived sizes -------------------------------------------------------------------
     @property

@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from mmtp.spec import PAPER
-from mmtp.spec.arguments import loss_arguments, prediction_shapes
+from mmtp.spec.arguments import loss_arguments, prediction_shapes, temperature_argument
 from mmtp.spec.schema import BEST_MODE, FINAL_DISPLACEMENT_ERRORS, LOSS, SCORE_LOSS, SOFT_TARGETS, TRAJECTORY_LOSS
 
 from ._checks import as_float_tensor, check_finite_tensor, decision_dtype, hypot_norm
@@ -19,14 +19,15 @@ def final_displacement_errors(trajectories: Tensor, future: Tensor) -> Tensor:
 
 
 def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = PAPER.loss_alpha,
-         beta: float = PAPER.smooth_l1_beta, *, validate: bool = True) -> dict[str, Tensor]:
+         beta: float = PAPER.smooth_l1_beta, temperature: float = PAPER.score_temperature, *,
+         validate: bool = True) -> dict[str, Tensor]:
     """L = L_score + alpha * L_traj, with exactly the reference's reductions
     (`mmtp.reference.loss.loss`):
 
         FDE_bm    = || Y_bm[T_f] - Y_gt,b[T_f] ||_2
         j*_b      = argmin_m FDE_bm                      (first index on ties)
         L_traj    = 1/B sum_b 1/(2 T_f) sum_{t, c} SmoothL1_beta(Y_b,j*_b[t, c] - Y_gt,b[t, c])
-        p_gt,b    = softmax_m(-FDE_bm)                   a label: computed without gradient
+        p_gt,b    = softmax_m(-FDE_bm / tau)             a label: computed without gradient; tau = temperature
         L_score   = 1/B sum_b ( - sum_m p_gt,bm log p_bm ),  log p = log_softmax(scores)
 
     Winner takes all: L_traj reads the trajectories only at the best mode (a gather), so its
@@ -40,6 +41,7 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = PA
         trajectories: (B, M, T_f, 2); scores: (B, M) logits (the model's "scores");
         future: (B, T_f, 2) (moved to the trajectories' device);
         alpha: weight of L_traj (0.5); beta: smooth-L1 transition (1.0 m);
+        temperature: tau of the soft targets (`Config.score_temperature`; the paper's 1.0 m);
         validate: check that the inputs are finite (one device sync; turn off in a compiled loop).
             Shapes and alpha, beta are checked always.
 
@@ -49,6 +51,7 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = PA
         "final_displacement_errors" (B, M) (the trajectories' dtype): tensors without gradient.
     """
     alpha, beta = loss_arguments(alpha, beta)  # the contract's checks, as in the reference
+    temperature = temperature_argument(temperature)
     trajectories = as_float_tensor("trajectories", trajectories)
     future = as_float_tensor("future", future).to(trajectories.device)
     scores = as_float_tensor("scores", scores)
@@ -60,7 +63,7 @@ def loss(trajectories: Tensor, scores: Tensor, future: Tensor, alpha: float = PA
         exact = decision_dtype(trajectories.device)
         fde = final_displacement_errors(trajectories.detach().to(exact), future.to(exact))  # [B, M]
         j = torch.argmin(fde, dim=1)  # [B], the first minimum on ties
-        soft_targets = torch.softmax(-fde, dim=1)  # [B, M]
+        soft_targets = torch.softmax(-fde / temperature, dim=1)  # [B, M]
     rows = torch.arange(b, device=trajectories.device)
     best = trajectories[rows, j]  # [B, T_f, 2]: only mode j* is read
     trajectory_loss = F.smooth_l1_loss(best, future.to(best.dtype), reduction="mean", beta=beta)  # mean over B, T_f, 2

@@ -3,11 +3,14 @@
 A checkpoint is one `torch.save` file holding only tensors, numbers, strings, lists and dicts
 (so the restricted unpickler of `weights_only=True` reads it; nothing else is ever unpickled):
 
-    format, version            "mmtp-checkpoint", 1
+    format, version            "mmtp-checkpoint", 2 (1: without ema, ema_updates)
     config                     the model Config as JSON
     settings                   the resolved TrainSettings as JSON
     encoding                   the cache manifests of the training data, as JSON ("[]" for in-memory data)
     model                      the model's state_dict (torch names; `mmtp export-weights` converts it)
+    ema, ema_updates           the exponential moving average of the weights (a state_dict like model's; {} when
+                               the run keeps none) and how many steps it has averaged. A checkpoint serves
+                               (`served_weights`: load_model, evaluate, predict, export) the average if it has one
     optimizer, scheduler       their state_dicts (NAdam, StepLR)
     rng                        python (list form), numpy legacy global (list form), torch CPU, CUDA (per device)
     sampler                    {"seed", "epoch", "batch_in_epoch"}: the order is a function of (seed, epoch)
@@ -43,8 +46,14 @@ import torch
 from mmtp.spec import Config
 
 FORMAT = "mmtp-checkpoint"
-VERSION = 1  # what `Checkpoint.save` writes
-READABLE_VERSIONS = (1,)  # what `load_checkpoint` reads: a new version keeps reading the old ones
+VERSION = 2  # what `Checkpoint.save` writes
+READABLE_VERSIONS = (1, 2)  # what `load_checkpoint` reads: a new version keeps reading the old ones
+# The settings a version's runs did not have, at the values that reproduce what those runs did: a
+# checkpoint of that version reads as if it had them (a format-1 run kept no average of its weights,
+# chose best.pt by the plain validation minFDE, augmented nothing, started from the initial weights, and
+# its soft targets were the paper's softmax(-FDE), temperature 1 m).
+SETTINGS_BEFORE = {1: {"ema_decay": 0.0, "selection": "plain", "mirror_probability": 0.0, "heading_noise": 0.0,
+                       "init": "", "score_temperature": 1.0}}
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
@@ -103,7 +112,12 @@ class Checkpoint:
     """A checkpoint file's entries (the table above): what `load_checkpoint` reads and `save` writes.
 
     `TrainState.to_checkpoint` / `TrainState.restore` (state.py) turn a run's live state into one
-    and back; `load_model` and `export_weights` read only `config` and `model`."""
+    and back; `load_model` and `export_weights` read only `config` and `served_weights`."""
+
+    @property
+    def served_weights(self) -> dict[str, torch.Tensor]:
+        """What the checkpoint serves: the weights' average if the run kept one, else the model's."""
+        return self.ema if self.ema else self.model
 
     config: Config
     settings: dict[str, Any]  # the resolved TrainSettings, as a dict
@@ -119,6 +133,8 @@ class Checkpoint:
     best_epoch: int = -1
     encoding: list[dict[str, Any]] = field(default_factory=list)
     metrics: dict[str, Any] = field(default_factory=dict)
+    ema: dict[str, torch.Tensor] = field(default_factory=dict)  # {} when the run keeps no average
+    ema_updates: int = 0
     path: Path | None = None  # the file it was read from (None: not read from a file)
 
     def entries(self) -> dict[str, Any]:
@@ -131,7 +147,7 @@ class Checkpoint:
             "rng": self.rng, "sampler": dict(self.sampler),
             "epoch": int(self.epoch), "step": int(self.step), "running": dict(self.running),
             "best_min_fde": float(self.best_min_fde), "best_epoch": int(self.best_epoch),
-            "metrics": json.dumps(self.metrics),
+            "metrics": json.dumps(self.metrics), "ema": self.ema, "ema_updates": int(self.ema_updates),
         }
 
     @classmethod
@@ -146,11 +162,13 @@ class Checkpoint:
             raise ValueError(f"{path}: checkpoint with an unusable config/settings entry ({exc})") from None
         if "model" not in raw:
             raise ValueError(f"{path}: checkpoint without a model entry")
+        settings = {**SETTINGS_BEFORE.get(raw.get("version"), {}), **settings}
         return cls(config=stored, settings=settings, model=raw["model"], optimizer=raw.get("optimizer", {}),
                    scheduler=raw.get("scheduler", {}), rng=raw.get("rng", {}), sampler=raw.get("sampler", {}),
                    epoch=int(raw.get("epoch", 0)), step=int(raw.get("step", 0)), running=raw.get("running", {}),
                    best_min_fde=float(raw.get("best_min_fde", float("inf"))), best_epoch=int(raw.get("best_epoch", -1)),
-                   encoding=encoding, metrics=metrics, path=path)
+                   encoding=encoding, metrics=metrics, ema=raw.get("ema", {}), ema_updates=int(raw.get("ema_updates", 0)),
+                   path=path)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write it to `path` atomically (`atomic_torch_save`)."""
@@ -212,7 +230,7 @@ def load_model(path: str | os.PathLike, config: Config | None = None, *, device=
         ckpt = load_checkpoint(path, config)
         model = MultiModalTransformer(ckpt.config, attention)
         try:
-            model.load_state_dict(ckpt.model, strict=True)
+            model.load_state_dict(ckpt.served_weights, strict=True)
         except RuntimeError as exc:
             raise ValueError(f"{path}: model weights do not fit its configuration ({str(exc)[:300]})") from None
         return model.to(device=device, dtype=dtype).eval()
@@ -220,16 +238,16 @@ def load_model(path: str | os.PathLike, config: Config | None = None, *, device=
 
 
 def export_weights(checkpoint: str | os.PathLike, out: str | os.PathLike) -> Path:
-    """Write a checkpoint's model as canonical weights (`mmtp.spec.save_weights`, float64 is not
-    forced: the parameters' own float32 values, exactly)."""
+    """Write a checkpoint's served weights (the average, if the run kept one) as canonical weights
+    (`mmtp.spec.save_weights`, float64 is not forced: the parameters' own float32 values, exactly)."""
     from mmtp.spec import save_weights
     from mmtp.torch_impl import state_dict_to_canonical
 
     ckpt = load_checkpoint(checkpoint)
-    weights = state_dict_to_canonical(ckpt.model, ckpt.config)
+    weights = state_dict_to_canonical(ckpt.served_weights, ckpt.config)
     save_weights(out, weights, ckpt.config)
     return Path(out)
 
 
-__all__ = ["Checkpoint", "FORMAT", "READABLE_VERSIONS", "VERSION", "atomic_torch_save", "capture_rng", "config_difference",
+__all__ = ["Checkpoint", "FORMAT", "READABLE_VERSIONS", "SETTINGS_BEFORE", "VERSION", "atomic_torch_save", "capture_rng", "config_difference",
            "export_weights", "is_checkpoint_file", "load_checkpoint", "load_model", "restore_rng"]

@@ -5,6 +5,14 @@
     step_batches(order, batch_size, rank, world)  the indices each process reads at each step
     batch_loader(data, batches, workers, ...)  a DataLoader over those batches (collate: mmtp.scenes.dataset)
 
+Random access: a cache file is one `.npz` whose members cannot be memory-mapped, so the uniform
+order (the default) over cache folders whose files hold many samples each (sensor logs) would
+read a whole file per sample. `as_dataset(..., random_access=True)` therefore reads such folders
+into memory when they take at most `IN_MEMORY_BYTES` on disk, and refuses larger ones, naming
+`mmtp consolidate` (one memory-mapped array per key: any order at memory speed) and
+`--shuffle files`. Folders of one sample per file (Argoverse scenarios) and consolidated folders
+are read in place.
+
 The sampler's state is (seed, epoch, steps done in the epoch): the order is a pure function of
 (seed, epoch), so a checkpoint stores those numbers and a resumed run skips the batches already
 taken. With `shuffle="files"` the order visits cache files in a random order and each file's
@@ -39,6 +47,8 @@ from mmtp.scenes.dataset import EncodedDataset, SampleDataset, collate
 from mmtp.spec import INPUT_KEYS, Config
 
 from .settings import SHUFFLES
+
+IN_MEMORY_BYTES = 2 * 2**30  # cache folders up to this size on disk are read into memory for a random order
 
 
 @dataclass
@@ -88,10 +98,25 @@ def _check_cache_config(root: Path, config: Config) -> dict[str, Any]:
     return manifest
 
 
-def as_dataset(data: Any, config: Config, *, in_memory: bool = False) -> TrainingData:
+def _random_access_in_memory(root: Path, counts: np.ndarray) -> bool:
+    """Whether a cache folder must be read into memory for random access (module docstring);
+    ValueError when it holds many samples per file and is too large for that."""
+    if len(counts) == 0 or counts.sum() <= len(counts):  # one sample per file: a random order reads one file each
+        return False
+    size = sum(p.stat().st_size for p in root.glob("*.npz"))
+    if size > IN_MEMORY_BYTES:
+        raise ValueError(f"{root}: {int(counts.sum())} samples in {len(counts)} files ({size / 2**30:.1f} GiB) are "
+                         f"too many to hold in memory for a uniform random order; consolidate them first "
+                         f"(mmtp consolidate {root} OUT, then train on OUT) or read them file by file "
+                         f"(--shuffle files)")
+    return True
+
+
+def as_dataset(data: Any, config: Config, *, in_memory: bool = False, random_access: bool = False) -> TrainingData:
     """`data` as TrainingData: a list of `mmtp.scenes.Sample` (e.g. `synthetic_samples`), a
     `SampleDataset` / `EncodedDataset`, a cache folder (str or Path), or a list of cache folders;
     a folder may also be a consolidated one (`mmtp consolidate`, `mmtp.scenes.consolidated`).
+    `random_access`: the data will be read in a random order (module docstring).
 
     Raises ValueError for an empty dataset, a folder that is not a cache, or a cache encoded
     with other sizes than `config`'s (naming them); FileNotFoundError for a missing folder.
@@ -116,7 +141,9 @@ def as_dataset(data: Any, config: Config, *, in_memory: bool = False) -> Trainin
                 sizes.append(part.file_sizes)
             else:
                 manifests.append(_check_cache_config(root, config))
-                part = EncodedDataset(root, config=config, in_memory=in_memory)
+                part = EncodedDataset(root, config=config)
+                if in_memory or (random_access and _random_access_in_memory(root, part.counts)):
+                    part = EncodedDataset(root, config=config, in_memory=True)
                 sizes.append(part.counts)
             parts.append(part)
         sizes = np.concatenate(sizes).astype(np.int64)
@@ -203,5 +230,5 @@ def numpy_batch(batch: dict[str, Any]) -> dict[str, np.ndarray]:
     return {k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
 
 
-__all__ = ["TrainingData", "as_dataset", "batch_loader", "collate_inputs", "epoch_order", "model_inputs",
+__all__ = ["IN_MEMORY_BYTES", "TrainingData", "as_dataset", "batch_loader", "collate_inputs", "epoch_order", "model_inputs",
            "numpy_batch", "step_batches"]

@@ -2,6 +2,17 @@
 
     evaluate_model(model, data, config, train_data=...)  -> {"model": {...}, "constant_velocity": ..., "physics": ...}
     format_table(results)                                 -> the text table `mmtp evaluate` prints
+    stratified_metric(results, fractions, ...)           -> a metric with the samples reweighted by speed stratum
+
+Speed strata (`SPEED_STRATA`): a sample's stratum is the distance its target travels over the
+predicted horizon, d = ||Y_gt[T_f]|| (the target starts at the origin of its frame): "still"
+d < 1 m, "slow" 1 <= d < 10 m, "fast" d >= 10 m. On the shared real logs the fast fifth of the
+samples carries most of the error, and logs differ in how many they hold, so a validation log's
+plain mean says as much about its mix of speeds as about the model. `evaluate_predictors(...,
+strata=SPEED_STRATA)` also returns every metric per stratum, and `stratified_metric` recombines
+them with other weights (the training split's fractions: what the trainer selects best.pt by):
+
+    m_strat = sum_s w_s m_s / sum_{s: n_s > 0} w_s        (strata the validation set lacks are left out)
 
 A predictor is any `batch -> (trajectories (B, K, T_f, 2), probabilities (B, K))` on NumPy
 batches: `ModelPredictor(model)` wraps the torch model; `baselines.constant_velocity` and
@@ -38,6 +49,8 @@ from .data import TrainingData, as_dataset, batch_loader, epoch_order, numpy_bat
 
 Predictor = Callable[[Mapping[str, np.ndarray]], tuple[np.ndarray, np.ndarray]]
 KS = (6, 1)
+SPEED_STRATA = (1.0, 10.0)  # metres travelled over the future: the edges of "still", "slow", "fast"
+STRATUM_NAMES = ("still", "slow", "fast")
 METRIC_KEYS = (MIN_ADE, MIN_FDE, BRIER_MIN_FDE, MISS_RATE)  # the order of the results and the table's columns
 SAMPLE_KEYS = (SAMPLE_MIN_ADE, SAMPLE_MIN_FDE, SAMPLE_BRIER_MIN_FDE, SAMPLE_MISS)  # what each of them averages
 
@@ -86,6 +99,39 @@ def score(trajectories: np.ndarray, probabilities: np.ndarray, future: np.ndarra
     return {key: out[key].numpy() for key in SAMPLE_KEYS}
 
 
+def travel_distance(future: np.ndarray) -> np.ndarray:
+    """d = ||Y_gt[T_f]||: how far each target travels over the future, (B, T_f, 2) -> (B,) metres."""
+    future = np.asarray(future, dtype=np.float64)
+    return np.hypot(future[:, -1, 0], future[:, -1, 1])
+
+
+def speed_stratum(future: np.ndarray, edges: tuple[float, ...] = SPEED_STRATA) -> np.ndarray:
+    """The stratum index of each sample: #{edges <= d} (0 still, 1 slow, 2 fast), (B,) int."""
+    return np.searchsorted(np.asarray(edges, dtype=np.float64), travel_distance(future), side="right")
+
+
+def stratum_fractions(data, config: Config, edges: tuple[float, ...] = SPEED_STRATA,
+                      batch_size: int = 512) -> np.ndarray:
+    """The fraction of `data`'s samples in each speed stratum: (len(edges) + 1,), summing to 1."""
+    counts = np.zeros(len(edges) + 1)
+    for batch in iterate_batches(as_dataset(data, config), batch_size):
+        counts += np.bincount(speed_stratum(batch["future"], edges), minlength=len(counts))
+    return counts / counts.sum()
+
+
+def stratified_metric(results: Mapping[str, Any], fractions, metric: str = MIN_FDE, k: int = KS[0],
+                      predictor: str = "model", convention: str = "argoverse1") -> float:
+    """`metric` at K = k with each stratum weighted by `fractions` instead of its share of the
+    samples (module docstring); `results` from `evaluate_predictors(..., strata=...)`."""
+    counts = np.asarray(results["strata"]["samples"], dtype=np.float64)
+    w = np.where(counts > 0, np.asarray(fractions, dtype=np.float64), 0.0)
+    if w.sum() <= 0:
+        raise ValueError("fractions: no weight on the strata the validation samples fall in")
+    values = [s[metric] if n > 0 else 0.0 for s, n in
+              zip(results["by_stratum"][convention][predictor][k_label(k)], counts)]
+    return float(np.dot(w, values) / w.sum())
+
+
 def iterate_batches(data: TrainingData, batch_size: int, workers: int = 0):
     """The samples of `data` in order, as NumPy batches with provenance."""
     order = epoch_order(data.group_sizes, 0, 0, "none")
@@ -111,16 +157,20 @@ def fit_physics(train_data, config: Config, batch_size: int = 512, limit: int | 
 def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Config, *,
                         conventions: tuple[str, ...] = ("argoverse1",), ks: tuple[int, ...] = KS,
                         batch_size: int = 256, miss_threshold: float | None = None, workers: int = 0,
-                        progress: bool = False) -> dict[str, Any]:
+                        progress: bool = False, strata: tuple[float, ...] | None = None) -> dict[str, Any]:
     """{convention: {predictor name: {"K=k": {minADE, minFDE, brier-minFDE, MR}}}}, with
-    "samples", over every sample of `data`."""
+    "samples", over every sample of `data`. With `strata` (edges, e.g. `SPEED_STRATA`) also
+    "strata": {"edges", "names", "samples": per stratum} and "by_stratum": {convention: {name:
+    {"K=k": [the metrics of each stratum's samples]}}} (zeros for an empty stratum)."""
     for c in conventions:
         if c not in CONVENTIONS:
             raise ValueError(f"convention: expected one of {CONVENTIONS}, got {c!r}")
     data = as_dataset(data, config)
     threshold = config.miss_threshold if miss_threshold is None else float(miss_threshold)
     sums: dict = {}
+    by_stratum: dict = {}
     n = 0
+    stratum_counts = np.zeros(0 if strata is None else len(strata) + 1)
     batches = iterate_batches(data, batch_size, workers)
     if progress:
         from tqdm import tqdm
@@ -128,6 +178,9 @@ def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Confi
     for batch in batches:
         future = np.asarray(batch["future"], dtype=np.float64)
         n += len(future)
+        if strata is not None:
+            which = speed_stratum(future, strata)  # [B]
+            stratum_counts += np.bincount(which, minlength=len(stratum_counts))
         for name, predictor in predictors.items():
             traj, prob = predictor(batch)
             for convention in conventions:
@@ -135,10 +188,25 @@ def evaluate_predictors(predictors: Mapping[str, Predictor], data, config: Confi
                     per = score(traj, prob, future, min(k, traj.shape[1]), convention, threshold)
                     acc = sums.setdefault(convention, {}).setdefault(name, {}).setdefault(k_label(k), np.zeros(4))
                     acc += [per[key].sum() for key in SAMPLE_KEYS]
+                    if strata is not None:
+                        acc_s = by_stratum.setdefault(convention, {}).setdefault(name, {}).setdefault(
+                            k_label(k), np.zeros((len(stratum_counts), 4)))
+                        for j, key in enumerate(SAMPLE_KEYS):
+                            acc_s[:, j] += np.bincount(which, weights=per[key].astype(np.float64),
+                                                       minlength=len(stratum_counts))
     out: dict[str, Any] = {"samples": n, "miss_threshold": threshold}
     for convention, by_name in sums.items():
         out[convention] = {name: {k: dict(zip(METRIC_KEYS, (v / n).tolist())) for k, v in by_k.items()}
                            for name, by_k in by_name.items()}
+    if strata is not None:
+        names = STRATUM_NAMES if len(strata) == len(STRATUM_NAMES) - 1 else tuple(
+            f"stratum {i}" for i in range(len(stratum_counts)))
+        out["strata"] = {"edges": [float(e) for e in strata], "names": list(names),
+                         "samples": stratum_counts.astype(int).tolist()}
+        safe = np.maximum(stratum_counts, 1)[:, None]
+        out["by_stratum"] = {c: {name: {k: [dict(zip(METRIC_KEYS, row)) for row in (v / safe).tolist()]
+                                        for k, v in by_k.items()} for name, by_k in by_name.items()}
+                             for c, by_name in by_stratum.items()}
     return out
 
 
@@ -181,5 +249,7 @@ def format_table(results: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["KS", "METRIC_KEYS", "SAMPLE_KEYS", "ModelPredictor", "Predictor", "argoverse2_order", "evaluate_model",
-           "evaluate_predictors", "fit_physics", "format_table", "iterate_batches", "k_label", "score"]
+__all__ = ["KS", "METRIC_KEYS", "SAMPLE_KEYS", "SPEED_STRATA", "STRATUM_NAMES", "ModelPredictor", "Predictor",
+           "argoverse2_order", "evaluate_model", "evaluate_predictors", "fit_physics", "format_table",
+           "iterate_batches", "k_label", "score", "speed_stratum", "stratified_metric", "stratum_fractions",
+           "travel_distance"]

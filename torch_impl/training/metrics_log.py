@@ -5,13 +5,18 @@ A line (users read these files; the keys do not change):
     epoch, step, lr                          the epoch (from 0), optimiser steps after it, its learning rate
     loss, score_loss, trajectory_loss        the epoch's mean loss terms (mmtp.spec's LOSS, SCORE_LOSS, TRAJECTORY_LOSS)
     train_minFDE_all_modes                   the training minFDE over all modes, during the epoch
+    soft_target_entropy                      the mean entropy H(p_gt) of L_score's soft targets: score_loss's
+                                             floor (score_loss = H(p_gt) + KL(p_gt || p) >= H(p_gt))
+    best_mode_probability                    the mean predicted probability of the best mode j* (training)
     samples, seconds, samples_per_s          training samples, seconds in the steps, throughput
     val_<metric>_K=<k>                       validation metrics (mmtp.spec's MIN_ADE, MIN_FDE, BRIER_MIN_FDE,
                                              MISS_RATE) at K = 6 and 1, with a validation set
     val_seconds                              the validation's seconds, with a validation set
-    best_epoch                               the best epoch so far (by `SELECTION_KEY`, else `TRAIN_MIN_FDE`)
+    val_selection                            the value best.pt is chosen by (settings.selection): validation
+                                             minFDE at K = 6, speed-stratified or plain; with validation
+    best_epoch                               the best epoch so far (by `val_selection`, else `TRAIN_MIN_FDE`)
 
-A resumed run keeps the lines of the epochs its checkpoint had finished (`keep_epochs_before`).
+Lines of runs before the last two keys were logged lack them. A resumed run keeps the lines of the epochs its checkpoint had finished (`keep_epochs_before`).
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ from .evaluate import k_label
 EPOCH, STEP, LR = "epoch", "step", "lr"
 LOSS_KEYS = (LOSS, SCORE_LOSS, TRAJECTORY_LOSS)
 TRAIN_MIN_FDE = f"train_{MIN_FDE}_all_modes"
+SOFT_TARGET_ENTROPY = "soft_target_entropy"
+BEST_MODE_PROBABILITY = "best_mode_probability"
 SAMPLES, SECONDS, SAMPLES_PER_S = "samples", "seconds", "samples_per_s"
 VAL_SECONDS = "val_seconds"
 BEST_EPOCH = "best_epoch"
@@ -38,7 +45,8 @@ def val_key(metric: str, k: int) -> str:
     return f"val_{metric}_{k_label(k)}"
 
 
-SELECTION_KEY = val_key(MIN_FDE, 6)  # the validation metric that chooses best.pt: minFDE at K = 6
+SELECTION_KEY = val_key(MIN_FDE, 6)  # the validation metric best.pt is chosen on: minFDE at K = 6
+VAL_SELECTION = "val_selection"  # its value as the selection rule weighs it (stratified or plain)
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:
@@ -70,6 +78,6 @@ def keep_epochs_before(path: Path, epoch: int) -> None:
     path.write_text("".join(line + "\n" for line in kept))
 
 
-__all__ = ["BEST_EPOCH", "EPOCH", "LOSS_KEYS", "LR", "SAMPLES", "SAMPLES_PER_S", "SECONDS", "SELECTION_KEY", "STEP",
+__all__ = ["BEST_EPOCH", "BEST_MODE_PROBABILITY", "SOFT_TARGET_ENTROPY", "VAL_SELECTION", "EPOCH", "LOSS_KEYS", "LR", "SAMPLES", "SAMPLES_PER_S", "SECONDS", "SELECTION_KEY", "STEP",
            "TIMING_KEYS", "TRAIN_MIN_FDE", "VAL_SECONDS", "append_line", "keep_epochs_before",
            "read_metrics", "val_key"]

@@ -1,14 +1,22 @@
 """`TrainSettings`: every setting of a training run, with the paper's recipe as defaults.
 
 The recipe (paper, Sec. IV-A) lives in `mmtp.spec.Config` (learning_rate, lr_halving_epochs,
-gradient_clip_norm, batch_size, epochs, loss_alpha, smooth_l1_beta; dropout is a model size,
-`Config.dropout`). A recipe field left at None here means "the configuration's value";
+gradient_clip_norm, batch_size, epochs, loss_alpha, smooth_l1_beta, score_temperature; dropout is
+a model size, `Config.dropout`). A recipe field left at None here means "the configuration's value";
 `resolve(config)` fills them in, and the resolved settings are what a run writes beside itself
 (`settings.json`) and into every checkpoint.
 
     NAdam(lr = learning_rate * 0.5 ** floor(epoch / lr_halving_epochs))
     clip_grad_norm_(parameters, gradient_clip_norm)                  every step
     L = L_score + loss_alpha * L_traj                                mmtp.torch_impl.loss
+        p_gt = softmax(-FDE / score_temperature)                     L_score's soft targets
+    theta_ema = ema_decay theta_ema + (1 - ema_decay) theta           after every step (ema_decay > 0)
+
+Beyond the paper (each measured in benchmarks/real_cv.md): the uniform sample order (the
+paper's framework shuffles the whole split), the EMA of the weights (what validation scores and
+checkpoints serve), best.pt chosen by a speed-stratified validation (`selection`), the
+augmentations of `mmtp.scenes.augment` (off by default: the paper uses none) and starting from
+pretrained weights (`init`).
 
 A settings object is data: `to_dict` / `from_dict` / `to_json` / `from_json` / `from_file`
 round-trip it; unknown or ill-typed fields are a ValueError naming them.
@@ -24,8 +32,9 @@ from mmtp.spec import Config
 from mmtp.spec.records import JsonRecord
 
 RECIPE_FIELDS = ("learning_rate", "lr_halving_epochs", "gradient_clip_norm", "batch_size", "epochs", "loss_alpha",
-                 "smooth_l1_beta")
+                 "smooth_l1_beta", "score_temperature")
 SHUFFLES = ("files", "uniform", "none")
+SELECTIONS = ("stratified", "plain", "last")
 AMP = ("auto", "none", "bf16")
 DTYPES = ("float32", "float64")
 
@@ -42,6 +51,18 @@ class TrainSettings(JsonRecord):
     epochs: int | None = None
     loss_alpha: float | None = None  # L = L_score + alpha * L_traj
     smooth_l1_beta: float | None = None
+    score_temperature: float | None = None  # tau of L_score's soft targets softmax(-FDE / tau), metres
+    # --- beyond the paper's recipe ---
+    ema_decay: float = 0.999  # per-step decay of the weights' exponential moving average; 0 = none. With one,
+    #                           validation, best.pt and every checkpoint's served weights are the average's
+    selection: str = "stratified"  # best.pt: "stratified", the best validation minFDE at K = 6 with the
+    #                                validation samples reweighted to the training split's speed strata
+    #                                (evaluate.SPEED_STRATA); "plain", the best plain validation minFDE;
+    #                                "last", the last epoch. Without validation: the training minFDE
+    mirror_probability: float = 0.0  # mirror each training sample across the target's heading with this
+    #                                  probability (mmtp.scenes.augment; the paper uses no augmentation)
+    heading_noise: float = 0.0  # turn each training sample by an angle ~ N(0, heading_noise^2), radians
+    init: str = ""  # start from these weights (a checkpoint's served weights or a canonical .npz): fine-tuning
     # --- the run ---
     seed: int = 0  # weights (mmtp.spec.init_weights), sample order, dropout
     device: str = "cpu"  # "cpu", "cuda", "cuda:1"; under torchrun each process takes cuda:LOCAL_RANK
@@ -50,8 +71,10 @@ class TrainSettings(JsonRecord):
     #                    device that supports it, none elsewhere
     attention: str = "fast"  # MultiModalTransformer's formulation
     workers: int = 0  # DataLoader worker processes
-    shuffle: str = "files"  # "files": cache files in random order, samples shuffled within each (locality);
-    #                         "uniform": one permutation of all samples; "none": in order
+    shuffle: str = "uniform"  # "uniform": one permutation of all samples per epoch (cache folders whose files
+    #                           hold many samples are read into memory, or give a consolidated folder);
+    #                           "files": cache files in random order, samples shuffled within each
+    #                           (locality, for splits too large for memory); "none": in order
     checkpoint_every: int = 0  # also checkpoint every this many steps (0: at the end of every epoch only)
     max_steps: int = 0  # stop after this many optimiser steps in all (0: no limit); for smoke runs
     eval_batch_size: int = 256
@@ -82,10 +105,20 @@ class TrainSettings(JsonRecord):
         positive_int("eval_batch_size")
         real("learning_rate", positive=True)
         real("smooth_l1_beta", positive=True)
+        real("score_temperature", positive=True)
+        real("heading_noise")
+        for name in ("ema_decay", "mirror_probability"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 <= v <= 1.0) or (
+                    name == "ema_decay" and v == 1.0):
+                raise ValueError(f"TrainSettings.{name}: expected a number in [0, {'1)' if name == 'ema_decay' else '1]'}"
+                                 f", got {v!r}")
+        if not isinstance(self.init, str):
+            raise ValueError(f"TrainSettings.init: expected a path (a checkpoint or .npz weights) or '', got {self.init!r}")
         real("gradient_clip_norm")
         real("loss_alpha")
         real("miss_threshold")
-        for name, allowed in (("shuffle", SHUFFLES), ("amp", AMP), ("dtype", DTYPES),
+        for name, allowed in (("shuffle", SHUFFLES), ("selection", SELECTIONS), ("amp", AMP), ("dtype", DTYPES),
                               ("attention", ("fast", "literal"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"TrainSettings.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
@@ -115,4 +148,4 @@ class TrainSettings(JsonRecord):
     # serialisation (to_dict, to_json, from_dict, from_json, from_file, replace): mmtp.spec.JsonRecord
 
 
-__all__ = ["AMP", "RECIPE_FIELDS", "SHUFFLES", "TrainSettings"]
+__all__ = ["AMP", "RECIPE_FIELDS", "SELECTIONS", "SHUFFLES", "TrainSettings"]

@@ -4,7 +4,9 @@
     state.restore(load_checkpoint(path, config))                           a resumed run: every field and the RNGs
     state.save(path)                                                       = state.to_checkpoint().save(path)
 
-The fields are the run's model, optimiser and scheduler (live torch objects), the sampler's
+The fields are the run's model, optimiser and scheduler (live torch objects), the exponential
+moving average of the weights (`ema`, with `settings.ema_decay` > 0: what validation scores and
+checkpoints serve, `served_model`), the sampler's
 position (`epoch`, `batch_in_epoch`: the order of an epoch is a function of (seed, epoch), so
 these two numbers say which batch comes next), the optimiser steps, the running sums of the
 epoch in progress, the best epoch so far, and the settings, configuration and encoding the run
@@ -32,11 +34,13 @@ from mmtp.spec import Config, init_weights
 from mmtp.spec.schema import LOSS, SAMPLE_MIN_FDE, SCORE_LOSS, TRAJECTORY_LOSS
 
 from .checkpoint import Checkpoint, capture_rng, restore_rng
-from .metrics_log import SAMPLES, SECONDS
+from .metrics_log import BEST_MODE_PROBABILITY, SAMPLES, SECONDS, SOFT_TARGET_ENTROPY
 from .settings import TrainSettings
 
-# The running sums of an epoch: loss terms and the best mode's FDE summed over samples, samples, seconds.
-RUNNING_KEYS = (LOSS, SCORE_LOSS, TRAJECTORY_LOSS, SAMPLE_MIN_FDE, SAMPLES, SECONDS)
+# The running sums of an epoch: loss terms, the best mode's FDE, the soft targets' entropy (L_score's
+# floor) and the best mode's predicted probability summed over samples; samples; seconds.
+RUNNING_KEYS = (LOSS, SCORE_LOSS, TRAJECTORY_LOSS, SAMPLE_MIN_FDE, SOFT_TARGET_ENTROPY, BEST_MODE_PROBABILITY,
+                SAMPLES, SECONDS)
 # Settings a resumed run may change: none of them changes the arithmetic of a step.
 FREE_ON_RESUME = ("epochs", "max_steps", "workers", "checkpoint_every", "eval_batch_size", "threads", "device")
 
@@ -55,6 +59,7 @@ class TrainState:
     model: torch.nn.Module  # the MultiModalTransformer itself (never the DDP wrapper)
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
+    ema: torch.optim.swa_utils.AveragedModel | None = None  # the weights' EMA (settings.ema_decay > 0)
     encoding: list[dict[str, Any]] = field(default_factory=list)  # the training caches' manifests
     epoch: int = 0  # the epoch in progress, or the next one
     batch_in_epoch: int = 0  # the sampler's position: steps already taken in `epoch`
@@ -69,7 +74,8 @@ class TrainState:
               dtype: torch.dtype) -> "TrainState":
         """The state before the first step: every global RNG seeded with `settings.seed`, the weights
         of `mmtp.spec.init_weights(config, seed)`, NAdam at the learning rate, halved every
-        `lr_halving_epochs` epochs (StepLR, gamma 0.5)."""
+        `lr_halving_epochs` epochs (StepLR, gamma 0.5), and with `ema_decay` > 0 the average
+        (`torch.optim.swa_utils.AveragedModel`, EMA: it copies the weights at its first update)."""
         from mmtp.torch_impl import MultiModalTransformer
 
         random.seed(settings.seed)
@@ -79,7 +85,25 @@ class TrainState:
         model = model.to(device=device, dtype=dtype)
         optimizer = torch.optim.NAdam(model.parameters(), lr=settings.learning_rate)
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=settings.lr_halving_epochs, gamma=0.5)
-        return cls(config, settings, model, optimizer, scheduler, list(encoding))
+        ema = None
+        if settings.ema_decay > 0:
+            from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+            ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(settings.ema_decay))
+        return cls(config, settings, model, optimizer, scheduler, ema, list(encoding))
+
+    @property
+    def served_model(self) -> torch.nn.Module:
+        """The weights validation scores and a checkpoint serves: the EMA's once it has been
+        updated, else the model's."""
+        if self.ema is not None and int(self.ema.n_averaged) > 0:
+            return self.ema.module
+        return self.model
+
+    def update_average(self) -> None:
+        """theta_ema = d theta_ema + (1 - d) theta after an optimiser step (d = ema_decay; the first copies)."""
+        if self.ema is not None:
+            self.ema.update_parameters(self.model)
 
     @property
     def learning_rate(self) -> float:
@@ -91,6 +115,8 @@ class TrainState:
         return Checkpoint(
             config=self.config, settings=self.settings.to_dict(), model=self.model.state_dict(),
             optimizer=self.optimizer.state_dict(), scheduler=self.scheduler.state_dict(), rng=capture_rng(),
+            ema=self.ema.module.state_dict() if self.ema is not None and int(self.ema.n_averaged) > 0 else {},
+            ema_updates=0 if self.ema is None else int(self.ema.n_averaged),
             sampler={"seed": self.settings.seed, "epoch": self.epoch, "batch_in_epoch": self.batch_in_epoch},
             epoch=self.epoch, step=self.step, running=dict(self.running), best_min_fde=self.best_min_fde,
             best_epoch=self.best_epoch, encoding=self.encoding,
@@ -114,6 +140,9 @@ class TrainState:
         self.model.load_state_dict(ckpt.model)
         self.optimizer.load_state_dict(ckpt.optimizer)
         self.scheduler.load_state_dict(ckpt.scheduler)
+        if self.ema is not None and ckpt.ema:
+            self.ema.module.load_state_dict(ckpt.ema)
+            self.ema.n_averaged.fill_(int(ckpt.ema_updates))
         restore_rng(ckpt.rng)
         self.epoch, self.batch_in_epoch, self.step = ckpt.epoch, int(ckpt.sampler.get("batch_in_epoch", 0)), ckpt.step
         self.running = {**zero_sums(), **ckpt.running}

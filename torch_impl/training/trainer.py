@@ -2,16 +2,21 @@
 
 Per step (paper, Sec. III-C and IV-A), `_take_step`:
 
+    batch = augment(batch)                                 mmtp.scenes.augment: mirror, heading noise (if set)
     out   = model(batch)                                   (bf16 autocast around it: amp "bf16", or "auto" on CUDA)
-    L     = L_score + alpha * L_traj                       mmtp.torch_impl.loss (winner takes all)
+    L     = L_score + alpha * L_traj                       mmtp.torch_impl.loss (winner takes all),
+                                                           p_gt = softmax(-FDE / score_temperature)
     g     = dL/dtheta                                      averaged over processes by DDP
     g     = g * min(1, c / ||g||_2)                        clip_grad_norm_(c = gradient_clip_norm)
     theta = NAdam(theta, g, lr(epoch))                     lr(epoch) = lr_0 * 0.5 ** floor(epoch / 20)
+    theta_ema = d theta_ema + (1 - d) theta                d = ema_decay (if > 0)
 
-After every epoch (`_end_epoch`): validation at K = 6 and K = 1 (`evaluate.evaluate_predictors`,
-Argoverse 1 convention), one JSON line in `metrics.jsonl` (metrics_log.py), `last.pt`, and
-`best.pt` when the validation minFDE improved (training minFDE when there is no validation set).
-With `checkpoint_every` the run also writes `last.pt` every that many steps, mid-epoch.
+After every epoch (`_end_epoch`): the served weights (the EMA's, if kept) validated at K = 6 and
+K = 1 (`evaluate.evaluate_predictors`, Argoverse 1 convention), one JSON line in `metrics.jsonl`
+(metrics_log.py), `last.pt`, and `best.pt` when the selection value improved (`selection`:
+validation minFDE at K = 6 reweighted to the training split's speed strata, or plain, or every
+epoch; the training minFDE when there is no validation set). With `checkpoint_every` the run
+also writes `last.pt` every that many steps, mid-epoch.
 
 The run's state is one `TrainState` (state.py), which is what a checkpoint holds; what it runs
 on and writes to (data, devices, the run folder) is one `Run`. The loop:
@@ -20,9 +25,9 @@ on and writes to (data, devices, the run folder) is one `Run`. The loop:
     _train         -> per epoch: _run_epoch (-> _take_step, _add_to_sums per batch), _end_epoch
     _end_epoch     -> _training_line, _validate, the best epoch, metrics.jsonl, the checkpoints
 
-Where to extend: per step, after the optimiser's step in `_take_step` (an EMA of the weights:
-a field of TrainState, updated there); the weights or split validated and the selection value,
-in `_validate`; the batches of an epoch, in `_epoch_batches`.
+Where to extend: per step, after the optimiser's step in `_take_step`; the weights or split
+validated and the selection value, in `_validate` and `_selection_value`; the batches of an
+epoch, in `_epoch_batches`; what is done to a batch before the forward pass, in `_augmented`.
 
 Resumption (`resume=True`, or a checkpoint path): model, optimiser, scheduler, every RNG and the
 sampler position are restored and the steps already taken in the epoch are skipped, so the run
@@ -46,25 +51,31 @@ from typing import Any
 
 import torch
 
+import numpy as np
+
 from mmtp.spec import Config
-from mmtp.spec.schema import FINAL_DISPLACEMENT_ERRORS, LOSS, SAMPLE_MIN_FDE
+from mmtp.spec.schema import BEST_MODE, FINAL_DISPLACEMENT_ERRORS, LOSS, SAMPLE_MIN_FDE, SOFT_TARGETS
 
 from . import distributed as dist_
 from .checkpoint import load_checkpoint
 from .data import TrainingData, as_dataset, batch_loader, epoch_order, model_inputs, step_batches
-from .evaluate import KS, METRIC_KEYS, ModelPredictor, evaluate_predictors, k_label
-from .metrics_log import (BEST_EPOCH, EPOCH, LOSS_KEYS, LR, SAMPLES, SAMPLES_PER_S, SECONDS, SELECTION_KEY, STEP,
-                          TRAIN_MIN_FDE, VAL_SECONDS, append_line, keep_epochs_before, val_key)
+from .evaluate import (KS, METRIC_KEYS, SPEED_STRATA, ModelPredictor, evaluate_predictors, k_label, stratified_metric,
+                       stratum_fractions)
+from .metrics_log import (BEST_EPOCH, BEST_MODE_PROBABILITY, EPOCH, LOSS_KEYS, LR, SAMPLES, SAMPLES_PER_S, SECONDS,
+                          SELECTION_KEY, SOFT_TARGET_ENTROPY, STEP, TRAIN_MIN_FDE, VAL_SECONDS, VAL_SELECTION,
+                          append_line, keep_epochs_before, val_key)
 from .settings import TrainSettings
 from .state import TrainState, zero_sums
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 LAST, BEST, LOG = "last.pt", "best.pt", "metrics.jsonl"  # the run folder's files
+AUGMENT_STREAM = 0x617567  # the augmentation's generator: default_rng((seed, epoch, step in epoch, rank, this))
+SUMMED_KEYS = LOSS_KEYS + (SAMPLE_MIN_FDE, SOFT_TARGET_ENTROPY, BEST_MODE_PROBABILITY)  # per-sample sums of a line
 
 
 @dataclass
 class TrainResult:
-    model: Any  # the trained MultiModalTransformer (unwrapped), in eval mode
+    model: Any  # the trained MultiModalTransformer (unwrapped; the EMA's weights if kept), in eval mode
     out_dir: Path | None
     history: list[dict[str, Any]] = field(default_factory=list)  # the metrics.jsonl lines of this run's epochs
     epoch: int = 0  # epochs completed
@@ -96,6 +107,7 @@ class Run:
     bf16: bool  # autocast the forward pass to bfloat16
     progress: bool
     net: torch.nn.Module | None = None  # the model as it is stepped: DDP-wrapped under torchrun (`_train`)
+    train_strata: np.ndarray | None = None  # the training split's speed-stratum fractions (selection "stratified")
     history: list[dict[str, Any]] = field(default_factory=list)  # this call's metrics.jsonl lines
 
     @property
@@ -115,7 +127,8 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
     """Train a MultiModalTransformer of `config` on `train_data` (see `data.as_dataset`:
     synthetic Samples, cache folder(s), a Dataset), validating on `val_data` each epoch.
 
-    `settings` default to the paper's recipe read from `config`. `out_dir` None keeps nothing on
+    `settings` default to the paper's recipe read from `config` (when resuming, to the
+    checkpoint's settings: `resume_settings`). `out_dir` None keeps nothing on
     disk (no checkpoints, no resumption). Under torchrun (WORLD_SIZE in the environment) each
     process runs this same call: DDP, the rank's share of each global batch, validation,
     logging and checkpoints on rank 0. `settings.threads` sets torch's thread count for the run
@@ -123,7 +136,9 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
     """
     if not isinstance(config, Config):
         raise ValueError(f"config: expected a mmtp.spec.Config, got {type(config).__name__}")
-    settings = (settings or TrainSettings()).resolve(config)
+    if settings is None:
+        settings = resume_settings(_resume_source(resume, None if out_dir is None else Path(out_dir)))
+    settings = settings.resolve(config)
     if train_data is None:
         raise ValueError("train_data: expected Samples or cache folder(s), got None")
     context = dist_.from_environment()
@@ -131,7 +146,8 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
     threads = torch.get_num_threads()
     dist_.setup(context, device)
     try:
-        data, val = as_dataset(train_data, config), None if val_data is None else as_dataset(val_data, config)
+        data = as_dataset(train_data, config, random_access=settings.shuffle == "uniform")
+        val = None if val_data is None else as_dataset(val_data, config)
         if settings.threads:
             torch.set_num_threads(settings.threads)
         if settings.batch_size % context.world_size:
@@ -139,12 +155,23 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
                              f"{context.world_size} processes")
         run = Run(data, val, None if out_dir is None else Path(out_dir), context, device, DTYPES[settings.dtype],
                   settings.uses_bf16(device), progress)
+        if val is not None and settings.selection == "stratified" and context.is_main:
+            run.train_strata = stratum_fractions(data, config)
         state = _start_state(run, config, settings, resume)
         _prepare_folder(run, state)
         return _train(state, run, plot)
     finally:
         dist_.teardown(context)
         torch.set_num_threads(threads)  # `settings.threads` holds for this run only
+
+
+def resume_settings(source: str | Path | None) -> TrainSettings:
+    """The settings a resumed run continues with when none are given: the checkpoint's at `source`
+    (settings a version lacked read at the values its runs used: `checkpoint.SETTINGS_BEFORE`),
+    or the defaults for a fresh start (None)."""
+    if source is None or not Path(source).exists():
+        return TrainSettings()
+    return TrainSettings.from_dict(load_checkpoint(source).settings)
 
 
 def _resume_source(resume, out_dir: Path | None) -> Path | None:
@@ -169,7 +196,21 @@ def _start_state(run: Run, config: Config, settings: TrainSettings, resume) -> T
                          f"folder")
     if source is not None:
         state.restore(load_checkpoint(source, config))
+    elif settings.init:
+        _load_initial_weights(state, settings.init)
     return state
+
+
+def _load_initial_weights(state: TrainState, path: str) -> None:
+    """Start from the weights at `path` (a checkpoint's served weights, or canonical .npz weights
+    of the same configuration): fine-tuning. The optimiser starts fresh."""
+    from .checkpoint import load_model
+
+    try:
+        weights = load_model(path, state.config).state_dict()
+    except ValueError as exc:
+        raise ValueError(f"init: {exc}") from None
+    state.model.load_state_dict(weights)
 
 
 def _prepare_folder(run: Run, state: TrainState) -> None:
@@ -208,7 +249,7 @@ def _train(state: TrainState, run: Run, plot: bool) -> TrainResult:
     state.model.eval()
     stopped = mid_epoch or (bool(settings.max_steps) and state.step >= settings.max_steps
                             and state.epoch < settings.epochs)
-    return TrainResult(state.model, run.out_dir, run.history, state.epoch, state.step, state.best_min_fde,
+    return TrainResult(state.served_model.eval(), run.out_dir, run.history, state.epoch, state.step, state.best_min_fde,
                        state.best_epoch, stopped)
 
 
@@ -257,27 +298,49 @@ def _take_step(state: TrainState, run: Run, batch: dict[str, Any]) -> tuple[dict
     from mmtp.torch_impl import loss
 
     settings = state.settings
+    if settings.mirror_probability > 0 or settings.heading_noise > 0:
+        batch = _augmented(batch, state, run)
     inputs, future = model_inputs(batch, run.device, run.dtype)
     with torch.autocast(run.device.type, dtype=torch.bfloat16, enabled=run.bf16):
         out = run.net(*inputs)
-    terms = loss(out["trajectories"].to(run.dtype), out["scores"].to(run.dtype), future, settings.loss_alpha,
-                 settings.smooth_l1_beta, validate=False)
+    scores = out["scores"].to(run.dtype)
+    terms = loss(out["trajectories"].to(run.dtype), scores, future, settings.loss_alpha,
+                 settings.smooth_l1_beta, settings.score_temperature, validate=False)
+    with torch.no_grad():  # the score head's diagnostics: L_score's floor and the best mode's probability
+        p_gt = terms[SOFT_TARGETS].double()
+        terms[SOFT_TARGET_ENTROPY] = -torch.special.xlogy(p_gt, p_gt).sum(dim=1).mean()
+        p = torch.softmax(scores.detach().double(), dim=1)
+        terms[BEST_MODE_PROBABILITY] = p.gather(1, terms[BEST_MODE][:, None]).mean()
     state.optimizer.zero_grad(set_to_none=True)
     terms[LOSS].backward()
     if settings.gradient_clip_norm > 0:
         torch.nn.utils.clip_grad_norm_(state.model.parameters(), settings.gradient_clip_norm)
     state.optimizer.step()
+    state.update_average()
     state.step += 1
     state.batch_in_epoch += 1
     return terms, len(future)
 
 
+def _augmented(batch: dict[str, Any], state: TrainState, run: Run) -> dict[str, Any]:
+    """The batch through `mmtp.scenes.augment.augment_batch`, drawn from a generator seeded by the
+    run's position (seed, epoch, step in the epoch, rank), so a resumed run draws the same."""
+    from mmtp.scenes.augment import AUGMENTED_KEYS, augment_batch
+
+    settings = state.settings
+    rng = np.random.default_rng((settings.seed, state.epoch, state.batch_in_epoch, run.context.rank, AUGMENT_STREAM))
+    arrays = {k: batch[k].numpy() for k in AUGMENTED_KEYS + ("agents_mask", "lanes_mask")}
+    out = augment_batch(arrays, rng, settings.mirror_probability, settings.heading_noise)
+    return {**batch, **{k: torch.from_numpy(np.ascontiguousarray(out[k])) for k in AUGMENTED_KEYS}}
+
+
 def _add_to_sums(state: TrainState, terms: dict[str, torch.Tensor], n: int, seconds: float) -> None:
-    """A step's `n` samples into the epoch's running sums: each loss term times n, the best
-    mode's FDE over the batch, n, the step's seconds (data loading included)."""
+    """A step's `n` samples into the epoch's running sums: each loss term, the soft targets'
+    entropy and the best mode's probability times n, the best mode's FDE over the batch, n, the
+    step's seconds (data loading included)."""
     with torch.no_grad():
         fde_best = terms[FINAL_DISPLACEMENT_ERRORS].min(dim=1).values.sum()
-    for key in LOSS_KEYS:
+    for key in LOSS_KEYS + (SOFT_TARGET_ENTROPY, BEST_MODE_PROBABILITY):
         state.running[key] += float(terms[key].detach()) * n
     state.running[SAMPLE_MIN_FDE] += float(fde_best)
     state.running[SAMPLES] += n
@@ -286,30 +349,43 @@ def _add_to_sums(state: TrainState, terms: dict[str, torch.Tensor], n: int, seco
 
 def _training_line(state: TrainState, run: Run) -> dict[str, Any]:
     """The epoch's metrics.jsonl line so far: the means of the running sums over every process's samples."""
-    sums = dist_.all_sum([state.running[k] for k in LOSS_KEYS + (SAMPLE_MIN_FDE, SAMPLES)], run.context, run.device)
-    samples, seconds = sums[4], state.running[SECONDS]
+    sums = dist_.all_sum([state.running[k] for k in SUMMED_KEYS + (SAMPLES,)], run.context, run.device)
+    samples, seconds = sums[-1], state.running[SECONDS]
     line: dict[str, Any] = {EPOCH: state.epoch, STEP: state.step, LR: state.learning_rate}
     for key, value in zip(LOSS_KEYS + (TRAIN_MIN_FDE,), sums[:4]):
         line[key] = value / max(samples, 1)
     line[SAMPLES] = int(samples)
     line[SECONDS] = seconds
     line[SAMPLES_PER_S] = samples / seconds if seconds > 0 else 0.0
+    for key, value in zip((SOFT_TARGET_ENTROPY, BEST_MODE_PROBABILITY), sums[4:6]):
+        line[key] = value / max(samples, 1)
     return line
 
 
 def _validate(state: TrainState, run: Run, line: dict[str, Any]) -> float:
-    """The model on the validation set at K = 6 and K = 1 (Argoverse 1 convention) into `line`;
-    returns the value that selects best.pt (`SELECTION_KEY`: minFDE at K = 6)."""
+    """The served weights (the EMA's, if kept) on the validation set at K = 6 and K = 1 (Argoverse 1
+    convention) into `line`, with the selection value (`_selection_value`); returns that value."""
     start = time.perf_counter()
-    predictor = ModelPredictor(state.model, run.device, run.dtype, "bf16" if run.bf16 else "none")
-    metrics = evaluate_predictors({"model": predictor}, run.val, state.config, batch_size=state.settings.eval_batch_size,
-                                  miss_threshold=state.settings.miss_threshold)["argoverse1"]["model"]
+    predictor = ModelPredictor(state.served_model, run.device, run.dtype, "bf16" if run.bf16 else "none")
+    results = evaluate_predictors({"model": predictor}, run.val, state.config, batch_size=state.settings.eval_batch_size,
+                                  miss_threshold=state.settings.miss_threshold,
+                                  strata=SPEED_STRATA if run.train_strata is not None else None)
     state.model.train()
+    metrics = results["argoverse1"]["model"]
     for k in KS:
         for name in METRIC_KEYS:
             line[val_key(name, k)] = metrics[k_label(k)][name]
+    line[VAL_SELECTION] = _selection_value(results, run, line)
     line[VAL_SECONDS] = time.perf_counter() - start
-    return line[SELECTION_KEY]
+    return line[VAL_SELECTION]
+
+
+def _selection_value(results: dict[str, Any], run: Run, line: dict[str, Any]) -> float:
+    """minFDE at K = 6 of the validation samples, each speed stratum weighted by its share of the
+    training split (selection "stratified"), or their plain mean ("plain", "last")."""
+    if run.train_strata is None:
+        return line[SELECTION_KEY]
+    return stratified_metric(results, run.train_strata)
 
 
 def _end_epoch(state: TrainState, run: Run) -> None:
@@ -321,7 +397,7 @@ def _end_epoch(state: TrainState, run: Run) -> None:
     state.epoch, state.batch_in_epoch = state.epoch + 1, 0
     main = run.context.is_main
     criterion = _validate(state, run, line) if main and run.val is not None else line[TRAIN_MIN_FDE]
-    improved = main and criterion < state.best_min_fde
+    improved = main and (criterion < state.best_min_fde or state.settings.selection == "last")
     if improved:
         state.best_min_fde, state.best_epoch = criterion, state.epoch - 1
     line[BEST_EPOCH] = state.best_epoch
@@ -335,4 +411,4 @@ def _end_epoch(state: TrainState, run: Run) -> None:
     dist_.barrier(run.context)
 
 
-__all__ = ["Run", "TrainResult", "train"]
+__all__ = ["Run", "TrainResult", "resume_settings", "train"]
