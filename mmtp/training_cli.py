@@ -17,7 +17,8 @@ imports torch (its `__init__` does), and building the `mmtp` parser must not
     mmtp curves RUN/metrics.jsonl OUT.png
 
 Settings: defaults are the paper's recipe from the configuration; a JSON file (`--settings`)
-overrides them, and flags override the file. The effective settings go to RUN/settings.json.
+overrides them, and flags override the file. With `--resume` (and no file) the run's own settings
+from RUN/last.pt are the base instead. The effective settings go to RUN/settings.json.
 """
 
 from __future__ import annotations
@@ -37,12 +38,23 @@ SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help); the recipe's def
     "--clip": ("gradient_clip_norm", float, f"gradient-norm clip, 0 = none (Config.gradient_clip_norm; the paper's "
                                             f"{PAPER.gradient_clip_norm:g})"),
     "--alpha": ("loss_alpha", float, f"L = L_score + alpha L_traj (Config.loss_alpha; the paper's {PAPER.loss_alpha:g})"),
+    "--score-temperature": ("score_temperature", float, f"tau of L_score's soft targets softmax(-FDE / tau), metres "
+                                                        f"(Config.score_temperature; the paper's "
+                                                        f"{PAPER.score_temperature:g})"),
+    "--ema-decay": ("ema_decay", float, "per-step decay of the weights' moving average, which validation scores and "
+                                        "checkpoints serve; 0 = none (0.999)"),
+    "--selection": ("selection", str, "best.pt: stratified (validation minFDE@6 reweighted to the training split's "
+                                      "speed strata) | plain | last (stratified)"),
+    "--mirror": ("mirror_probability", float, "mirror each training sample across the target's heading with this "
+                                              "probability (0)"),
+    "--heading-noise": ("heading_noise", float, "turn each training sample by N(0, s^2) radians (0)"),
+    "--init": ("init", str, "start from these weights: a checkpoint (its served weights) or .npz (fine-tuning)"),
     "--seed": ("seed", int, "weights, order and dropout seed (0)"),
     "--device": ("device", str, "cpu | cuda | cuda:N (cpu)"),
     "--dtype": ("dtype", str, "float32 | float64"),
     "--amp": ("amp", str, "auto | none | bf16: bf16 autocast around the forward pass (auto: on CUDA)"),
     "--workers": ("workers", int, "DataLoader workers (0)"),
-    "--shuffle": ("shuffle", str, "files | uniform | none (files)"),
+    "--shuffle": ("shuffle", str, "uniform | files | none (uniform)"),
     "--checkpoint-every": ("checkpoint_every", int, "also checkpoint every N steps (0: per epoch)"),
     "--max-steps": ("max_steps", int, "stop after N optimiser steps (0: none)"),
     "--threads": ("threads", int, "torch threads (0: torch's default)"),
@@ -62,9 +74,16 @@ def _config(args):
 
 
 def _settings(args):
+    """--settings FILE, else (with --resume) the checkpoint's settings, else the defaults; the flags over them."""
     from mmtp.torch_impl.training.settings import TrainSettings
+    from mmtp.torch_impl.training.trainer import resume_settings
 
-    settings = TrainSettings.from_file(args.settings) if args.settings else TrainSettings()
+    if args.settings:
+        settings = TrainSettings.from_file(args.settings)
+    elif getattr(args, "resume", False):
+        settings = resume_settings(Path(args.out) / "last.pt")
+    else:
+        settings = TrainSettings()
     changes = {field: getattr(args, flag[2:].replace("-", "_")) for flag, (field, _, _) in SETTING_FLAGS.items()
                if getattr(args, flag[2:].replace("-", "_")) is not None}
     return settings.replace(**changes)

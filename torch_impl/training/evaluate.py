@@ -214,11 +214,12 @@ def evaluate_model(model, data, config: Config | None = None, *, train_data=None
                    physics: PhysicsBaseline | None = None,
                    conventions: tuple[str, ...] = ("argoverse1",), batch_size: int = 256, device="cpu",
                    dtype: torch.dtype = torch.float32, baselines: bool = True, progress: bool = False,
-                   workers: int = 0) -> dict[str, Any]:
+                   workers: int = 0, strata: tuple[float, ...] | None = None) -> dict[str, Any]:
     """The model (None: baselines only) and both baselines at K = 6 and K = 1 on `data`.
 
     The physics baseline's probabilities are fitted on `train_data` when given (else `physics`
-    as given, else uniform). Returns `evaluate_predictors`' dict plus "physics_probabilities".
+    as given, else uniform). Returns `evaluate_predictors`' dict (per speed stratum too, with
+    `strata`) plus "physics_probabilities".
     """
     config = config or (model.config if model is not None else Config())
     predictors: dict[str, Predictor] = {}
@@ -231,7 +232,7 @@ def evaluate_model(model, data, config: Config | None = None, *, train_data=None
         predictors["constant_velocity"] = lambda b: constant_velocity(b, config.future_steps)
         predictors["physics"] = physics
     out = evaluate_predictors(predictors, data, config, conventions=conventions, batch_size=batch_size,
-                              progress=progress, workers=workers)
+                              progress=progress, workers=workers, strata=strata)
     if baselines:
         out["physics_probabilities"] = physics.to_dict()
     return out

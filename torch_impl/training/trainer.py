@@ -65,7 +65,7 @@ from .metrics_log import (BEST_EPOCH, BEST_MODE_PROBABILITY, EPOCH, LOSS_KEYS, L
                           SELECTION_KEY, SOFT_TARGET_ENTROPY, STEP, TRAIN_MIN_FDE, VAL_SECONDS, VAL_SELECTION,
                           append_line, keep_epochs_before, val_key)
 from .settings import TrainSettings
-from .state import TrainState, zero_sums
+from .state import FREE_ON_RESUME, TrainState, zero_sums
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 LAST, BEST, LOG = "last.pt", "best.pt", "metrics.jsonl"  # the run folder's files
@@ -167,11 +167,13 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
 
 def resume_settings(source: str | Path | None) -> TrainSettings:
     """The settings a resumed run continues with when none are given: the checkpoint's at `source`
-    (settings a version lacked read at the values its runs used: `checkpoint.SETTINGS_BEFORE`),
-    or the defaults for a fresh start (None)."""
+    (settings a version lacked read at the values its runs used: `checkpoint.SETTINGS_BEFORE`)
+    but those free to change on resume (`state.FREE_ON_RESUME`: epochs, max_steps, threads...),
+    which are the defaults; all the defaults for a fresh start (None)."""
     if source is None or not Path(source).exists():
         return TrainSettings()
-    return TrainSettings.from_dict(load_checkpoint(source).settings)
+    stored = load_checkpoint(source).settings
+    return TrainSettings.from_dict({k: v for k, v in stored.items() if k not in FREE_ON_RESUME})
 
 
 def _resume_source(resume, out_dir: Path | None) -> Path | None:
