@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from mmtp.spec.schema import BRIER_MIN_FDE, MIN_FDE
+
 SOURCES = {  # name -> path under MMTP_ARGOVERSE2_DIR (the shared data's README)
     "scenario": "scenarios/0a1e6f0a-1817-4a98-b02e-db8c9327d151",
     "log_3b3570b4": "sensor_logs/3b3570b4-7b0b-3268-a571-b0889dbf40b6",
@@ -174,14 +176,14 @@ def _range(values) -> str:
 
 def summarise(results: list[dict[str, Any]], metric_keys=None) -> str:
     """The summary table (module docstring) of the results lines of one fingerprint."""
-    from mmtp.torch_impl.training.evaluate import METRIC_KEYS
+    from mmtp.torch_impl.training.evaluate import METRIC_KEYS, k_label
 
     metric_keys = metric_keys or METRIC_KEYS
     holdouts = [h for h in SOURCES if any(r["holdout"] == h for r in results)]
     seeds = sorted({r["seed"] for r in results})
 
     def values(h, name, k, m):
-        return [r["metrics"]["argoverse1"][name][f"K={k}"][m] for r in results if r["holdout"] == h]
+        return [r["metrics"]["argoverse1"][name][k_label(k)][m] for r in results if r["holdout"] == h]
 
     lines = [f"{len(holdouts)} held-out sources x seeds {seeds}; mean over sources of the seed means "
              f"[range of the source means] (largest seed range of a source)"]
@@ -216,22 +218,24 @@ def summarise(results: list[dict[str, Any]], metric_keys=None) -> str:
 
 
 def _goals(results, holdouts) -> list[str]:
-    """The issue's goals, each with its margin: model against the baselines, averaged over held-out sources."""
+    """The goals, each with its margin: model against the baselines, averaged over held-out sources."""
+    from mmtp.torch_impl.training.evaluate import k_label
+
     def fold_mean(h, name, k, m):
-        return float(np.mean([r["metrics"]["argoverse1"][name][f"K={k}"][m] for r in results if r["holdout"] == h]))
+        return float(np.mean([r["metrics"]["argoverse1"][name][k_label(k)][m] for r in results if r["holdout"] == h]))
 
     def mean(name, k, m):
         return float(np.mean([fold_mean(h, name, k, m) for h in holdouts]))
 
     out = ["goals (means over held-out sources):"]
-    reduction = [1 - fold_mean(h, "model", 6, "minFDE") / fold_mean(h, "physics", 6, "minFDE") for h in holdouts]
+    reduction = [1 - fold_mean(h, "model", 6, MIN_FDE) / fold_mean(h, "physics", 6, MIN_FDE) for h in holdouts]
     avg = float(np.mean(reduction))
-    out.append(f"  minFDE@6 below physics by {avg:+.1%} (per source {', '.join(f'{x:+.1%}' for x in reduction)}); "
+    out.append(f"  {MIN_FDE}@6 below physics by {avg:+.1%} (per source {', '.join(f'{x:+.1%}' for x in reduction)}); "
                f"goal >= {GOAL_MIN_FDE_REDUCTION:.0%}: {'met' if avg >= GOAL_MIN_FDE_REDUCTION else 'missed'}")
     for label, name_a, k_a, m, name_b, k_b in (
-            ("minFDE@1 vs constant velocity", "model", 1, "minFDE", "constant_velocity", 1),
-            ("brier-minFDE@6 vs constant velocity", "model", 6, "brier-minFDE", "constant_velocity", 6),
-            ("brier-minFDE@6 vs physics", "model", 6, "brier-minFDE", "physics", 6)):
+            (f"{MIN_FDE}@1 vs constant velocity", "model", 1, MIN_FDE, "constant_velocity", 1),
+            (f"{BRIER_MIN_FDE}@6 vs constant velocity", "model", 6, BRIER_MIN_FDE, "constant_velocity", 6),
+            (f"{BRIER_MIN_FDE}@6 vs physics", "model", 6, BRIER_MIN_FDE, "physics", 6)):
         a, b = mean(name_a, k_a, m), mean(name_b, k_b, m)
         wins = sum(fold_mean(h, name_a, k_a, m) < fold_mean(h, name_b, k_b, m) for h in holdouts)
         out.append(f"  {label}: {a:.3f} against {b:.3f} ({a / b - 1:+.1%}; below on {wins} of {len(holdouts)} "
@@ -240,6 +244,8 @@ def _goals(results, holdouts) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mmtp.torch_impl.training.evaluate import k_label
+
     args = _parser().parse_args(argv)
     out = Path(args.out)
     config = _config(args)
@@ -272,10 +278,11 @@ def main(argv: list[str] | None = None) -> int:
             with open(log, "a") as f:
                 f.write(json.dumps(line) + "\n")
             m = line["metrics"]["argoverse1"]
-            print(f"{holdout} seed {seed}: model minFDE@6 {m['model']['K=6']['minFDE']:.3f} (physics "
-                  f"{m['physics']['K=6']['minFDE']:.3f}), minFDE@1 {m['model']['K=1']['minFDE']:.3f} (cv "
-                  f"{m['constant_velocity']['K=1']['minFDE']:.3f}), brier@6 {m['model']['K=6']['brier-minFDE']:.3f}; "
-                  f"{line['cpu_s']:.0f} s CPU", flush=True)
+            six, one = k_label(6), k_label(1)
+            print(f"{holdout} seed {seed}: model {MIN_FDE}@6 {m['model'][six][MIN_FDE]:.3f} (physics "
+                  f"{m['physics'][six][MIN_FDE]:.3f}), {MIN_FDE}@1 {m['model'][one][MIN_FDE]:.3f} (cv "
+                  f"{m['constant_velocity'][one][MIN_FDE]:.3f}), {BRIER_MIN_FDE}@6 "
+                  f"{m['model'][six][BRIER_MIN_FDE]:.3f}; {line['cpu_s']:.0f} s CPU", flush=True)
     results = [r for r in _read_results(log, fingerprint) if r["holdout"] in args.holdout and r["seed"] in args.seeds]
     print()
     print(summarise(results))

@@ -215,11 +215,14 @@ NAMED_CONFIGS: dict[str, tuple[dict, str]] = {
         dropout=0.0,
     ), "`mmtp demo`'s model: the paper's windows and six modes, narrow layers, no dropout"),
     # The paper's windows, K = 6, 20 lanes: a 67k-parameter model for the few real samples on
-    # this project's shared data (benchmarks/real_small.sh).
+    # this project's shared data (benchmarks/real_small.sh, real_cv.sh). No dropout: with 0.1 the
+    # model is worse than the physics baseline even on its own training logs (training minFDE at
+    # K = 6 1.07 m against 0.93 m); the paper's 0.1 regularises 100 epochs on 200k scenarios
+    # (docs/training.md, "Dropout by data size").
     "real_small": (dict(
         num_lanes=20, embed_dim=32, ffn_dim=64, num_heads=2, head_dim=16, conv_channels=16,
-        waypoint_hidden=16, lane_attribute_hidden=8, decoder_hidden=(64, 64, 32),
-    ), "a 67k-parameter model for small real data sets (benchmarks/real_small.sh)"),
+        waypoint_hidden=16, lane_attribute_hidden=8, decoder_hidden=(64, 64, 32), dropout=0.0,
+    ), "a 67k-parameter model for small real data sets, no dropout (benchmarks/real_small.sh, real_cv.sh)"),
 }
 
 # Window presets: (history, future) steps at 10 Hz. `Config.with_windows(name)` applies one.
