@@ -10,6 +10,8 @@ anything the held-out source could influence) are scored on the held-out source 
 baselines, whose physics probabilities are fitted on the same three training sources. Each
 (fold, seed) appends one JSON line to OUT/results.jsonl, so an interrupted run continues where
 it stopped (a line of other settings is not reused); the summary is printed at the end.
+`--jobs N` runs N of them at once, each in its own process on one thread (the figures are the
+same: every run is deterministic on its one thread).
 
 With `--pretrain N`, one run first trains on N synthetic samples (`mmtp.scenes.synthetic_samples`,
 seed 100) and every fold starts from its weights (`TrainSettings.init`); its cost is reported
@@ -69,6 +71,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--heading-noise", type=float, default=0.0, help="TrainSettings.heading_noise, radians")
     p.add_argument("--pretrain", type=int, default=0, metavar="N", help="pretrain on N synthetic samples first")
     p.add_argument("--pretrain-epochs", type=int, default=4)
+    p.add_argument("--jobs", type=int, default=1, help="runs at once, each in its own process on one thread (1)")
     p.add_argument("--summary-only", action="store_true", help="print the summary of OUT/results.jsonl and stop")
     return p
 
@@ -142,8 +145,13 @@ def _pretrain(args, config, out: Path) -> tuple[str, dict[str, Any]]:
 
 
 def run_fold(holdout: str, seed: int, folders: dict[str, Path], config, args, out: Path, init: str) -> dict[str, Any]:
-    """Train on every source but `holdout` with `seed`; score the served weights on `holdout`."""
+    """Train on every source but `holdout` with `seed`; score the served weights on `holdout`
+    (all of it on one torch thread)."""
+    import torch
+
     from mmtp.torch_impl.training import evaluate_model, train
+
+    torch.set_num_threads(1)
 
     train_dirs = [str(folders[n]) for n in SOURCES if n != holdout]
     run_dir = out / "runs" / _fingerprint(config, args) / holdout / f"seed{seed}"
@@ -270,19 +278,29 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pretrained on {args.pretrain} synthetic samples, {args.pretrain_epochs} epochs: "
               f"{cost['cpu_s']:.0f} s CPU ({cost['encode_cpu_s']:.0f} s of it generating them)", flush=True)
     done = {(r["holdout"], r["seed"]) for r in _read_results(log, fingerprint)}
-    for holdout in args.holdout:
-        for seed in args.seeds:
-            if (holdout, seed) in done:
-                continue
-            line = run_fold(holdout, seed, folders, config, args, out, init)
-            with open(log, "a") as f:
-                f.write(json.dumps(line) + "\n")
-            m = line["metrics"]["argoverse1"]
-            six, one = k_label(6), k_label(1)
-            print(f"{holdout} seed {seed}: model {MIN_FDE}@6 {m['model'][six][MIN_FDE]:.3f} (physics "
-                  f"{m['physics'][six][MIN_FDE]:.3f}), {MIN_FDE}@1 {m['model'][one][MIN_FDE]:.3f} (cv "
-                  f"{m['constant_velocity'][one][MIN_FDE]:.3f}), {BRIER_MIN_FDE}@6 "
-                  f"{m['model'][six][BRIER_MIN_FDE]:.3f}; {line['cpu_s']:.0f} s CPU", flush=True)
+    todo = [(h, seed) for h in args.holdout for seed in args.seeds if (h, seed) not in done]
+
+    def record(line: dict[str, Any]) -> None:  # only this process writes the log
+        with open(log, "a") as f:
+            f.write(json.dumps(line) + "\n")
+        m = line["metrics"]["argoverse1"]
+        six, one = k_label(6), k_label(1)
+        print(f"{line['holdout']} seed {line['seed']}: model {MIN_FDE}@6 {m['model'][six][MIN_FDE]:.3f} (physics "
+              f"{m['physics'][six][MIN_FDE]:.3f}), {MIN_FDE}@1 {m['model'][one][MIN_FDE]:.3f} (cv "
+              f"{m['constant_velocity'][one][MIN_FDE]:.3f}), {BRIER_MIN_FDE}@6 "
+              f"{m['model'][six][BRIER_MIN_FDE]:.3f}; {line['cpu_s']:.0f} s CPU", flush=True)
+
+    if args.jobs == 1:
+        for holdout, seed in todo:
+            record(run_fold(holdout, seed, folders, config, args, out, init))
+    else:  # one process per run, each on one thread; spawned, as the parent has run torch already
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(run_fold, h, seed, folders, config, args, out, init) for h, seed in todo]
+            for future in as_completed(futures):
+                record(future.result())
     results = [r for r in _read_results(log, fingerprint) if r["holdout"] in args.holdout and r["seed"] in args.seeds]
     print()
     print(summarise(results))
