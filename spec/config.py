@@ -72,6 +72,11 @@ class Config(JsonRecord):
     # --- training objective and recipe (paper, Sec. III-C, IV-A) ---
     loss_alpha: float = 0.5  # L = L_score + alpha * L_traj
     smooth_l1_beta: float = 1.0  # (ours) the Huber/smooth-L1 transition point, metres
+    # (ours) tau of L_score's soft targets p_gt = softmax(-FDE / tau), metres; > 0. The paper writes
+    # softmax(-FDE) with FDE in metres, i.e. tau = 1 m (the default). A smaller tau sharpens the
+    # targets where the modes' final errors differ by less than a metre (slow targets), tau -> 0
+    # approaches the one-hot target of the best mode (docs/training.md, "The score head").
+    score_temperature: float = 1.0
     learning_rate: float = 1e-4  # Nadam
     lr_halving_epochs: int = 20
     gradient_clip_norm: float = 5.0
@@ -171,11 +176,14 @@ NAMED_CONFIGS: dict[str, tuple[dict, str]] = {
         dropout=0.0,
     ), "`mmtp demo`'s model: the paper's windows and six modes, narrow layers, no dropout"),
     # The paper's windows, K = 6, 20 lanes: a 67k-parameter model for the few real samples on
-    # this project's shared data (benchmarks/real_small.sh).
+    # this project's shared data (benchmarks/real_small.sh, real_cv.sh). No dropout: with 0.1 the
+    # model is worse than the physics baseline even on its own training logs (training minFDE at
+    # K = 6 1.07 m against 0.93 m); the paper's 0.1 regularises 100 epochs on 200k scenarios
+    # (docs/training.md, "Dropout by data size").
     "real_small": (dict(
         num_lanes=20, embed_dim=32, ffn_dim=64, num_heads=2, head_dim=16, conv_channels=16,
-        waypoint_hidden=16, lane_attribute_hidden=8, decoder_hidden=(64, 64, 32),
-    ), "a 67k-parameter model for small real data sets (benchmarks/real_small.sh)"),
+        waypoint_hidden=16, lane_attribute_hidden=8, decoder_hidden=(64, 64, 32), dropout=0.0,
+    ), "a 67k-parameter model for small real data sets, no dropout (benchmarks/real_small.sh, real_cv.sh)"),
 }
 
 # Window presets: (history, future) steps at 10 Hz. `Config.with_windows(name)` applies one.

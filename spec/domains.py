@@ -360,6 +360,7 @@ CONFIG_FIELDS: dict[str, FieldDomain] = {f.name: f for f in [
     # the objective and the recipe
     _float("loss_alpha", ("training",), doc="the training loss's alpha"),
     _float("smooth_l1_beta", ("training",), open_low=True, doc="the training loss's beta"),
+    _float("score_temperature", ("training",), open_low=True, doc="tau of the soft targets softmax(-FDE / tau)"),
     _float("learning_rate", ("training",)),
     _int("lr_halving_epochs", ("training",)),
     _float("gradient_clip_norm", ("training",)),
