@@ -110,6 +110,7 @@ def forward(batch_size: int, calls: int) -> str:
 def train_step() -> str:
     import torch
 
+    from mmtp.spec.schema import LOSS
     from mmtp.torch_impl import loss
 
     config, model, args, future = _model_inputs(64)
@@ -120,7 +121,7 @@ def train_step() -> str:
         optimizer.zero_grad(set_to_none=True)
         out = model(*args)
         loss(out["trajectories"], out["scores"], future, config.loss_alpha, config.smooth_l1_beta,
-             validate=False)["loss"].backward()
+             validate=False)[LOSS].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.gradient_clip_norm)
         optimizer.step()
 

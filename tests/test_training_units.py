@@ -68,10 +68,7 @@ class _NAdam:
 def _by_hand(alpha, beta, clip, lr):
     """The weights after the run's steps, recomputed here; and the gradient norms."""
     model = MultiModalTransformer(CONFIG).to(torch.float64)
-    # TrainState.fresh loads the canonical weights into a float32 model, then casts it: a float64
-    # run starts from them rounded to float32
-    start = {k: v.astype(np.float32).astype(np.float64) for k, v in init_weights(CONFIG, 0).items()}
-    model.load_canonical(start)
+    model.load_canonical(init_weights(CONFIG, 0))  # a float64 run starts from the float64 weights
     optimiser, norms = _NAdam(lr), []
     for inputs, future in _batches():
         out = model(*inputs)
@@ -92,7 +89,7 @@ def _by_hand(alpha, beta, clip, lr):
 
 def _trained(**recipe):
     settings = TrainSettings(epochs=1, batch_size=BATCH, max_steps=STEPS, shuffle="none", dtype="float64",
-                             threads=1, seed=0, **recipe)
+                             threads=1, seed=0, ema_decay=0.0, **recipe)  # the optimiser's own weights
     result = train(CONFIG, settings, SAMPLES, progress=False)
     return {n: p.detach().numpy() for n, p in result.model.named_parameters()}
 

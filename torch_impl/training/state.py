@@ -81,8 +81,8 @@ class TrainState:
         random.seed(settings.seed)
         np.random.seed(settings.seed)
         torch.manual_seed(settings.seed)
-        model = MultiModalTransformer(config, settings.attention).load_canonical(init_weights(config, settings.seed))
-        model = model.to(device=device, dtype=dtype)
+        model = MultiModalTransformer(config, settings.attention).to(device=device, dtype=dtype)
+        model.load_canonical(init_weights(config, settings.seed))  # cast once, from float64, to the run's dtype
         optimizer = torch.optim.NAdam(model.parameters(), lr=settings.learning_rate)
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=settings.lr_halving_epochs, gamma=0.5)
         ema = None
