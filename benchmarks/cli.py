@@ -26,6 +26,7 @@ import tempfile
 import time
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+from mmtp.spec.flags import COUNT, PROCESSES, ConfigArg, InputFolder, Integer, OutputFile, Text
 from pathlib import Path
 from typing import Any
 
@@ -150,10 +151,6 @@ def _bench(args: argparse.Namespace) -> int:
         for name, fn in PARTS.items():
             print(f"{name:<28} {(fn.__doc__ or '').strip().splitlines()[0]}")
         return 0
-    if args.json:
-        target = Path(args.json)
-        if target.is_dir() or not target.parent.is_dir():
-            raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
     unknown = [p for p in args.part if not any(n.startswith(p) for n in PARTS)]
     if unknown:
         raise ValueError(f"--part {unknown}: no part starts so; see mmtp bench --list")
@@ -178,30 +175,23 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
-    return value
-
-
 def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="time the implementations, training, data and the suite on this machine",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="fewer repeats; skip torch.compile and the thorough suite")
-    p.add_argument("--json", metavar="PATH", help="also write every figure as JSON")
-    p.add_argument("--config", default="paper", metavar=CONFIG_METAVAR, help=named_configs_help())
-    p.add_argument("--batch", type=_positive, default=64, help="batch size of the forward and training parts (64)")
-    p.add_argument("--repeats", type=_positive, help="timed runs per fast part (7; --quick 3)")
-    p.add_argument("--slow-repeats", type=_positive, help="timed runs per slow part: reference, literal, data (3; --quick 1)")
-    p.add_argument("--threads", type=_positive, help="threads for every part but the suite (default: usable CPUs)")
-    p.add_argument("--matmul-size", type=_positive, default=2048, help="n of the n x n float32 matmul (2048)")
-    p.add_argument("--workers", type=_positive, default=2, help="worker processes of the parallel encoding (2)")
-    p.add_argument("--data", metavar="DIR", help="Argoverse 2 data (default $MMTP_ARGOVERSE2_DIR)")
+    p.add_argument("--json", type=OutputFile((".json",)), metavar="PATH", help="also write every figure as JSON")
+    p.add_argument("--config", type=ConfigArg(), default="paper", metavar=CONFIG_METAVAR, help=named_configs_help())
+    p.add_argument("--batch", type=Integer(1, 65536), default=64, help="batch size of the forward and training parts (64)")
+    p.add_argument("--repeats", type=Integer(1, 10_000), help="timed runs per fast part (7; --quick 3)")
+    p.add_argument("--slow-repeats", type=Integer(1, 10_000), help="timed runs per slow part: reference, literal, data (3; --quick 1)")
+    p.add_argument("--threads", type=PROCESSES, help="threads for every part but the suite (default: usable CPUs)")
+    p.add_argument("--matmul-size", type=Integer(1, 32768), default=2048, help="n of the n x n float32 matmul (2048)")
+    p.add_argument("--workers", type=PROCESSES, default=2, help="worker processes of the parallel encoding (2)")
+    p.add_argument("--data", type=InputFolder(("argoverse2",)), metavar="DIR", help="Argoverse 2 data (default $MMTP_ARGOVERSE2_DIR)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the torch parts run (cpu)")
-    p.add_argument("--part", action="append", default=[], metavar="PREFIX", help="only parts starting so (repeatable)")
-    p.add_argument("--skip", action="append", default=[], metavar="PREFIX|GLOB", help="skip these parts (repeatable)")
-    p.add_argument("--part-timeout", type=_positive, default=600, metavar="S",
+    p.add_argument("--part", action="append", default=[], type=Text("a part name or its prefix"), metavar="PREFIX", help="only parts starting so (repeatable)")
+    p.add_argument("--skip", action="append", default=[], type=Text("a part name, prefix or glob"), metavar="PREFIX|GLOB", help="skip these parts (repeatable)")
+    p.add_argument("--part-timeout", type=COUNT, default=600, metavar="S",
                    help="stop a part after S seconds and report it as timed out (600)")
     p.add_argument("--in-process", action="store_true", help="run the parts in this process (no per-part peak memory)")
     p.add_argument("--list", action="store_true", help="list the parts and exit")

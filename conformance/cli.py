@@ -22,6 +22,7 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile, OutputFile, Text
 
 from .adapters import ADAPTERS, adapters_help
 from pathlib import Path
@@ -48,10 +49,6 @@ def _conform(args: argparse.Namespace) -> int:
         print(f"mmtp conform: error: --impl is required ({', '.join(ADAPTERS)}, or package.module:factory)",
               file=sys.stderr)
         return 2
-    if args.json:  # refused before the run, not after minutes of checks
-        target = Path(args.json)
-        if target.is_dir() or not target.parent.is_dir():
-            raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
     configs = [_config_arg(c) for c in args.config] if args.config else None
     skip = [p for f in args.skip for p in read_id_list(f)]
     xfail = [p for f in args.xfail for p in read_id_list(f)]
@@ -61,13 +58,6 @@ def _conform(args: argparse.Namespace) -> int:
             print(f"  {result.name:<30} {result.status:<13} {result.examples:>4} examples  {result.seconds:5.1f}s",
                   file=sys.stderr, flush=True)
 
-    if args.junit_xml:
-        target = Path(args.junit_xml)
-        if target.is_dir() or not target.parent.is_dir():
-            raise ValueError(f"--junit-xml {args.junit_xml!r}: expected a file path in an existing folder")
-    if args.blas_threads is not None and args.blas_threads < 0:
-        raise ValueError(f"--blas-threads: expected 0 (leave the pools as they are) or a count >= 1, got "
-                         f"{args.blas_threads}")
     report = run_suite(args.impl, profile=args.profile, seed=args.seed, checks=args.check or None,
                        configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress,
                        blas_threads=args.blas_threads or None)
@@ -94,22 +84,22 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "conform", help="run the conformance suite on an implementation (exit code = verdict)",
         description=__doc__.split("\n\n")[0])
-    p.add_argument("--impl", metavar="NAME|module:factory",
+    p.add_argument("--impl", type=IMPLEMENTATION, metavar="NAME|module:factory",
                    help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
     p.add_argument("--profile", choices=("ci", "thorough"), default="ci",
                    help="ci: few examples, small configuration (default); thorough: many, small and paper")
-    p.add_argument("--seed", type=int, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")
-    p.add_argument("--json", metavar="PATH", help="also write a machine-readable report")
-    p.add_argument("--junit-xml", metavar="PATH", help="also write a JUnit XML report (one test case per check)")
-    p.add_argument("--blas-threads", type=int, default=1, metavar="N",
+    p.add_argument("--seed", type=SEED, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")
+    p.add_argument("--json", type=OutputFile((".json",)), metavar="PATH", help="also write a machine-readable report")
+    p.add_argument("--junit-xml", type=OutputFile((".xml",)), metavar="PATH", help="also write a JUnit XML report (one test case per check)")
+    p.add_argument("--blas-threads", type=OPTIONAL_PROCESSES, default=1, metavar="N",
                    help="BLAS / OpenMP threads per process during the run (default 1; 0 leaves them as they are)")
-    p.add_argument("--check", action="append", metavar="NAME",
+    p.add_argument("--check", action="append", type=Text("a check name, a section or a glob"), metavar="NAME",
                    help="run only these checks (a name, a section such as 'masking', or a glob); repeatable")
-    p.add_argument("--config", action="append", metavar=CONFIG_METAVAR,
+    p.add_argument("--config", action="append", type=ConfigArg(), metavar=CONFIG_METAVAR,
                    help="the configuration(s) to run on instead of the profile's, repeatable: " + named_configs_help(None))
-    p.add_argument("--skip", action="append", default=[], metavar="FILE",
+    p.add_argument("--skip", action="append", default=[], type=InputFile(("id list",)), metavar="FILE",
                    help="a file of check names or patterns to skip, one a line")
-    p.add_argument("--xfail", action="append", default=[], metavar="FILE",
+    p.add_argument("--xfail", action="append", default=[], type=InputFile(("id list",)), metavar="FILE",
                    help="a file of checks expected to fail, one a line (a passing one fails the run)")
     p.add_argument("--no-shrink", action="store_true", help="report the first failing example without shrinking it")
     p.add_argument("--list", action="store_true", help="list the checks and exit")

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec import OUTPUT_KEYS, Config
+from mmtp.spec.flags import InputPath, OutputFolder
 from mmtp.spec.schema import MIN_FDE
 
 # The contract's named configuration "demo" (`mmtp params --config demo` counts it): the paper's
@@ -458,7 +459,7 @@ def _demo(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("demo", help="the main job in one command: train, evaluate, check, draw",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", metavar="PATH", help="real Argoverse 2 scenarios / sensor logs instead of synthetic "
+    p.add_argument("--data", type=InputPath(("scene",)), metavar="PATH", help="real Argoverse 2 scenarios / sensor logs instead of synthetic "
                                                   "scenes (the last item is held out)")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: a fresh ./mmtp-demo-<time>)")
+    p.add_argument("--out", type=OutputFolder(), metavar="DIR", help="output folder (default: a fresh ./mmtp-demo-<time>)")
     p.set_defaults(func=_demo)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 
+from mmtp.spec.flags import ConfigArg
 from mmtp.spec import CONFIG_METAVAR, PAPER_PARAMETER_COUNT, Config, count_by_layer, named_configs_help, parameter_shapes
 
 
@@ -39,5 +40,5 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("params", help="print the parameter count, layer by layer")
     p.add_argument("--impl", choices=("reference", "torch"), default="reference",
                    help="count the canonical weights (reference) or the torch model's parameters")
-    p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
+    p.add_argument("--config", type=ConfigArg(), metavar=CONFIG_METAVAR, help=named_configs_help())
     p.set_defaults(func=_params)

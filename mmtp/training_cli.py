@@ -26,27 +26,32 @@ import json
 from pathlib import Path
 
 from mmtp.spec import CONFIG_METAVAR, PAPER, WINDOWS, named_configs_help, windows_help
+from mmtp.spec.flags import (COUNT, DEVICE, OPTIONAL_COUNT, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile,
+                             InputFolder, Integer, NewFolder, OutputFile, OutputFolder, Real, Text)
 from mmtp.spec.arguments import CONVENTIONS
 
-SETTING_FLAGS = {  # flag -> (TrainSettings field, type, help); the recipe's defaults are the configuration's
-    "--epochs": ("epochs", int, f"epochs (Config.epochs; the paper's {PAPER.epochs})"),
-    "--batch-size": ("batch_size", int, f"global batch (Config.batch_size; the paper's {PAPER.batch_size})"),
-    "--lr": ("learning_rate", float, f"NAdam learning rate (Config.learning_rate; the paper's {PAPER.learning_rate:g})"),
-    "--lr-halving-epochs": ("lr_halving_epochs", int, f"halve the learning rate every N epochs "
+MAX_SYNTHETIC = 10_000_000  # synthetic samples are drawn into memory: 10^7 small ones fit, 10^20 never would
+DATA = InputFolder(("cache folder", "consolidated folder"))
+MODEL = InputFile(("checkpoint", "weights"))
+SETTING_FLAGS = {  # flag -> (TrainSettings field, kind, help); the recipe's defaults are the configuration's
+    "--epochs": ("epochs", COUNT, f"epochs (Config.epochs; the paper's {PAPER.epochs})"),
+    "--batch-size": ("batch_size", COUNT, f"global batch (Config.batch_size; the paper's {PAPER.batch_size})"),
+    "--lr": ("learning_rate", Real(0, open_low=True), f"NAdam learning rate (Config.learning_rate; the paper's {PAPER.learning_rate:g})"),
+    "--lr-halving-epochs": ("lr_halving_epochs", COUNT, f"halve the learning rate every N epochs "
                                                       f"(Config.lr_halving_epochs; the paper's {PAPER.lr_halving_epochs})"),
-    "--clip": ("gradient_clip_norm", float, f"gradient-norm clip, 0 = none (Config.gradient_clip_norm; the paper's "
+    "--clip": ("gradient_clip_norm", Real(0), f"gradient-norm clip, 0 = none (Config.gradient_clip_norm; the paper's "
                                             f"{PAPER.gradient_clip_norm:g})"),
-    "--alpha": ("loss_alpha", float, f"L = L_score + alpha L_traj (Config.loss_alpha; the paper's {PAPER.loss_alpha:g})"),
-    "--seed": ("seed", int, "weights, order and dropout seed (0)"),
-    "--device": ("device", str, "cpu | cuda | cuda:N (cpu)"),
-    "--dtype": ("dtype", str, "float32 | float64"),
-    "--amp": ("amp", str, "auto | none | bf16: bf16 autocast around the forward pass (auto: on CUDA)"),
-    "--workers": ("workers", int, "DataLoader workers (0)"),
-    "--shuffle": ("shuffle", str, "files | uniform | none (files)"),
-    "--checkpoint-every": ("checkpoint_every", int, "also checkpoint every N steps (0: per epoch)"),
-    "--max-steps": ("max_steps", int, "stop after N optimiser steps (0: none)"),
-    "--threads": ("threads", int, "torch threads (0: torch's default)"),
-    "--eval-batch-size": ("eval_batch_size", int, "validation batch (256)"),
+    "--alpha": ("loss_alpha", Real(0), f"L = L_score + alpha L_traj (Config.loss_alpha; the paper's {PAPER.loss_alpha:g})"),
+    "--seed": ("seed", SEED, "weights, order and dropout seed (0)"),
+    "--device": ("device", DEVICE, "cpu | cuda | cuda:N (cpu)"),
+    "--dtype": ("dtype", Text("float32 or float64"), "float32 | float64"),
+    "--amp": ("amp", Text("auto, none or bf16"), "auto | none | bf16: bf16 autocast around the forward pass (auto: on CUDA)"),
+    "--workers": ("workers", OPTIONAL_PROCESSES, "DataLoader workers (0)"),
+    "--shuffle": ("shuffle", Text("files, uniform or none"), "files | uniform | none (files)"),
+    "--checkpoint-every": ("checkpoint_every", OPTIONAL_COUNT, "also checkpoint every N steps (0: per epoch)"),
+    "--max-steps": ("max_steps", OPTIONAL_COUNT, "stop after N optimiser steps (0: none)"),
+    "--threads": ("threads", OPTIONAL_PROCESSES, "torch threads (0: torch's default)"),
+    "--eval-batch-size": ("eval_batch_size", COUNT, "validation batch (256)"),
 }
 
 
@@ -180,15 +185,18 @@ def _add_train(subparsers) -> None:
     """`mmtp train`: data, run folder, configuration, every setting flag, resumption."""
     p = subparsers.add_parser("train", help="train the model (the paper's recipe by default)",
                               description="Train MultiModalTransformer (the paper's recipe by default).")
-    p.add_argument("--train", nargs="+", metavar="DIR", help="cache folders from `mmtp scenes encode`")
-    p.add_argument("--val", nargs="+", metavar="DIR", help="validation cache folders")
-    p.add_argument("--synthetic", type=int, metavar="N", help="train on N synthetic samples (seed 0)")
-    p.add_argument("--val-synthetic", type=int, metavar="N", help="validate on N synthetic samples (seed 1)")
-    p.add_argument("--out", required=True, help="run folder: settings.json, metrics.jsonl, last.pt, best.pt")
-    p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
+    p.add_argument("--train", nargs="+", type=DATA, metavar="DIR", help="cache folders from `mmtp scenes encode`")
+    p.add_argument("--val", nargs="+", type=DATA, metavar="DIR", help="validation cache folders")
+    p.add_argument("--synthetic", type=Integer(1, MAX_SYNTHETIC), metavar="N",
+                   help="train on N synthetic samples (seed 0)")
+    p.add_argument("--val-synthetic", type=Integer(1, MAX_SYNTHETIC), metavar="N",
+                   help="validate on N synthetic samples (seed 1)")
+    p.add_argument("--out", required=True, type=OutputFolder(),
+                   help="run folder: settings.json, metrics.jsonl, last.pt, best.pt")
+    p.add_argument("--config", type=ConfigArg(), metavar=CONFIG_METAVAR, help=named_configs_help())
     p.add_argument("--windows", choices=tuple(WINDOWS), help=windows_help() + " (default: the configuration's)")
-    p.add_argument("--dropout", type=float, help=f"Config.dropout (the paper's {PAPER.dropout:g})")
-    p.add_argument("--settings", metavar="FILE.json", help="TrainSettings JSON (flags override it)")
+    p.add_argument("--dropout", type=Real(0, 1, open_high=True), help=f"Config.dropout (the paper's {PAPER.dropout:g})")
+    p.add_argument("--settings", type=InputFile(("settings",)), metavar="FILE.json", help="TrainSettings JSON (flags override it)")
     for flag, (_, kind, text) in SETTING_FLAGS.items():
         p.add_argument(flag, type=kind, default=None, help=text)
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt (a fresh start if none)")
@@ -200,22 +208,22 @@ def _add_train(subparsers) -> None:
 def _add_evaluate_and_predict(subparsers) -> None:
     """`mmtp evaluate` and `mmtp predict`: a model on cache folders."""
     p = subparsers.add_parser("evaluate", help="metrics of a checkpoint or .npz weights and the two baselines")
-    p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
-    p.add_argument("data", nargs="+", help="cache folders")
-    p.add_argument("--train", nargs="+", metavar="DIR", help="fit the physics baseline's probabilities here")
+    p.add_argument("model", type=MODEL, help="a checkpoint (.pt) or canonical weights (.npz)")
+    p.add_argument("data", nargs="+", type=DATA, help="cache folders")
+    p.add_argument("--train", nargs="+", type=DATA, metavar="DIR", help="fit the physics baseline's probabilities here")
     p.add_argument("--convention", choices=CONVENTIONS + ("both",), default=CONVENTIONS[0])
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--batch-size", type=COUNT, default=256)
+    p.add_argument("--device", type=DEVICE, default="cpu")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
     p = subparsers.add_parser("predict", help="predictions in the city frame: .parquet (AV2 submission) or .jsonl")
-    p.add_argument("model", help="a checkpoint (.pt) or canonical weights (.npz)")
-    p.add_argument("data", nargs="+", help="cache folders")
-    p.add_argument("out", help="OUT.parquet (Argoverse 2 submission) or OUT.jsonl")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("model", type=MODEL, help="a checkpoint (.pt) or canonical weights (.npz)")
+    p.add_argument("data", nargs="+", type=DATA, help="cache folders")
+    p.add_argument("out", type=OutputFile((".parquet", ".jsonl")), help="OUT.parquet (Argoverse 2 submission) or OUT.jsonl")
+    p.add_argument("--batch-size", type=COUNT, default=256)
+    p.add_argument("--device", type=DEVICE, default="cpu")
     p.add_argument("--any-horizon", action="store_true",
                    help=f"write a parquet even if T_f != {WINDOWS['av2'][1]} (not submittable)")
     p.set_defaults(func=cmd_predict)
@@ -224,18 +232,18 @@ def _add_evaluate_and_predict(subparsers) -> None:
 def _add_file_commands(subparsers) -> None:
     """`mmtp export-weights`, `mmtp consolidate`, `mmtp curves`: one file or folder into another."""
     p = subparsers.add_parser("export-weights", help="a checkpoint's model as canonical .npz weights")
-    p.add_argument("checkpoint")
-    p.add_argument("out")
+    p.add_argument("checkpoint", type=InputFile(("checkpoint",)))
+    p.add_argument("out", type=OutputFile((".npz",)))
     p.set_defaults(func=cmd_export)
 
     p = subparsers.add_parser("consolidate", help="cache folders -> one memory-mappable folder (fast random access)")
-    p.add_argument("caches", nargs="+", help="cache folders from `mmtp scenes encode`")
-    p.add_argument("out", help="a new folder")
+    p.add_argument("caches", nargs="+", type=InputFolder(("cache folder",)), help="cache folders from `mmtp scenes encode`")
+    p.add_argument("out", type=NewFolder(), help="a new folder")
     p.set_defaults(func=cmd_consolidate)
 
     p = subparsers.add_parser("curves", help="learning curves of a run as a PNG")
-    p.add_argument("metrics", help="RUN/metrics.jsonl")
-    p.add_argument("out", help="OUT.png")
+    p.add_argument("metrics", type=InputFile(("metrics log",)), help="RUN/metrics.jsonl")
+    p.add_argument("out", type=OutputFile((".png", ".svg", ".pdf")), help="OUT.png (or .svg, .pdf)")
     p.set_defaults(func=cmd_curves)
 
 

@@ -14,6 +14,7 @@ import argparse
 import os
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+from mmtp.spec.flags import SEED, ConfigArg, InputFile, OutputFile
 from pathlib import Path
 
 
@@ -29,8 +30,6 @@ def _export(args: argparse.Namespace) -> int:
     from .onnx_export import export_onnx
 
     out = Path(args.output)
-    if out.is_dir() or not out.parent.is_dir():
-        raise ValueError(f"OUT {args.output!r}: expected a file path in an existing folder")
     if args.weights is not None:
         if args.config is not None or args.seed is not None:
             raise ValueError("--weights carries its configuration: give it without --config and --seed")
@@ -39,8 +38,6 @@ def _export(args: argparse.Namespace) -> int:
     else:
         config = _config(args.config or "paper")
         seed = 0 if args.seed is None else args.seed
-        if seed < 0:
-            raise ValueError(f"--seed: expected an int >= 0, got {seed}")
         weights = init_weights(config, seed)
         source = f"init_weights(seed={seed}), config {args.config or 'paper'}"
     export_onnx(weights, config, out)
@@ -53,10 +50,10 @@ def register(subparsers) -> None:
     formats = p.add_subparsers(dest="format", metavar="FORMAT")
     onnx = formats.add_parser("onnx", help="the torch model as an ONNX graph (float32, dynamic B, N, L, W)",
                               description=__doc__.split("\n")[0])
-    onnx.add_argument("output", metavar="OUT.onnx", help="the file to write")
-    onnx.add_argument("--weights", metavar="FILE.npz", help="canonical weights (mmtp.spec.save_weights)")
-    onnx.add_argument("--config", metavar=CONFIG_METAVAR, help="with random weights: " + named_configs_help())
-    onnx.add_argument("--seed", type=int, help="with random weights: init_weights' seed (default 0)")
+    onnx.add_argument("output", type=OutputFile((".onnx",)), metavar="OUT.onnx", help="the file to write")
+    onnx.add_argument("--weights", type=InputFile(("weights",)), metavar="FILE.npz", help="canonical weights (mmtp.spec.save_weights)")
+    onnx.add_argument("--config", type=ConfigArg(), metavar=CONFIG_METAVAR, help="with random weights: " + named_configs_help())
+    onnx.add_argument("--seed", type=SEED, help="with random weights: init_weights' seed (default 0)")
     onnx.set_defaults(func=_export)
 
     def no_format(args: argparse.Namespace) -> int:

@@ -4,12 +4,13 @@
     load_cache_file(path) -> (arrays, meta)  read one back (through `mmtp.spec.read_npz`)
     load_samples(path) -> [Sample]           the same, as `Sample`s
 
-Writing goes to `.<name>.tmp-<host>-<pid>` beside the file and is renamed into place
-(`os.replace`, atomic on one filesystem): a file that exists is complete (against an
-interrupted or killed run; there is no fsync, so not against a power cut). Reading never
-unpickles, and any damaged file (empty, truncated, byte-flipped, not an archive, missing
-arrays, another format version) is a ValueError naming it. The resumable, parallel pipeline
-that writes a folder of these files is `pipeline.py`.
+Writing goes through `mmtp.spec.files.atomic_write` (a temporary beside the file, fsynced and
+renamed into place): a file that exists is complete, even after a kill or a power cut. Reading
+never unpickles, and any damaged file (empty, truncated, byte-flipped, two members of one name,
+not an archive, missing arrays, another format version) is a ValueError naming it; so are values
+outside their domain (`check_values`: a non-finite coordinate of a present slot, an attribute
+outside -1 .. 2, an id index out of its table), refused where they enter rather than as a NaN
+loss. The resumable, parallel pipeline that writes a folder of these files is `pipeline.py`.
 
 Layout (numpy .npz, no pickled objects anywhere):
 
@@ -32,9 +33,6 @@ target) is a ValueError naming the array, never an inf in the file.
 from __future__ import annotations
 
 import json
-import os
-import re
-import socket
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -42,13 +40,13 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec import SAMPLE_KEYS, Config, read_npz
+from mmtp.spec.arguments import exact_integers
+from mmtp.spec.files import atomic_write, parse_json
 
 from .encoding import Sample
 
 FORMAT_VERSION = 1
 DTYPES = ("float32", "float64")
-_HOST = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname()) or "host"
-TMP_NAME = re.compile(r"\..+\.tmp-(?:(?P<host>[A-Za-z0-9_]+)-)?(?P<pid>[0-9]+)")
 _FLOAT_KEYS = ("agents", "lanes", "future")
 
 
@@ -85,7 +83,9 @@ def sample_arrays(samples: Iterable[Sample], config: Config, dtype: str = "float
                                  f"{float(np.max(np.abs(value))):.3g}, beyond what {dtype} can hold "
                                  f"({limit:.3g}); store float64 (--dtype float64)")
         for key in SAMPLE_KEYS:
-            out[key][k] = getattr(s, key)
+            value = getattr(s, key)
+            out[key][k] = (exact_integers(f"sample {k}: {key}", value, out[key].dtype)
+                           if out[key].dtype.kind == "i" else value)
         out["origin"][k], out["heading"][k], out["current_step"][k] = s.origin, s.heading, s.current_step
         agent_ids.append(s.agent_ids)
         lane_ids.append(s.lane_ids)
@@ -101,69 +101,111 @@ def sample_arrays(samples: Iterable[Sample], config: Config, dtype: str = "float
     return out
 
 
-def temporary_name(path: Path) -> Path:
-    """`.<name>.tmp-<host>-<pid>` beside `path`: hidden, and traceable to the process writing it,
-    so a run never removes the temporary of another run in progress (`pipeline.clean_tmp`)."""
-    return path.with_name(f".{path.name}.tmp-{_HOST}-{os.getpid()}")
-
-
-def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
-    """Write `path` through a temporary file in the same folder and an atomic rename."""
-    tmp = temporary_name(path)
-    try:
-        with open(tmp, "wb") as f:
-            (np.savez_compressed if compress else np.savez)(f, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write `path` through a temporary file in the same folder and an atomic rename."""
-    tmp = temporary_name(path)
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def save_samples(path: str | Path, samples: Iterable[Sample], config: Config, *, meta: dict[str, Any] | None = None,
-                 dtype: str = "float32", compress: bool = False, count: int | None = None) -> Path:
+                 dtype: str = "float32", compress: bool = False, count: int | None = None, clean: bool = True) -> Path:
     """One cache file holding `samples` (all from one scene), written atomically. `count`: see
-    `sample_arrays` (needed when `samples` is an iterator)."""
+    `sample_arrays` (needed when `samples` is an iterator). `clean`: remove the temporaries of
+    this name left by killed writers first (`encode_dataset` cleans its folder once instead)."""
     path = Path(path)
     arrays = sample_arrays(samples, config, dtype, count)
     arrays["meta"] = np.array(json.dumps({"format_version": FORMAT_VERSION, **(meta or {})}, sort_keys=True))
-    write_npz_atomic(path, arrays, compress)
+    with atomic_write(path, clean=clean, what="cache file") as f:
+        (np.savez_compressed if compress else np.savez)(f, **arrays)
     return path
 
 
 def load_cache_file(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """(arrays, meta) of a cache file. Never unpickles; checks the format version and the arrays.
+    """(arrays, meta) of a cache file. Never unpickles; checks the format version, the arrays'
+    shapes against each other and against the file's configuration, and their values
+    (`check_values`).
 
     Raises FileNotFoundError for a missing file, ValueError naming the file for anything else.
     """
     path = Path(path)
     arrays = read_npz(path, "cache file")
-    try:
-        meta = json.loads(str(arrays.pop("meta"))) if "meta" in arrays else {}
-    except (ValueError, RecursionError) as exc:
-        raise ValueError(f"cache file: {str(path)!r} has an unreadable meta entry ({exc})") from None
+    where = f"cache file {str(path)!r}"
+    meta = parse_json(str(arrays.pop("meta")), f"{where}: its meta entry") if "meta" in arrays else {}
     if not isinstance(meta, dict):
-        raise ValueError(f"cache file: {str(path)!r} has a meta entry that is not a JSON object")
+        raise ValueError(f"{where}: has a meta entry that is not a JSON object")
     if meta.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: cache format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}")
+        raise ValueError(f"{where}: cache format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}")
     missing = [k for k in SAMPLE_KEYS + ("current_step",) if k not in arrays]
     if missing:
-        raise ValueError(f"{path}: missing arrays {missing}")
+        raise ValueError(f"{where}: missing arrays {missing}")
     count = arrays["current_step"].shape[0] if arrays["current_step"].ndim == 1 else -1
     wrong = [k for k in SAMPLE_KEYS if arrays[k].ndim < 1 or arrays[k].shape[0] != count]
     if count < 0 or wrong:
-        raise ValueError(f"{path}: arrays {wrong or ['current_step']} do not hold one row per sample")
+        raise ValueError(f"{where}: arrays {wrong or ['current_step']} do not hold one row per sample")
+    check_values(arrays, meta, where)
     return arrays, meta
+
+
+def _file_config(arrays: dict[str, np.ndarray], meta: dict[str, Any], where: str) -> Config:
+    """The configuration a file was encoded for: its meta's, else the paper's with the file's windows."""
+    if "config" in meta:
+        try:
+            return Config.from_dict(meta["config"])
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"{where}: its meta entry holds an unusable config ({exc})") from None
+    agents, future = arrays["agents"], arrays["future"]
+    if agents.ndim != 4 or future.ndim != 3:
+        raise ValueError(f"{where}: 'agents' {agents.shape} and 'future' {future.shape} are not (S, N, T_h, 5) "
+                         f"and (S, T_f, 2)")
+    return Config().replace(history_steps=max(agents.shape[2], 1), future_steps=max(future.shape[1], 1),
+                            conv_kernel=min(Config().conv_kernel, max(agents.shape[2], 1)))
+
+
+def check_values(arrays: dict[str, np.ndarray], meta: dict[str, Any], where: str) -> None:
+    """A cache file's arrays are what `save_samples` writes: the model's arrays a valid batch of
+    its configuration (`mmtp.spec.validate_batch`: shapes, finite present slots, attributes in
+    range, a present target, a finite future) with as many slots as the configuration keeps, a
+    finite frame, non-negative steps, and id indices within their tables. ValueError naming
+    `where` and the array otherwise."""
+    from mmtp.spec import validate_batch
+
+    config = _file_config(arrays, meta, where)
+    count = arrays["current_step"].shape[0]
+    if "config" in meta:  # the slot counts its configuration keeps
+        n, l, w = config.num_agents, config.num_lanes, config.waypoints_per_lane
+    else:  # no configuration to hold them to: the file's own
+        n = arrays["agents"].shape[1]
+        l, w = arrays["lanes"].shape[1:3] if arrays["lanes"].ndim == 4 else (-1, -1)
+    expected = {"agents": (count, n, config.history_steps, 5), "agents_mask": (count, n),
+                "lanes": (count, l, w, 3), "lanes_mask": (count, l), "lane_attributes": (count, l, 3),
+                "future": (count, config.future_steps, 2), "origin": (count, 2), "heading": (count,)}
+    shapes = [f"{k} {arrays[k].shape} (expected {want})" for k, want in expected.items()
+              if k in arrays and arrays[k].shape != want]
+    if shapes:
+        raise ValueError(f"{where}: arrays of other shapes than its configuration's: {'; '.join(shapes)}")
+    kinds = {"agents": "f", "lanes": "f", "future": "f", "origin": "f", "heading": "f", "agents_mask": "b",
+             "lanes_mask": "b", "lane_attributes": "i", "current_step": "i", "agent_index": "i", "lane_index": "i",
+             "track_ids": "U", "lane_table": "U"}
+    bad = [f"{k} ({arrays[k].dtype})" for k, kind in kinds.items() if k in arrays and arrays[k].dtype.kind != kind]
+    if bad:
+        raise ValueError(f"{where}: arrays of the wrong dtype: {bad}")
+    if count == 0:
+        return
+    try:
+        validate_batch({k: arrays[k] for k in SAMPLE_KEYS}, config, require_future=True, dtype=arrays["agents"].dtype)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    for key in ("origin", "heading"):
+        if key in arrays and not np.all(np.isfinite(arrays[key])):
+            raise ValueError(f"{where}: {key!r} holds a non-finite value (sample "
+                             f"{int(np.argwhere(~np.isfinite(arrays[key]))[0][0])})")
+    if np.any(arrays["current_step"] < 0):
+        raise ValueError(f"{where}: 'current_step' holds a negative step")
+    for table_key, index_key in (("track_ids", "agent_index"), ("lane_table", "lane_index")):
+        if table_key not in arrays or index_key not in arrays:
+            continue
+        index, size = arrays[index_key], arrays[table_key].shape[0]
+        if index.shape[0] != count or (index.ndim != 2):
+            raise ValueError(f"{where}: {index_key!r} of shape {index.shape}, expected ({count}, slots)")
+        if np.any(index < -1) or np.any(index >= size):
+            raise ValueError(f"{where}: {index_key!r} holds an index outside -1 .. {size - 1} (the rows of "
+                             f"{table_key!r})")
+    if "agent_index" in arrays and np.any(arrays["agent_index"][:, 0] < 0):
+        raise ValueError(f"{where}: 'agent_index' has no track id for a target (slot 0)")
 
 
 def count_samples(path: str | Path) -> int:
@@ -172,6 +214,22 @@ def count_samples(path: str | Path) -> int:
     if "current_step" not in arrays or arrays["current_step"].ndim != 1:
         raise ValueError(f"cache file: {str(path)!r} has no current_step array of one row per sample")
     return int(arrays["current_step"].shape[0])
+
+
+INDEX = "index.json"
+
+
+def index_entries(index: Any, where: str) -> dict[str, int]:
+    """{file name: samples} of an `index.json` document; ValueError naming `where` and the entry
+    for anything else (a name that is no cache file of the folder, a count that is no int >= 0)."""
+    if not isinstance(index, dict):
+        raise ValueError(f"{where}: expected a JSON object {{cache file name: samples}}")
+    for name, samples in index.items():
+        if not isinstance(samples, int) or isinstance(samples, bool) or samples < 0:
+            raise ValueError(f"{where}: entry {name!r} is {samples!r}; expected a number of samples (an int >= 0)")
+        if not name.endswith(".npz") or "/" in name or "\\" in name or name.startswith("."):
+            raise ValueError(f"{where}: entry {name!r} is not the name of a cache file in the folder")
+    return dict(index)
 
 
 def slot_ids(arrays: dict[str, np.ndarray], row: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -199,5 +257,5 @@ def load_samples(path: str | Path) -> list[Sample]:
     return out
 
 
-__all__ = ["DTYPES", "FORMAT_VERSION", "TMP_NAME", "count_samples", "load_cache_file", "load_samples",
-           "sample_arrays", "save_samples", "slot_ids", "temporary_name", "write_npz_atomic", "write_text_atomic"]
+__all__ = ["DTYPES", "FORMAT_VERSION", "INDEX", "check_values", "count_samples", "index_entries",
+           "load_cache_file", "load_samples", "sample_arrays", "save_samples", "slot_ids"]

@@ -19,12 +19,15 @@ import sys
 import numpy as np
 
 from mmtp.spec import CONFIG_METAVAR, WINDOWS, Config, named_configs_help, validate_batch, windows_help
+from mmtp.spec.flags import (COUNT, FACTORY, OPTIONAL_COUNT, PROCESSES, SEED, ConfigArg, InputPath, Integer,
+                             OutputFolder, Text)
 
 from .encoding import EncodingOptions, SceneEncoder, stack_samples
 from .sources import detect, discover, load_item, parse_shard, synthetic_items
 
 
 MAX_SYNTHETIC = 10_000_000  # their keys are listed up front: 10^7 is a few hundred MB, 10^20 would never end
+SCENES = InputPath(("scene",), names=("synthetic",), prefixes=("synthetic:",))
 
 
 def _config(args: argparse.Namespace) -> Config:
@@ -146,8 +149,6 @@ def _encode(args: argparse.Namespace) -> int:
 
     config, options = _config(args), _options(args)
     if args.path == "synthetic" or args.path.startswith("synthetic:"):
-        if not 1 <= args.synthetic <= MAX_SYNTHETIC:
-            raise ValueError(f"--synthetic: expected a number of scenes in 1 .. {MAX_SYNTHETIC}, got {args.synthetic}")
         seed = _synthetic_seed(args.path, args.seed)
         if seed < 0:
             raise ValueError(f"{args.path} (--seed): expected a seed >= 0, got {seed}")
@@ -171,21 +172,21 @@ def _encode(args: argparse.Namespace) -> int:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--windows", choices=tuple(WINDOWS), help=windows_help() + " (default: the configuration's)")
-    p.add_argument("--config", metavar=CONFIG_METAVAR, help=named_configs_help())
+    p.add_argument("--config", type=ConfigArg(), metavar=CONFIG_METAVAR, help=named_configs_help())
     p.add_argument("--targets", choices=("default", "focal", "all"), default="default",
                    help="default: the focal track if the source has one, else every eligible track")
     p.add_argument("--steps", choices=("default", "all"), default="default",
                    help="default: the source's current step if it has one (AV2 49, AV1 19), else every eligible step")
-    p.add_argument("--stride", type=int, default=1, help="with every step: keep every N-th current step")
+    p.add_argument("--stride", type=COUNT, default=1, help="with every step: keep every N-th current step")
     p.add_argument("--target-history", choices=("full", "current"), default="full",
                    help="full: the target is observed over its whole history window (default)")
-    p.add_argument("--max-samples-per-scene", type=int, default=None, metavar="N")
-    p.add_argument("--av1-map", metavar="MODULE:FACTORY",
+    p.add_argument("--max-samples-per-scene", type=COUNT, default=None, metavar="N")
+    p.add_argument("--av1-map", type=FACTORY, metavar="MODULE:FACTORY",
                    help="Argoverse 1 map: a zero-argument factory returning a LaneMap or a city -> LaneMap callable")
     p.add_argument("--allow-empty-map", action="store_true", help="encode without lanes where a map has none")
     p.add_argument("--skip-bad-lanes", action="store_true",
                    help="skip (with a warning) lanes with fewer than two points instead of failing")
-    p.add_argument("--limit", type=int, default=None, help="at most N items")
+    p.add_argument("--limit", type=OPTIONAL_COUNT, default=None, help="at most N items")
 
 
 def register(subparsers) -> None:
@@ -194,19 +195,19 @@ def register(subparsers) -> None:
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
     ins = sub.add_parser("inspect", help="summarise a scenario or log: agents, lanes, samples it yields")
-    ins.add_argument("path", help="scenario / log folder, AV1 CSV, folder of them, or synthetic[:SEED]")
+    ins.add_argument("path", type=SCENES, help="scenario / log folder, AV1 CSV, folder of them, or synthetic[:SEED]")
     _common(ins)
     ins.add_argument("--json", action="store_true", help="print the summary as JSON")
     ins.set_defaults(func=_inspect, limit=1)
 
     enc = sub.add_parser("encode", help="encode samples, one cache file per scenario (resumable, parallel)")
-    enc.add_argument("path", help="scenario / log folder, AV1 CSV, folder of them, or synthetic[:SEED]")
-    enc.add_argument("out", help="output folder (resumes if it already holds some of the files)")
+    enc.add_argument("path", type=SCENES, help="scenario / log folder, AV1 CSV, folder of them, or synthetic[:SEED]")
+    enc.add_argument("out", type=OutputFolder(), help="output folder (resumes if it already holds some of the files)")
     _common(enc)
-    enc.add_argument("--synthetic", type=int, default=100, metavar="N", help="with PATH synthetic: N scenes")
-    enc.add_argument("--seed", type=int, default=0, help="with PATH synthetic: the seed")
-    enc.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    enc.add_argument("--shard", metavar="I/N", help="only every N-th item, from the I-th (0-based)")
+    enc.add_argument("--synthetic", type=Integer(1, MAX_SYNTHETIC), default=100, metavar="N", help="with PATH synthetic: N scenes")
+    enc.add_argument("--seed", type=SEED, default=0, help="with PATH synthetic: the seed")
+    enc.add_argument("--workers", type=PROCESSES, default=1, help="worker processes (default 1)")
+    enc.add_argument("--shard", type=Text("I/N", r"[0-9]+/[0-9]+"), metavar="I/N", help="only every N-th item, from the I-th (0-based)")
     enc.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     enc.add_argument("--compress", action="store_true", help="zip-compress the cache files")
     enc.add_argument("--strict", action="store_true", help="stop at the first bad item")

@@ -20,7 +20,6 @@ pass `in_memory=True` for datasets that fit in RAM.
 
 from __future__ import annotations
 
-import json
 from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,35 +30,36 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from mmtp.spec import SAMPLE_KEYS, Config
+from mmtp.spec.arguments import exact_integers
 
-from .cache import count_samples, load_cache_file
+from mmtp.spec.files import read_json
+
+from .cache import INDEX, count_samples, index_entries, load_cache_file
 from .encoding import Sample
 
 ITEM_ARRAYS = SAMPLE_KEYS + ("origin", "heading", "current_step")
 
 
-def _read_json(path: Path) -> dict:
+def _read_json(path: Path, what: str) -> dict:
     """A JSON object file of the cache folder ({} when absent); damage is a ValueError naming it."""
-    if not path.exists():
-        return {}
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise ValueError(f"{path}: not a readable JSON file ({exc})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
+    return read_json(path, what) if path.exists() else {}
 
 
 class EncodedDataset(Dataset):
-    """The samples of a cache folder, in file-name order then sample order."""
+    """The samples of a cache folder, in file-name order then sample order.
+
+    `index.json` (written by `mmtp scenes encode`) saves opening every file to count its
+    samples; what it claims is held to the files: a file it lists that is missing is refused
+    here, a file it does not list is counted, and each file's count is compared with the file
+    when the file is read, so a disagreement is a ValueError naming both, never a sample more
+    or less."""
 
     def __init__(self, root: str | Path, *, config: Config | None = None, in_memory: bool = False,
                  cache_files: int = 2) -> None:
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"{self.root}: no such cache folder")
-        self.manifest = _read_json(self.root / "manifest.json")
+        self.manifest = _read_json(self.root / "manifest.json", "cache manifest")
         if config is not None and self.manifest:
             have = self.manifest.get("config")
             if not isinstance(have, dict):
@@ -68,13 +68,17 @@ class EncodedDataset(Dataset):
             diff = {k: (have.get(k), getattr(config, k)) for k in keys if have.get(k) != getattr(config, k)}
             if diff:
                 raise ValueError(f"{self.root}: encoded with sizes that differ from the config (cache, config): {diff}")
-        index_path = self.root / "index.json"
-        files = sorted(p.name for p in self.root.glob("*.npz"))
-        index = _read_json(index_path)
-        if set(index) != set(files) or not all(isinstance(v, int) and v >= 0 for v in index.values()):
-            index = {name: count_samples(self.root / name) for name in files}  # stale or absent: count
-        self.files = [name for name in files if index[name] > 0]
-        self.counts = np.array([index[name] for name in self.files], dtype=np.int64)
+        self.index_path = self.root / INDEX
+        files = sorted(p.name for p in self.root.glob("*.npz") if not p.name.startswith("."))
+        where = f"cache index {str(self.index_path)!r}"
+        index = index_entries(_read_json(self.index_path, "cache index"), where)
+        gone = sorted(set(index) - set(files))
+        if gone:
+            raise ValueError(f"{where}: lists {len(gone)} cache file(s) the folder does not hold, {gone[:3]}; their "
+                             f"samples are lost (encode them again: `mmtp scenes encode` resumes)")
+        counts = {name: index[name] if index.get(name) else count_samples(self.root / name) for name in files}
+        self.files = [name for name in files if counts[name] > 0]
+        self.counts = np.array([counts[name] for name in self.files], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(self.counts)])
         self.cache_files = max(1, cache_files)
         self._cache: OrderedDict[int, tuple[dict[str, np.ndarray], dict[str, Any]]] = OrderedDict()
@@ -91,6 +95,11 @@ class EncodedDataset(Dataset):
             self._cache.move_to_end(f)
             return self._cache[f]
         loaded = load_cache_file(self.root / self.files[f])
+        held = loaded[0]["current_step"].shape[0]
+        if held != self.counts[f]:
+            raise ValueError(f"cache index {str(self.index_path)!r}: says {self.files[f]} holds {int(self.counts[f])} "
+                             f"samples, the file holds {held}; the folder changed after it was indexed (encode it "
+                             f"again, or delete index.json to count the files)")
         self._cache[f] = loaded
         while len(self._cache) > self.cache_files:
             self._cache.popitem(last=False)
@@ -145,7 +154,7 @@ def collate(items: Sequence[dict[str, Any]], dtype: torch.dtype = torch.float32)
         if array.dtype == np.bool_:
             batch[key] = torch.from_numpy(array)
         elif np.issubdtype(array.dtype, np.integer):
-            batch[key] = torch.from_numpy(array.astype(np.int64))
+            batch[key] = torch.from_numpy(exact_integers(f"collate: {key!r}", array))
         elif key in ("origin", "heading"):
             batch[key] = torch.from_numpy(array.astype(np.float64))  # city coordinates need float64
         else:

@@ -11,7 +11,11 @@ datasets:
   a folder that cannot be created or written into, a folder made with other settings, bad
   flags, an `--av1-map` module that cannot be imported. Everything after that concerns one
   item and never stops the run (below).
-- resumable: every file is written atomically (`cache.write_npz_atomic`), so a file that
+- one writer: the run holds the folder's lock (`mmtp.spec.files.folder_lock`; the shards of
+  one encode, `--shard I/N`, share it, each holding its own shard's), so a second run into
+  the same folder is refused, naming the one in progress; the lock of a killed run is taken
+  over by the next.
+- resumable: every file is written atomically (`mmtp.spec.files.atomic_write`), so a file that
   exists is complete; running the same command again skips existing files without reading
   their data. A file that is in the folder but not in `index.json` (its run was killed
   before writing the index) has its headers read; a damaged one (truncated, byte-flipped by
@@ -38,7 +42,8 @@ datasets:
 - a progress bar (tqdm) over items, with samples so far.
 - `limit` / `shard=(i, n)` select a subset (`sources.select`).
 - at the end `out/index.json` lists every complete file and its sample count, which
-  `dataset.EncodedDataset` uses instead of opening every file.
+  `dataset.EncodedDataset` uses instead of opening every file (and holds each file to when
+  it reads it).
 """
 
 from __future__ import annotations
@@ -51,17 +56,20 @@ import time
 from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mmtp.spec import Config
 
-from .cache import DTYPES, FORMAT_VERSION, TMP_NAME, _HOST, count_samples, save_samples, write_text_atomic
+from mmtp.spec.files import (HOST, FolderLocked, append_line, clean_temporaries, folder_lock,
+                             read_json, write_json)
+
+from .cache import DTYPES, FORMAT_VERSION, INDEX, count_samples, index_entries, save_samples
 from .encoding import EncodingOptions, SceneEncoder
 from .sources import SourceItem, check_map_factory, discover, load_item, select
 
-STALE_TMP_SECONDS = 3600.0
 MAX_IN_FLIGHT_PER_WORKER = 4
 _OUTPUT_ERRORS = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
                   errno.EROFS: "the output folder became read-only"}
@@ -109,7 +117,7 @@ def encode_item(item: SourceItem, out_dir: str, settings: EncodeSettings) -> Ite
                 "source": scene.source, "city": scene.city, "config": settings.config.to_dict(),
                 "options": settings.options.to_dict()}
         save_samples(Path(out_dir) / f"{item.key}.npz", encoder.iter_samples(pairs), settings.config, meta=meta,
-                     dtype=settings.dtype, compress=settings.compress, count=len(pairs))
+                     dtype=settings.dtype, compress=settings.compress, count=len(pairs), clean=False)
         result.samples = len(pairs)
     except (Exception, SystemExit) as exc:  # noqa: BLE001 -- one item's failure of any kind (a user's
         # --av1-map factory calling sys.exit included) is recorded, and the run goes on; Ctrl-C is not caught
@@ -155,84 +163,56 @@ def prepare_output(out: Path, settings: EncodeSettings) -> None:
     want = settings.manifest()
     if path.exists():
         try:
-            have = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
-            raise ValueError(f"{path}: not a readable manifest ({exc}); delete the folder or encode into a new "
-                             f"one") from None
+            have = read_json(path, "manifest", kind=None)
+        except ValueError as exc:
+            raise ValueError(f"{exc}; delete the folder or encode into a new one") from None
         if not isinstance(have, dict) or have != want:
             have = have if isinstance(have, dict) else {}
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
             raise ValueError(f"{out}: already holds samples encoded with different settings ({diff}); encode into a "
                              f"new folder, or delete this one")
     try:
-        probe = out / f".write-probe-{_HOST}-{os.getpid()}"
+        probe = out / f".write-probe-{HOST}-{os.getpid()}"
         with open(probe, "w"):
             pass
         probe.unlink()
         if not path.exists():
-            write_text_atomic(path, json.dumps(want, indent=2, sort_keys=True))
+            write_json(path, want, sort_keys=True)
     except OSError as exc:  # read-only, no permission, full
         raise ValueError(f"{out}: cannot write into the output folder ({exc.strerror or exc})") from None
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process
-        return True
-    return True
-
-
-def clean_tmp(out: Path, stale_seconds: float = STALE_TMP_SECONDS) -> int:
-    """Remove the temporaries of runs that ended without renaming them: those of this host
-    whose process is gone, and any older than `stale_seconds` (another machine's, writing into
-    a shared folder, say with --shard). Temporaries of runs in progress are left alone."""
-    n, now = 0, time.time()
-    for entry in os.scandir(out):
-        match = TMP_NAME.fullmatch(entry.name)
-        if not match:
-            continue
-        host, pid = match.group("host"), int(match.group("pid"))
-        mine = host is None or host == _HOST  # no host: named before temporaries carried one
-        try:
-            stale = (mine and not _pid_alive(pid)) or now - entry.stat().st_mtime > stale_seconds
-            if stale:
-                os.unlink(entry.path)
-                n += 1
-        except FileNotFoundError:  # renamed or removed meanwhile by its own run
-            continue
-    return n
-
-
 def _read_index(out: Path) -> dict[str, int]:
-    path = out / "index.json"
+    """The sample counts `out/index.json` records ({} for a damaged index, rebuilt from the files)."""
     try:
-        known = json.loads(path.read_text()) if path.exists() else {}
-    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
-        return {}  # a damaged index is rebuilt from the files
-    if not isinstance(known, dict):
+        return index_entries(read_json(out / INDEX, "index"), "index") if (out / INDEX).exists() else {}
+    except ValueError:
         return {}
-    return {k: v for k, v in known.items() if isinstance(v, int) and not isinstance(v, bool) and v >= 0}
 
 
 def write_index(out: Path, new_counts: dict[str, int] | None = None) -> dict[str, int]:
-    """`out/index.json`: {file name: sample count} for every complete cache file. A file not
-    yet indexed is counted from its `current_step` array; a damaged one is left out."""
-    known = _read_index(out)
-    known.update(new_counts or {})
-    index = {}
-    for entry in sorted(os.scandir(out), key=lambda e: e.name):
-        if entry.name.endswith(".npz") and not entry.name.startswith("."):
-            if entry.name not in known:
-                try:
-                    known[entry.name] = count_samples(entry.path)
-                except (ValueError, OSError):
-                    continue
-            index[entry.name] = int(known[entry.name])
-    write_text_atomic(out / "index.json", json.dumps(index, indent=0, sort_keys=True))
-    return index
+    """`out/index.json`: {file name: sample count} for every complete cache file. A file not yet
+    indexed is counted from its `current_step` array; a damaged one is left out. Shards finishing
+    together take turns (a short lock of its own)."""
+    for _ in range(200):
+        try:
+            with folder_lock(out, name=".mmtp-lock-index", what="cache folder index"):
+                known = _read_index(out)
+                known.update(new_counts or {})
+                index = {}
+                for entry in sorted(os.scandir(out), key=lambda e: e.name):
+                    if entry.name.endswith(".npz") and not entry.name.startswith("."):
+                        if entry.name not in known:
+                            try:
+                                known[entry.name] = count_samples(entry.path)
+                            except (ValueError, OSError):
+                                continue
+                        index[entry.name] = int(known[entry.name])
+                write_json(out / INDEX, index, indent=0, sort_keys=True, clean=False)
+                return index
+        except FolderLocked:
+            time.sleep(0.05)
+    raise ValueError(f"{out / INDEX}: another shard kept it locked for 10 s")
 
 
 def _watch_parent(parent: int) -> None:
@@ -295,8 +275,6 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
                    progress: bool = True, strict: bool = False, av1_map: str | None = None,
                    allow_empty_map: bool = False, on_bad_lane: str = "error") -> EncodeReport:
     """Encode every item of `source` (a path, or SourceItems) into `out_dir`, one file each."""
-    from tqdm import tqdm
-
     config = config or Config()
     settings = EncodeSettings(config, options or EncodingOptions(), dtype, compress, av1_map, allow_empty_map,
                               on_bad_lane)
@@ -306,8 +284,27 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
         raise ValueError(f"workers (--workers): expected an int >= 1, got {workers!r}")
     check_map_factory(av1_map)
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: is a file; the output is a folder (one cache file per scenario)")
+    with ExitStack() as held:  # one writer (the shards of one encode each hold their shard)
+        try:
+            held.enter_context(folder_lock(out, shared=shard is not None, what="cache folder"))
+            if shard is not None:
+                held.enter_context(folder_lock(out, name=f".mmtp-lock-shard-{shard[0]}-of-{shard[1]}",
+                                               what=f"cache folder (shard {shard[0]}/{shard[1]})"))
+        except FolderLocked as exc:
+            raise FolderLocked(f"{exc} (shards of one encode, --shard I/N, may run together)") from None
+        return _encode(source, out, settings, workers=workers, limit=limit, shard=shard, progress=progress,
+                       strict=strict)
+
+
+def _encode(source, out: Path, settings: EncodeSettings, *, workers: int, limit, shard, progress: bool,
+            strict: bool) -> EncodeReport:
+    """`encode_dataset` once its folder is held."""
+    from tqdm import tqdm
+
     prepare_output(out, settings)
-    clean_tmp(out)
+    clean_temporaries(out)
     items_iter = discover(source) if isinstance(source, (str, Path)) else iter(source)
     items = list(select(items_iter, limit=limit, shard=shard))  # keys only: a few hundred bytes per item
     keys = [item.key for item in items]
@@ -319,8 +316,7 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
 
     def log_failure(key: str, path: str, error: str) -> None:
         try:
-            with open(failures, "a") as f:
-                f.write(json.dumps({"key": key, "path": path, "error": error}) + "\n")
+            append_line(failures, json.dumps({"key": key, "path": path, "error": error}))
         except OSError as exc:
             raise ValueError(f"{failures}: cannot record a failure ({exc.strerror or exc})") from None
 
@@ -376,5 +372,5 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
     return report
 
 
-__all__ = ["EncodeReport", "EncodeSettings", "ItemResult", "MAX_IN_FLIGHT_PER_WORKER", "STALE_TMP_SECONDS",
-           "clean_tmp", "encode_dataset", "encode_item", "prepare_output", "write_index"]
+__all__ = ["EncodeReport", "EncodeSettings", "ItemResult", "MAX_IN_FLIGHT_PER_WORKER", "encode_dataset",
+           "encode_item", "prepare_output", "write_index"]

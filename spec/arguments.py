@@ -57,6 +57,24 @@ def real_array(name: str, value, dtype=np.float64) -> np.ndarray:
     return a.astype(dtype)
 
 
+def exact_integers(name: str, value, dtype=np.int64) -> np.ndarray:
+    """`value`, an integer array, in the integer `dtype`, or a ValueError naming `name` for a value
+    that `dtype` cannot hold: a cast never wraps (a uint64 2**64 - 1 is not int64's -1, 300 is not
+    int8's 44). Booleans, floats and strings are not integers here."""
+    a = np.asarray(value)
+    if dtype_kind(a.dtype) != "int":
+        raise ValueError(f"{name}: expected an integer array, got dtype {a.dtype}")
+    info = np.iinfo(dtype)
+    if a.size:
+        low, high = int(a.min()), int(a.max())  # Python ints: exact for every integer dtype
+        if low < info.min or high > info.max:
+            bad = low if low < info.min else high
+            where = np.argwhere(a == bad)[0].tolist() if a.ndim else []
+            raise ValueError(f"{name}: value {bad} at {where} does not fit {np.dtype(dtype)} "
+                             f"({info.min} .. {info.max})")
+    return a.astype(dtype)
+
+
 def is_real_number(value) -> bool:
     """A finite int or float (bool excluded)."""
     return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))

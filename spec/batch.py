@@ -30,7 +30,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .arguments import dtype_kind, real_array
+from .arguments import dtype_kind, exact_integers, real_array
 from .config import Config
 from .schema import FUTURE_KEY, INPUT_KEYS, INPUTS, shape_of
 
@@ -98,7 +98,8 @@ def validate_batch(batch: Mapping, config: Config, *, require_future: bool = Fal
     with np.errstate(over="ignore", invalid="ignore"):  # an overflowing cast is reported below
         agents = np.where(agents_mask[:, :, None, None], arrays["agents"], 0).astype(dtype)
         lanes = np.where(lanes_mask[:, :, None, None], arrays["lanes"], 0).astype(dtype)
-    attributes = np.where(lanes_mask[:, :, None], arrays["lane_attributes"], -1).astype(np.int64)
+    present_attributes = np.where(lanes_mask[:, :, None], arrays["lane_attributes"], 0)  # keeps their dtype
+    attributes = np.where(lanes_mask[:, :, None], exact_integers("batch['lane_attributes']", present_attributes), -1)
     for key, arr in (("agents", agents), ("lanes", lanes)):
         if not np.all(np.isfinite(arr)):
             where = np.argwhere(~np.isfinite(arr))[0].tolist()

@@ -6,7 +6,10 @@ than NumPy names: a torn or byte-flipped archive raises `BadZipFile`, `EOFError`
 zeros may declare gigabytes. Here every one of those is a `ValueError` that names the file,
 nothing is ever unpickled (`allow_pickle=False`), and each member's declared shape and
 dtype are read from its `.npy` header *before* any data is inflated, so a caller can refuse
-a file by its headers (`check_headers`) without paying for its contents.
+a file by its headers (`check_headers`) without paying for its contents. What is read is
+what was written: two members of one name (NumPy would return the last) are refused, and
+every member read is read to its end, so that its CRC-32 is checked (`zipfile` checks it
+there) and trailing bytes after its array are refused.
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ import zipfile
 from collections.abc import Callable, Mapping
 
 import numpy as np
+
+from .files import zip_member_names
 
 # Members larger than this (declared in their headers) are refused before inflation unless
 # the caller raises the limit: 2 GiB is far above any weight file (6.3 M float64 = 51 MB)
@@ -33,6 +38,7 @@ def _fail(what: str, path, problem: str, exc: BaseException | None = None) -> Va
 def read_headers(archive: zipfile.ZipFile, what: str, path) -> dict[str, Header]:
     """{member name (without .npy): (shape, dtype)} from each member's `.npy` header only."""
     headers: dict[str, Header] = {}
+    zip_member_names(archive, f"{what}: {os.fspath(path)!r}")
     for info in archive.infolist():
         name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
         with archive.open(info) as member:
@@ -102,8 +108,11 @@ def read_npz(path: str | os.PathLike, what: str = "npz",
                 try:
                     with archive.open(info) as member:
                         entries[name] = np.lib.format.read_array(member, allow_pickle=False)
+                        trailing = member.read()  # to the member's end: zipfile checks the CRC-32 there
                 except Exception as exc:  # a CRC error, a short member, a bad deflate stream, ...
                     raise _fail(what, path, f"is truncated or corrupt in entry {name!r}", exc) from exc
+                if trailing:
+                    raise _fail(what, path, f"has {len(trailing)} bytes after the array of entry {name!r}")
             return entries
 
 

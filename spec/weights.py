@@ -27,6 +27,7 @@ import numpy as np
 
 from .arguments import dtype_kind
 from .config import Config
+from .files import atomic_write
 from .npz import read_npz
 
 FORMAT = "mmtp-weights/1"
@@ -161,12 +162,13 @@ def check_weights(weights: Mapping[str, np.ndarray], config: Config) -> None:
 
 
 def save_weights(path: str | os.PathLike, weights: Mapping[str, np.ndarray], config: Config) -> None:
-    """Write canonical weights and their configuration to an `.npz` file (no pickle)."""
+    """Write canonical weights and their configuration to an `.npz` file (no pickle), atomically
+    (`mmtp.spec.files.atomic_write`: a failure leaves an existing file as it was)."""
     check_weights(weights, config)
     arrays = {name: np.asarray(weights[name]) for name in parameter_shapes(config)}
     arrays["__format__"] = np.array(FORMAT)
     arrays["__config__"] = np.array(config.to_json())
-    with open(path, "wb") as f:
+    with atomic_write(path, what="weights file") as f:
         np.savez(f, **arrays)
 
 

@@ -17,6 +17,7 @@ from torch.utils.data import DataLoader
 from mmtp.cli import main
 from mmtp.spec import Config, small_config, validate_batch
 from mmtp.scenes import cache as cache_module
+from mmtp.spec.files import HOST
 from mmtp.scenes.cache import load_cache_file, load_samples, save_samples
 from mmtp.scenes.pipeline import encode_dataset
 from mmtp.scenes.dataset import EncodedDataset, FileGroupedSampler, SampleDataset, collate
@@ -193,7 +194,7 @@ def test_a_killed_run_resumes(tmp_path):
 
 def test_only_stale_temporaries_are_removed(tmp_path):
     encode_dataset(synthetic_items(1), tmp_path, CONFIG, ALL, progress=False)
-    host = cache_module._HOST
+    host = HOST
     running = tmp_path / f".argoverse2-x.npz.tmp-{host}-{os.getpid()}"  # this very process: in progress
     other = tmp_path / ".argoverse2-y.npz.tmp-otherhost-12"  # another machine's shard, fresh
     old = tmp_path / ".argoverse2-z.npz.tmp-otherhost-13"  # another machine's, two hours old
@@ -315,19 +316,19 @@ def test_cli_inspect_and_encode_synthetic(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["encode", "synthetic", "{tmp}/a-file"], "is a file; the output is a folder"),
-    (["encode", "synthetic", "{tmp}/a-file/below"], "cannot use it as the output folder"),
+    (["encode", "synthetic", "{tmp}/a-file"], "argument out: .*a-file' is a file; expected a folder"),
+    (["encode", "synthetic", "{tmp}/a-file/below"], "argument out: .*a-file' is a file, not a folder"),
     (["encode", "synthetic:abc", "{tmp}/o"], "synthetic:abc: expected synthetic:SEED with an integer seed"),
     (["encode", "synthetic:-1", "{tmp}/o"], "expected a seed >= 0, got -1"),
     (["inspect", "synthetic:-5"], "generate_scene: expected an integer seed >= 0, got -5"),
-    (["encode", "synthetic", "{tmp}/o", "--synthetic", "-3"], "--synthetic: expected a number of scenes in 1 .. 10000000"),
-    (["encode", "synthetic", "{tmp}/o", "--limit", "-1"], "--limit.*expected None or an int >= 0"),
+    (["encode", "synthetic", "{tmp}/o", "--synthetic", "-3"], "argument --synthetic: expected an integer in 1 .. 10000000"),
+    (["encode", "synthetic", "{tmp}/o", "--limit", "-1"], "argument --limit: expected an integer >= 0"),
     (["inspect", "synthetic", "--config", "{tmp}/a-file"], "--config: config file .*a-file.*not valid JSON"),
-    (["inspect", "synthetic", "--config", "{tmp}/none.json"], "--config .*none.json: no such file"),
-    (["inspect", "synthetic", "--config", "{tmp}/torn"], "--config: config file .*torn.*cannot be read.*Is a directory"),
+    (["inspect", "synthetic", "--config", "{tmp}/none.json"], "argument --config: no such file: .*none.json"),
+    (["inspect", "synthetic", "--config", "{tmp}/torn"], "argument --config: .*torn' is a folder; expected a file"),
     (["inspect", "synthetic", "--config", "{tmp}/list.json"], "--config: config file .*list.json.*expected a JSON object"),
     (["inspect", "synthetic", "--config", "{tmp}/binary.json"], "--config: config file .*binary.json.*cannot be read"),
-    (["encode", "synthetic", "{tmp}/torn", "--synthetic", "1"], "torn/manifest.json: not a readable manifest"),
+    (["encode", "synthetic", "{tmp}/torn", "--synthetic", "1"], "manifest .*torn/manifest.json': not valid JSON"),
 ])
 def test_cli_bad_paths_and_values_are_exit_code_2_with_a_message(tmp_path, capsys, args, message):
     import re

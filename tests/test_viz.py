@@ -168,8 +168,7 @@ def test_plot_names_bad_arguments(tmp_path, capsys):
     assert "--sample" in capsys.readouterr().err
     assert main(["plot", str(tmp_path / "nothing"), "--out", str(tmp_path)]) == 2
     assert "no such file" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["plot", "synthetic", "--weights", "a.npz", "--checkpoint", "b.pt"])
+    assert main(["plot", "synthetic", "--weights", "a.npz", "--checkpoint", "b.pt"]) == 2
     with pytest.raises(ValueError, match="png or .svg"):
         save(matplotlib.pyplot.figure(), tmp_path / "x.jpg")
 

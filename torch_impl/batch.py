@@ -9,6 +9,7 @@ import torch
 from torch import Tensor
 
 from mmtp.spec import FUTURE_KEY, INPUT_KEYS, Config, validate_batch
+from mmtp.spec.arguments import exact_integers
 from mmtp.spec.batch import check_working_range
 
 OPTIONAL_KEYS = (FUTURE_KEY,)
@@ -52,9 +53,7 @@ def batch_to_tensors(batch: Mapping[str, np.ndarray], dtype: torch.dtype = torch
                 raise ValueError(f"batch[{key!r}]: expected dtype bool, got {a.dtype}")
             out[key] = torch.tensor(a, dtype=torch.bool, device=device)
         elif key == "lane_attributes":
-            if not np.issubdtype(a.dtype, np.integer):
-                raise ValueError(f"batch[{key!r}]: expected an integer array, got dtype {a.dtype}")
-            out[key] = torch.tensor(a, dtype=torch.int64, device=device)
+            out[key] = torch.tensor(exact_integers(f"batch[{key!r}]", a), dtype=torch.int64, device=device)
         else:
             if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
                 raise ValueError(f"batch[{key!r}]: expected a real numeric array, got dtype {a.dtype}")

@@ -18,6 +18,7 @@ import re
 from pathlib import Path
 
 from mmtp.spec import CONFIG_METAVAR, Config, named_configs_help
+from mmtp.spec.flags import OPTIONAL_COUNT, SEED, ConfigArg, InputFile, InputPath, OutputFolder
 
 
 def _safe(text: str) -> str:
@@ -54,16 +55,17 @@ def _plot(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("plot", help="the paper's Fig. 3 (predictions) and Fig. 4 (per-mode attention)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scene", metavar="SCENE", help="synthetic[:SEED], an Argoverse 2 scenario or sensor log, "
+    p.add_argument("scene", type=InputPath(("scene", "cache file"), names=("synthetic",), prefixes=("synthetic:",)),
+                   metavar="SCENE", help="synthetic[:SEED], an Argoverse 2 scenario or sensor log, "
                                                   "or a cache .npz")
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--weights", metavar="W.npz", help="canonical weights (mmtp export-weights, save_weights)")
-    which.add_argument("--checkpoint", metavar="CKPT", help="a training checkpoint (mmtp train)")
-    p.add_argument("--config", metavar=CONFIG_METAVAR, help="configuration for random weights: " + named_configs_help())
-    p.add_argument("--seed", type=int, default=0, help="seed of the random weights (default 0)")
-    p.add_argument("--sample", type=int, default=0, help="which sample of the scene (default 0)")
+    which.add_argument("--weights", type=InputFile(("weights",)), metavar="W.npz", help="canonical weights (mmtp export-weights, save_weights)")
+    which.add_argument("--checkpoint", type=InputFile(("checkpoint",)), metavar="CKPT", help="a training checkpoint (mmtp train)")
+    p.add_argument("--config", type=ConfigArg(), metavar=CONFIG_METAVAR, help="configuration for random weights: " + named_configs_help())
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the random weights (default 0)")
+    p.add_argument("--sample", type=OPTIONAL_COUNT, default=0, help="which sample of the scene (default 0)")
     p.add_argument("--impl", choices=("torch", "reference"), default="torch",
                    help="run the torch model (default) or the NumPy reference")
     p.add_argument("--svg", action="store_true", help="write SVG instead of PNG")
-    p.add_argument("--out", default=".", metavar="DIR", help="output folder (default: the current one)")
+    p.add_argument("--out", type=OutputFolder(locked=False), default=".", metavar="DIR", help="output folder (default: the current one)")
     p.set_defaults(func=_plot)

@@ -15,6 +15,7 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_COUNT, SEED, ConfigArg, InputFolder, NewFolder, OutputFile
 
 from ..adapters import adapters_help
 from pathlib import Path
@@ -44,10 +45,6 @@ def _check(args: argparse.Namespace) -> int:
 
     if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
         sys.path.insert(0, os.getcwd())
-    if args.json:
-        target = Path(args.json)
-        if target.is_dir() or not target.parent.is_dir():
-            raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
     report = check_vectors(args.dir, args.impl)
     print(report.table())
     if args.json:
@@ -60,19 +57,19 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("vectors", help="golden vectors: export a language-neutral set, check an implementation")
     sub = p.add_subparsers(dest="vectors_command", metavar="ACTION")
     e = sub.add_parser("export", help="write a vector set from the reference (float64)")
-    e.add_argument("dir", metavar="DIR")
-    e.add_argument("--config", default="small", metavar=CONFIG_METAVAR,
+    e.add_argument("dir", type=NewFolder(), metavar="DIR")
+    e.add_argument("--config", type=ConfigArg(), default="small", metavar=CONFIG_METAVAR,
                    help=named_configs_help(default="small: a set of about 1 MB"))
-    e.add_argument("--seed", type=int, default=0, help="weights and cases seed (default 0)")
-    e.add_argument("--real", type=int, default=1, metavar="N",
+    e.add_argument("--seed", type=SEED, default=0, help="weights and cases seed (default 0)")
+    e.add_argument("--real", type=OPTIONAL_COUNT, default=1, metavar="N",
                    help="real Argoverse 2 scenarios to include from MMTP_ARGOVERSE2_DIR (default 1; 0 for none)")
     e.add_argument("--overwrite", action="store_true", help="replace the files of an existing set")
     e.set_defaults(func=_export)
     c = sub.add_parser("check", help="run an implementation through a vector set (exit 1 on any failure)")
-    c.add_argument("dir", metavar="DIR")
-    c.add_argument("--impl", required=True, metavar="NAME|module:factory",
+    c.add_argument("dir", type=InputFolder(("vector set",)), metavar="DIR")
+    c.add_argument("--impl", required=True, type=IMPLEMENTATION, metavar="NAME|module:factory",
                    help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
-    c.add_argument("--json", metavar="FILE", help="also write the report as JSON")
+    c.add_argument("--json", type=OutputFile((".json",)), metavar="FILE", help="also write the report as JSON")
     c.set_defaults(func=_check)
 
     def usage(args: argparse.Namespace) -> int:
