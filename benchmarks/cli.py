@@ -26,6 +26,7 @@ import tempfile
 import time
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+from mmtp.spec.files import write_json
 from mmtp.spec.flags import COUNT, PROCESSES, ConfigArg, InputFolder, Integer, OutputFile, Text
 from pathlib import Path
 from typing import Any
@@ -170,7 +171,7 @@ def _bench(args: argparse.Namespace) -> int:
     print(table(result))
     del result["config_object"]
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1, sort_keys=False) + "\n")
+        write_json(args.json, result, indent=1)
         print(f"written to {args.json}")
     return 0
 

@@ -20,7 +20,6 @@ of a real split (thousands of small scenarios), where the unit is small.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import shutil
@@ -29,6 +28,7 @@ import time
 from pathlib import Path
 
 from mmtp.spec import Config
+from mmtp.spec.files import write_json
 from mmtp.scenes.pipeline import encode_dataset
 from mmtp.scenes.encoding import EncodingOptions, SceneEncoder
 from mmtp.scenes.sensor_logs import load_sensor_log
@@ -123,13 +123,13 @@ def main() -> int:
                   f"{n_syn / seconds:>10.0f}")
         print(f"speedup with {args.workers} workers: {synthetic[1][0] / synthetic[args.workers][0]:.2f}x")
     if args.json:
-        Path(args.json).write_text(json.dumps({
+        write_json(args.json, {
             "logs": len(logs), "samples": samples, "cache_bytes": size, "repeats": args.repeats,
             "cpus": os.cpu_count(), "load_s": load_s, "encode_in_memory_s": encode_s,
             "encode_dataset_1_s": cache1_s, f"encode_dataset_{args.workers}_s": cacheN_s,
             "samples_per_s": {"encode_in_memory": samples / encode_s, "encode_dataset_1": samples / cache1_s,
                               f"encode_dataset_{args.workers}": samples / cacheN_s},
-            "synthetic": {str(w): {"seconds": t, "samples": n} for w, (t, n) in synthetic.items()}}, indent=2))
+            "synthetic": {str(w): {"seconds": t, "samples": n} for w, (t, n) in synthetic.items()}})
     return 0
 
 

@@ -25,7 +25,6 @@ is the median of `--steps` steps after one warm-up step.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import tempfile
@@ -34,6 +33,7 @@ from pathlib import Path
 
 import torch
 
+from mmtp.spec.files import write_json
 from mmtp.spec.schema import LOSS
 
 
@@ -110,7 +110,7 @@ def main() -> None:
     results["training_step_samples_per_s"] = rate
     print(f"training step, paper model (6.3M parameters), batch {args.batch_size}: {rate:9.1f} samples/s")
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+        write_json(args.json, results)
 
 
 if __name__ == "__main__":

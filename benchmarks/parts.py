@@ -27,6 +27,7 @@ import numpy as np
 
 from mmtp.conformance.adapters import ADAPTERS
 from mmtp.spec import INPUT_KEYS, Config, init_weights, small_config
+from mmtp.spec.files import write_bytes
 from mmtp.spec.schema import LOSS
 
 from .timing import peak_rss_bytes, repeat, thread_limits
@@ -188,7 +189,7 @@ def _onnx_adapter(options: dict[str, Any], config: Config):
 
     path = options.get("onnx_model")
     if path and not Path(path).is_file():
-        Path(path).write_bytes(exported_model(config))
+        write_bytes(path, exported_model(config))
     return OnnxAdapter(config, model_path=path or None, num_threads=options["threads"])
 
 

@@ -25,7 +25,6 @@ from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile, OutputFile, Text
 
 from .adapters import ADAPTERS, adapters_help
-from pathlib import Path
 
 
 def _config_arg(value: str):

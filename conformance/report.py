@@ -10,7 +10,6 @@ The runner (`mmtp.conformance.runner`) fills these in; nothing here runs a check
 
 from __future__ import annotations
 
-import json
 import math
 import platform
 import sys
@@ -18,6 +17,8 @@ from dataclasses import dataclass, field
 
 import hypothesis
 import numpy as np
+
+from mmtp.spec.files import write_json, write_text
 
 from .compare import Comparison, Worst, _fmt
 from .tolerances import table as tolerance_table
@@ -171,14 +172,10 @@ class Report:
         return ET.tostring(suites, encoding="unicode", xml_declaration=True)
 
     def write_junit_xml(self, path) -> None:
-        with open(path, "w", encoding="utf-8") as f:
-            f.write(self.to_junit_xml())
-            f.write("\n")
+        write_text(path, self.to_junit_xml() + "\n", what="JUnit XML report")
 
     def write_json(self, path) -> None:
-        with open(path, "w", encoding="utf-8") as f:
-            json.dump(self.to_dict(), f, indent=2, allow_nan=False)
-            f.write("\n")
+        write_json(path, self.to_dict(), indent=2, what="report")
 
     def table(self) -> str:
         multi = len(self.configs) > 1

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec import OUTPUT_KEYS, Config
+from mmtp.spec.files import folder_lock, write_text
 from mmtp.spec.flags import InputPath, OutputFolder
 from mmtp.spec.schema import MIN_FDE
 
@@ -275,8 +276,8 @@ def run_demo(out: str | Path | None = None, data: str | Path | None = None, *, s
     torch.set_num_threads(size.threads)
     try:
         demo = DemoRun(Path(out) if out is not None else _fresh_out_dir(), size, config, progress)
-        demo.out.mkdir(parents=True, exist_ok=True)
-        return _run_demo(demo, data, suite)
+        with folder_lock(demo.out, what="demo folder"):  # one demo writes a folder at a time
+            return _run_demo(demo, data, suite)
     finally:
         torch.set_num_threads(threads)
 
@@ -432,8 +433,8 @@ def _summary(demo: DemoRun, splits: Splits, settings, result, model, metrics, ag
 
 def _write_summary(demo: DemoRun, summary: dict[str, Any]) -> None:
     """summary.json and summary.md into the output folder, and the last status line."""
-    (demo.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
-    (demo.out / "summary.md").write_text(_markdown(summary))
+    write_text(demo.out / "summary.json", json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
+    write_text(demo.out / "summary.md", _markdown(summary))
     fde = _min_fde_at_6(summary["metrics"])
     _status(6, f"figures, summary.json and summary.md written ({demo.seconds['report']:.1f} s); the model "
                f"{'beats' if summary['beats_constant_velocity'] else 'does NOT beat'} constant velocity's minFDE at "

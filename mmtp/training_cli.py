@@ -143,10 +143,10 @@ def cmd_predict(args) -> int:
     records = predictions(ModelPredictor(model, args.device), [str(p) for p in args.data], model.config,
                           args.batch_size)
     out = Path(args.out)
-    if out.suffix == ".parquet":
+    if out.suffix.lower() == ".parquet":
         n = write_submission(records, out, require_av2_horizon=not args.any_horizon)
         print(f"{n} tracks -> {out} (Argoverse 2 submission parquet)")
-    else:
+    else:  # .jsonl: the only other suffix the argument admits
         n = write_jsonl(records, out)
         print(f"{n} predictions -> {out} (JSON lines, city frame)")
     return 0

@@ -37,6 +37,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from mmtp.spec import INPUT_KEYS, INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, check_weights
+from mmtp.spec.files import write_bytes
 
 ONNX_OUTPUTS = OUTPUT_KEYS + INTERMEDIATE_KEYS  # the graph's outputs, in order
 OPSET = 18
@@ -116,9 +117,7 @@ def export_onnx_bytes(weights: Mapping[str, np.ndarray], config: Config) -> byte
 
 def export_onnx(weights: Mapping[str, np.ndarray], config: Config, path: str | os.PathLike) -> None:
     """Write the ONNX model for these canonical weights to `path` (one file, weights inside)."""
-    data = export_onnx_bytes(weights, config)
-    with open(path, "wb") as f:
-        f.write(data)
+    write_bytes(path, export_onnx_bytes(weights, config), what="ONNX model")
 
 
 __all__ = ["CONFIG_KEY", "DYNAMIC_AXES", "FORMAT", "FORMAT_KEY", "ONNX_OUTPUTS", "OPSET", "export_onnx",

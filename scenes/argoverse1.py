@@ -3,8 +3,10 @@
 A sequence is one CSV, `TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME`, 5 s at 10 Hz (50 steps;
 the test split has only the first 20). `load_argoverse1(csv, lane_map)` returns a `Scene`:
 
-- step grid: step = round((t - t_0) / 0.1 s) from the first timestamp; a timestamp more than
-  25 ms off that grid, or two rows of one track on one step, raise ValueError.
+- step grid: step = round((t - t_0) / 0.1 s) from the first timestamp; times that do not advance
+  by 0.1 s (the median gap: milliseconds are refused), a timestamp more than 25 ms off that
+  grid, or two rows of one track on one step, raise ValueError.
+- one OBJECT_TYPE per track (a track whose type changes is refused).
 - the target: the one track whose OBJECT_TYPE is AGENT (none, or several, raise ValueError);
   the default current step is 19, the last of the 2 s of history the dataset defines.
 - object types: AGENT and AV are "vehicle"; OTHERS, which Argoverse 1 does not classify, are
@@ -35,7 +37,8 @@ from .kinematics import headings_from_displacement, velocities_from_positions
 from .lanes import check_coordinates
 from .map_protocol import Lane, LaneSet, as_lane_set
 from .scene import Scene, Tracks
-from .tables import check_grid, check_one_row_per_step, check_types, column, first_appearance, require_columns
+from .tables import (check_grid, check_one_row_per_step, check_one_type_per_track, check_rate, check_types, column,
+                     first_appearance, require_columns)
 
 AV1_COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
 AV1_TYPES = {"AGENT": "vehicle", "AV": "vehicle", "OTHERS": "other"}
@@ -131,6 +134,7 @@ def load_argoverse1(path: str | Path, lane_map: Any = None, *, allow_empty_map: 
         raise ValueError(f"{path}: expected one CITY_NAME, found {cities.tolist()}")
     city = str(cities[0])
     times = np.unique(rows["TIMESTAMP"])
+    check_rate(times, STEP_S, path, "TIMESTAMP", MAX_GRID_OFFSET_S, "s")
     offset = times - times[0]
     check_grid(len(np.unique(rows["TRACK_ID"].astype(str))), float(offset[-1]) / STEP_S, path, unit="TIMESTAMP")
     grid = np.rint(offset / STEP_S).astype(np.int64)
@@ -145,10 +149,7 @@ def load_argoverse1(path: str | Path, lane_map: Any = None, *, allow_empty_map: 
     kind = rows["OBJECT_TYPE"].astype(str)
     ids, track, first = first_appearance(track_id)
     raw_types = kind[first].tolist()
-    for k in range(len(ids)):
-        kinds = np.unique(kind[track == k])
-        if len(kinds) != 1:
-            raise ValueError(f"{path}: track {ids[k]} has several OBJECT_TYPEs {kinds.tolist()}")
+    check_one_type_per_track(track, kind, ids, path, "OBJECT_TYPE")
     agents = [ids[k] for k, t in enumerate(raw_types) if t == "AGENT"]
     if len(agents) != 1:
         raise ValueError(f"{path}: expected exactly one AGENT track (the target), found {len(agents)}: {agents[:5]}")

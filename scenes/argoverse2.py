@@ -38,8 +38,8 @@ import numpy as np
 from .lanes import centreline_from_boundaries, check_coordinates, turn_direction
 from .map_protocol import Lane, LaneSet
 from .scene import OBJECT_TYPES, Scene, Tracks
-from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
-                     require_columns)
+from .tables import (check_grid, check_one_row_per_step, check_one_type_per_track, check_types, column,
+                     first_appearance, read_table, require_columns)
 
 SCENARIO_COLUMNS = ("track_id", "object_type", "timestep", "position_x", "position_y", "heading",
                     "velocity_x", "velocity_y", "observed", "focal_track_id")
@@ -190,6 +190,7 @@ def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     states[track, timestep] = values
     present[track, timestep] = True
     object_type = column(table, "object_type", path).astype(str)
+    check_one_type_per_track(track, object_type, ids, path, "object_type")
     raw_types = object_type[first]
     types = [t if t in OBJECT_TYPES else "unknown" for t in raw_types]
     focal = np.unique(column(table, "focal_track_id", path).astype(str))

@@ -10,11 +10,12 @@ random access over sensor logs). Here every array of the split is one `.npy` fil
 `np.load(mmap_mode="r")` (never `allow_pickle`): a sample is a slice of each, read from the
 page cache, whatever the order (benchmarks/loader_throughput.py measures both layouts).
 
-Layout of `out/` (written into `.out.tmp-<pid>` beside it, then renamed into place):
+Layout of `out/` (built beside it and renamed into place when complete, `mmtp.spec.files.atomic_folder`):
 
     layout.json          {"format": "mmtp-consolidated", "version": 1, "count": S, "config": {...},
                           "files": [cache file names, in order], "file_sizes": [samples per file],
-                          "sources": [cache folders], "manifests": [their manifest.json], "scene_ids": [...]}
+                          "sources": [cache folders], "manifests": [their manifest.json], "scene_ids": [...],
+                          "digests": {"<name>.npy": {"sha256": ..., "bytes": ...}}}
     agents.npy (S, N, T_h, 5), lanes.npy (S, L, W, 3), future.npy (S, T_f, 2)   as stored (float32 or float64)
     agents_mask.npy (S, N), lanes_mask.npy (S, L)                               bool
     lane_attributes.npy (S, L, 3)                                               int8
@@ -25,13 +26,17 @@ Layout of `out/` (written into `.out.tmp-<pid>` beside it, then renamed into pla
 
 Samples are in the order of `EncodedDataset` over the folders given (file-name order within a
 folder, folders in the order given), so file-grouped orders stay valid on it.
+
+Reading (`ConsolidatedDataset`) holds the folder to what was written before any sample is
+served: every `.npy` against its sha256 in layout.json (a `.npy` has no checksum of its own),
+layout.json against the arrays (counts, shapes, dtypes, file sizes, scene indices), and every
+value against its domain (`cache.check_values`: finite present coordinates, attributes in
+range), a ValueError naming the folder and the array otherwise.
 """
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,19 +44,24 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec import Config
+from mmtp.spec.files import atomic_folder, check_digest, read_json, sha256_of, write_json
 
-from .cache import count_samples, load_cache_file
+from .cache import check_values, count_samples, load_cache_file
 
 FORMAT = "mmtp-consolidated"
 VERSION = 1
 ARRAYS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask", "future", "origin", "heading",
           "current_step")
+EXTRA_ARRAYS = ("scene_index", "target_ids")
 
 
 def _cache_files(root: Path) -> list[Path]:
     if not (root / "manifest.json").exists():
         raise ValueError(f"{root}: no manifest.json; expected a cache folder written by `mmtp scenes encode`")
     return sorted(p for p in root.glob("*.npz") if not p.name.startswith("."))
+
+
+CHECK_ROWS = 4096  # samples checked at a time when a folder is opened
 
 
 def consolidate(cache_dirs: Sequence[str | os.PathLike], out: str | os.PathLike) -> Path:
@@ -67,7 +77,8 @@ def consolidate(cache_dirs: Sequence[str | os.PathLike], out: str | os.PathLike)
     for root in roots:
         if not root.is_dir():
             raise FileNotFoundError(f"{root}: no such cache folder")
-    manifests = [json.loads((r / "manifest.json").read_text()) if (r / "manifest.json").exists() else {} for r in roots]
+    manifests = [read_json(r / "manifest.json", "cache manifest") if (r / "manifest.json").exists() else {}
+                 for r in roots]
     files = [(root, path) for root in roots for path in _cache_files(root)]
     sizes = [count_samples(path) for _, path in files]
     keep = [(f, n) for f, n in zip(files, sizes) if n > 0]
@@ -78,11 +89,7 @@ def consolidate(cache_dirs: Sequence[str | os.PathLike], out: str | os.PathLike)
     sizes_of = {"history_steps": first["agents"].shape[2], "num_agents": first["agents"].shape[1],
                 "num_lanes": first["lanes"].shape[1], "waypoints_per_lane": first["lanes"].shape[2],
                 "future_steps": first["future"].shape[1]}
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    try:
+    with atomic_folder(out, what="consolidated folder") as tmp:
         arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", dtype=first[k].dtype,
                                                shape=(total,) + first[k].shape[1:]) for k in ARRAYS}
         scene_ids: list[str] = []
@@ -91,6 +98,9 @@ def consolidate(cache_dirs: Sequence[str | os.PathLike], out: str | os.PathLike)
         row = 0
         for (root, path), n in keep:
             data, meta = load_cache_file(path)
+            if data["current_step"].shape[0] != n:
+                raise ValueError(f"{path}: holds {data['current_step'].shape[0]} samples, {n} when counted; it "
+                                 f"changed while being consolidated")
             for k in ARRAYS:
                 if data[k].shape[1:] != arrays[k].shape[1:] or data[k].dtype != arrays[k].dtype:
                     raise ValueError(f"{path}: array {k!r} of shape {data[k].shape[1:]} {data[k].dtype}, the "
@@ -106,15 +116,14 @@ def consolidate(cache_dirs: Sequence[str | os.PathLike], out: str | os.PathLike)
         del arrays
         np.save(tmp / "scene_index.npy", scene_index)
         np.save(tmp / "target_ids.npy", np.array(targets, dtype=np.str_))
+        digests = {f"{k}.npy": {"sha256": sha256_of(tmp / f"{k}.npy"), "bytes": (tmp / f"{k}.npy").stat().st_size}
+                   for k in ARRAYS + EXTRA_ARRAYS}
         layout = {"format": FORMAT, "version": VERSION, "count": total, "sizes": sizes_of,
                   "config": manifests[0].get("config", {}),
                   "files": [f"{root.name}/{path.name}" for (root, path), _ in keep], "file_sizes": [n for _, n in keep],
-                  "sources": [str(r) for r in roots], "manifests": manifests, "scene_ids": scene_ids}
-        (tmp / "layout.json").write_text(json.dumps(layout, sort_keys=True))
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
+                  "sources": [str(r) for r in roots], "manifests": manifests, "scene_ids": scene_ids,
+                  "digests": digests}
+        write_json(tmp / "layout.json", layout, indent=None, sort_keys=True, clean=False)
     return out
 
 
@@ -127,18 +136,19 @@ class ConsolidatedDataset:
     Items are `EncodedDataset`'s: the model's arrays, origin, heading, current_step, scene_id,
     target_id; lane_attributes as int64."""
 
-    def __init__(self, root: str | os.PathLike, *, config: Config | None = None) -> None:
+    def __init__(self, root: str | os.PathLike, *, config: Config | None = None, verify: bool = True) -> None:
+        """`verify`: hold the folder to what was written (the module docstring) before serving a
+        sample; it reads the whole folder once (about a second per GB). Without it only the
+        layout's cross-checks are made (for a folder verified already, in another process)."""
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"{self.root}: no such consolidated folder")
-        try:
-            layout = json.loads((self.root / "layout.json").read_text())
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{self.root}: no readable layout.json ({exc})") from None
-        if not isinstance(layout, dict) or layout.get("format") != FORMAT or layout.get("version") != VERSION:
-            raise ValueError(f"{self.root}: layout.json is not {FORMAT} version {VERSION}")
+        where = f"consolidated folder {str(self.root)!r}"
+        layout = read_json(self.root / "layout.json", "consolidated layout")
+        if layout.get("format") != FORMAT or layout.get("version") != VERSION:
+            raise ValueError(f"{where}: layout.json is not {FORMAT} version {VERSION}")
         self.layout = layout
-        self.count = int(layout["count"])
+        self.count = _layout_count(layout, where)
         if config is not None:
             want = {"history_steps": config.history_steps, "num_agents": config.num_agents,
                     "num_lanes": config.num_lanes, "waypoints_per_lane": config.waypoints_per_lane,
@@ -147,17 +157,38 @@ class ConsolidatedDataset:
             if diff:
                 raise ValueError(f"{self.root}: consolidated with sizes that differ from the config (data, config): "
                                  f"{diff}")
+        digests = layout.get("digests")
+        if verify and not isinstance(digests, dict):
+            raise ValueError(f"{where}: layout.json records no digests of its arrays (written by an older mmtp: "
+                             f"consolidate again)")
         self.arrays = {}
-        for k in ARRAYS + ("scene_index", "target_ids"):
+        for k in ARRAYS + EXTRA_ARRAYS:
+            path = self.root / f"{k}.npy"
+            if verify:
+                entry = digests.get(f"{k}.npy")
+                if not isinstance(entry, dict):
+                    raise ValueError(f"{where}: layout.json records no digest of {k}.npy")
+                check_digest(path, entry.get("sha256"), f"{where}: array", entry.get("bytes"))
             try:
-                a = np.load(self.root / f"{k}.npy", mmap_mode="r", allow_pickle=False)
+                a = np.load(path, mmap_mode="r", allow_pickle=False)
             except (OSError, ValueError) as exc:
-                raise ValueError(f"{self.root}: {k}.npy is missing or damaged ({exc})") from None
+                raise ValueError(f"{where}: {k}.npy is missing or damaged ({exc})") from None
             if a.shape[:1] != (self.count,):
-                raise ValueError(f"{self.root}: {k}.npy holds {a.shape[:1]} rows, layout.json says {self.count}")
+                raise ValueError(f"{where}: {k}.npy holds {a.shape[:1]} rows, layout.json says {self.count}")
             self.arrays[k] = a
         self.scene_ids = list(layout["scene_ids"])
         self.file_sizes = np.asarray(layout["file_sizes"], dtype=np.int64)
+        index = self.arrays["scene_index"]
+        if self.count and (int(index.min()) < 0 or int(index.max()) >= len(self.scene_ids)):
+            raise ValueError(f"{where}: scene_index.npy points outside the {len(self.scene_ids)} scene ids of "
+                             f"layout.json")
+        if self.arrays["target_ids"].dtype.kind != "U":
+            raise ValueError(f"{where}: target_ids.npy is not an array of strings")
+        if verify:
+            meta = {"config": layout["config"]} if layout.get("config") else {}
+            for start in range(0, self.count, CHECK_ROWS):  # the values, a slice at a time
+                rows = {k: np.asarray(self.arrays[k][start:start + CHECK_ROWS]) for k in ARRAYS}
+                check_values(rows, meta, f"{where}: samples {start} .. {start + len(rows['current_step']) - 1}")
 
     def __len__(self) -> int:
         return self.count
@@ -174,4 +205,23 @@ class ConsolidatedDataset:
         return item
 
 
-__all__ = ["ARRAYS", "ConsolidatedDataset", "FORMAT", "VERSION", "consolidate", "is_consolidated"]
+def _layout_count(layout: dict, where: str) -> int:
+    """layout.json's sample count, held to its own lists (files, their sizes, scene ids)."""
+    count, files, sizes = layout.get("count"), layout.get("files"), layout.get("file_sizes")
+    scene_ids, shape = layout.get("scene_ids"), layout.get("sizes")
+    if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+        raise ValueError(f"{where}: layout.json's count is {count!r}; expected an int >= 0")
+    if not (isinstance(files, list) and isinstance(sizes, list) and isinstance(scene_ids, list)
+            and isinstance(shape, dict)):
+        raise ValueError(f"{where}: layout.json lacks its files, file_sizes, scene_ids or sizes")
+    if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes):
+        raise ValueError(f"{where}: layout.json's file_sizes are not all ints >= 1")
+    if len(files) != len(sizes) or sum(sizes) != count:
+        raise ValueError(f"{where}: layout.json lists {len(files)} files of {sum(sizes)} samples in all "
+                         f"({len(sizes)} sizes), and a count of {count}")
+    if len(scene_ids) != len(files):
+        raise ValueError(f"{where}: layout.json lists {len(scene_ids)} scene ids for {len(files)} files")
+    return count
+
+
+__all__ = ["ARRAYS", "ConsolidatedDataset", "EXTRA_ARRAYS", "FORMAT", "VERSION", "consolidate", "is_consolidated"]

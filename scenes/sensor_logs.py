@@ -40,12 +40,14 @@ from pathlib import Path
 
 import numpy as np
 
+from mmtp.spec.arguments import exact_integers
+
 from .argoverse2 import load_av2_map
 from .kinematics import velocities_from_positions
 from .lanes import check_coordinates
 from .scene import Scene, Tracks
-from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
-                     require_columns)
+from .tables import (check_grid, check_one_row_per_step, check_one_type_per_track, check_rate, check_types, column,
+                     first_appearance, read_table, require_columns)
 
 ANNOTATION_COLUMNS = ("timestamp_ns", "track_uuid", "category", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
 POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
@@ -144,9 +146,11 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
     if len(pose["timestamp_ns"]) == 0:
         raise ValueError(f"{pose_path}: no ego poses (the table is empty)")
 
-    sweeps = np.unique(ann["timestamp_ns"].astype(np.int64))  # sorted
+    ann_t = exact_integers(f"{ann_path}: column 'timestamp_ns'", ann["timestamp_ns"])  # int64 nanoseconds
+    pose_t = exact_integers(f"{pose_path}: column 'timestamp_ns'", pose["timestamp_ns"])
+    sweeps = np.unique(ann_t)  # sorted
+    check_rate(sweeps, STEP_NS, ann_path, "timestamp_ns", MAX_GRID_OFFSET_NS, "ns")
     steps = sweep_steps(sweeps, str(ann_path))
-    pose_t = pose["timestamp_ns"].astype(np.int64)
     order = np.argsort(pose_t, kind="stable")
     pose_t = pose_t[order]
     at = np.clip(np.searchsorted(pose_t, sweeps), 0, len(pose_t) - 1)
@@ -168,9 +172,9 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
 
     def cuboid(k: int) -> str:
         r = int(file_row[k])
-        return f"row {r} (track {ann['track_uuid'][r]}, {int(ann['timestamp_ns'][r])} ns)"
+        return f"row {r} (track {ann['track_uuid'][r]}, {int(ann_t[r])} ns)"
 
-    sweep_of_row = np.searchsorted(sweeps, ann["timestamp_ns"].astype(np.int64)[keep])
+    sweep_of_row = np.searchsorted(sweeps, ann_t[keep])
     r_obj = quaternion_matrices(*(ann[c][keep] for c in ("qw", "qx", "qy", "qz")), where=str(ann_path), name=cuboid)
     t_obj = np.stack([ann[c][keep] for c in ("tx_m", "ty_m", "tz_m")], axis=-1).astype(np.float64)
     if not np.all(np.isfinite(t_obj)):
@@ -183,6 +187,7 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
 
     uuid = ann["track_uuid"].astype(str)[keep]
     ids, track, first = first_appearance(uuid)
+    check_one_type_per_track(track, category[keep], ids, ann_path, "category")
     raw_types = category[keep][first].tolist()
     num_steps = int(steps[-1]) + 1
     check_grid(len(ids) + 1, float(num_steps - 1), ann_path, unit="sweep timestamp")

@@ -22,6 +22,12 @@ Argoverse 2 scenario parquets, sensor-log feathers and Argoverse 1 CSVs all hold
                                                    index of each row, the first row of each track
     check_one_row_per_step(track, step, ...)       two rows of one track on one step are a
                                                    ValueError naming the file, the track and the step
+    check_one_type_per_track(track, types, ...)    a track whose type changes between its rows (two
+                                                   objects under one id) is a ValueError naming it
+    check_rate(times, step, path, column, ...)     time stamps at the dataset's rate: the median gap
+                                                   between consecutive times is one step, so times
+                                                   in another unit (milliseconds for seconds) are
+                                                   refused, not read as a 49,001-step scene
 """
 
 from __future__ import annotations
@@ -148,5 +154,36 @@ def check_one_row_per_step(track: np.ndarray, step: np.ndarray, num_steps: int, 
         raise ValueError(f"{path}: track {ids[dup // num_steps]} has several {rows} at {unit} {dup % num_steps}")
 
 
-__all__ = ["FORMATS", "MAX_GRID_CELLS", "MAX_STEPS", "check_grid", "check_one_row_per_step", "check_types", "column",
-           "first_appearance", "read_table", "require_columns"]
+def check_one_type_per_track(track: np.ndarray, types: np.ndarray, ids: Sequence[str], path: str | Path,
+                             column: str) -> None:
+    """Every row of a track carries the same type (column `column`); otherwise a ValueError
+    naming the file, the track and its types (two objects under one id would be read as one)."""
+    types = np.asarray(types).astype(str)
+    kinds, code = np.unique(types, return_inverse=True)
+    pairs = np.unique(np.stack([np.asarray(track, dtype=np.int64), code.reshape(-1).astype(np.int64)]), axis=1)
+    if pairs.shape[1] > len(np.unique(track)):
+        k = int(pairs[0][np.flatnonzero(np.diff(pairs[0]) == 0)[0]])
+        found = sorted(kinds[pairs[1][pairs[0] == k]].tolist())
+        raise ValueError(f"{path}: track {ids[k]} has several {column}s {found}; one track is one object of one "
+                         f"type")
+
+
+def check_rate(times: np.ndarray, step: float, path: str | Path, column: str, tolerance: float,
+               unit: str) -> None:
+    """The sorted distinct `times` (in `unit`) advance at the dataset's rate: the median gap
+    between consecutive ones is one `step`, within `tolerance`. Otherwise a ValueError naming the
+    file and the column, and the rate the times have."""
+    times = np.asarray(times, dtype=np.float64)
+    if len(times) < 2:
+        return
+    median = float(np.median(np.diff(times)))
+    if abs(median - step) > tolerance:
+        ratio = median / step if step else float("inf")
+        hint = (f"; are they in another unit ({ratio:g} times the dataset's)?" if ratio >= 10 or 0 < ratio <= 0.1
+                else "")
+        raise ValueError(f"{path}: column {column!r} advances by {median:g} {unit} from one time to the next (the "
+                         f"median gap); the dataset samples every {step:g} {unit}{hint}")
+
+
+__all__ = ["FORMATS", "MAX_GRID_CELLS", "MAX_STEPS", "check_grid", "check_one_row_per_step", "check_one_type_per_track",
+           "check_rate", "check_types", "column", "first_appearance", "read_table", "require_columns"]

@@ -3,7 +3,8 @@ sensor log, Argoverse 1 CSV).
 
 These exist so every loader can be tested, and demonstrated, on a machine without the real
 data: a synthetic scene written out and loaded back must give the same tracks and lanes. They
-write only the columns the formats define and the loaders need (plus a few optional ones).
+write only the columns the formats define and the loaders need (plus a few optional ones),
+each file atomically (`mmtp.spec.files`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+
+from mmtp.spec.files import atomic_path, write_text
 
 from .lanes import as_polyline
 from .scene import Scene
@@ -72,8 +75,9 @@ def write_av2_scenario(scene: Scene, folder: str | Path, *, scenario_id: str | N
         "velocity_y": st[:, 3], "scenario_id": np.full(len(a), sid), "focal_track_id": np.full(len(a), focal),
         "city": np.full(len(a), scene.city or "synthetic"),
     })
-    pq.write_table(table, folder / f"scenario_{sid}.parquet")
-    (folder / f"log_map_archive_{sid}.json").write_text(json.dumps(map_json(scene)))
+    with atomic_path(folder / f"scenario_{sid}.parquet", what="scenario") as tmp:
+        pq.write_table(table, tmp)
+    write_text(folder / f"log_map_archive_{sid}.json", json.dumps(map_json(scene)), what="map archive")
     return folder
 
 
@@ -108,10 +112,11 @@ def write_sensor_log(scene: Scene, folder: str | Path, *, ego_id: str | None = N
     pose_yaw = np.concatenate([ego_yaw, ego_yaw[:-1]])
     order = np.argsort(pose_t)
     qw, qx, qy, qz = _yaw_quaternion(pose_yaw[order])
-    feather.write_feather(pa.table({
-        "timestamp_ns": pose_t[order].astype(np.int64), "qw": qw, "qx": qx, "qy": qy, "qz": qz,
-        "tx_m": pose_xy[order, 0], "ty_m": pose_xy[order, 1], "tz_m": np.zeros(len(order)),
-    }), folder / "city_SE3_egovehicle.feather")
+    with atomic_path(folder / "city_SE3_egovehicle.feather", what="ego poses") as tmp:
+        feather.write_feather(pa.table({
+            "timestamp_ns": pose_t[order].astype(np.int64), "qw": qw, "qx": qx, "qy": qy, "qz": qz,
+            "tx_m": pose_xy[order, 0], "ty_m": pose_xy[order, 1], "tz_m": np.zeros(len(order)),
+        }), tmp)
     rows = {k: [] for k in ("timestamp_ns", "track_uuid", "category", "yaw", "tx_m", "ty_m")}
     for i in range(tr.num_tracks):
         if i == ego:
@@ -128,14 +133,15 @@ def write_sensor_log(scene: Scene, folder: str | Path, *, ego_id: str | None = N
     cols = {k: np.concatenate(v) for k, v in rows.items()}
     qw, qx, qy, qz = _yaw_quaternion(cols.pop("yaw"))
     n = len(qw)
-    feather.write_feather(pa.table({
-        "timestamp_ns": cols["timestamp_ns"].astype(np.int64), "track_uuid": cols["track_uuid"],
-        "category": cols["category"], "length_m": np.full(n, 4.5), "width_m": np.full(n, 1.8),
-        "height_m": np.full(n, 1.5), "qw": qw, "qx": qx, "qy": qy, "qz": qz, "tx_m": cols["tx_m"],
-        "ty_m": cols["ty_m"], "tz_m": np.zeros(n), "num_interior_pts": np.full(n, 100, dtype=np.int64),
-    }), folder / "annotations.feather")
-    (folder / "map" / f"log_map_archive_{folder.name}____SYN_city_0.json").write_text(
-        json.dumps(map_json(scene, with_centerlines=False)))
+    with atomic_path(folder / "annotations.feather", what="annotations") as tmp:
+        feather.write_feather(pa.table({
+            "timestamp_ns": cols["timestamp_ns"].astype(np.int64), "track_uuid": cols["track_uuid"],
+            "category": cols["category"], "length_m": np.full(n, 4.5), "width_m": np.full(n, 1.8),
+            "height_m": np.full(n, 1.5), "qw": qw, "qx": qx, "qy": qy, "qz": qz, "tx_m": cols["tx_m"],
+            "ty_m": cols["ty_m"], "tz_m": np.zeros(n), "num_interior_pts": np.full(n, 100, dtype=np.int64),
+        }), tmp)
+    write_text(folder / "map" / f"log_map_archive_{folder.name}____SYN_city_0.json",
+               json.dumps(map_json(scene, with_centerlines=False)), what="map archive")
     return folder
 
 
@@ -153,7 +159,7 @@ def write_argoverse1_csv(scene: Scene, path: str | Path, *, agent_id: str | None
             kind = "AGENT" if tr.ids[i] == agent else "AV" if tr.ids[i] == av_id else "OTHERS"
             x, y = (float(v) for v in tr.states[i, t, 0:2])
             lines.append(f"{t0 + 0.1 * t:.6f},{tr.ids[i]},{kind},{x!r},{y!r},{city}")
-    path.write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n", what="Argoverse 1 CSV")
     return path
 
 

@@ -17,7 +17,8 @@ import pytest
 from mmtp.cli import main as mmtp_main
 from mmtp.conformance.vectors.check import check_vectors
 from mmtp.conformance.vectors.export import export_vectors
-from mmtp.conformance.vectors.format import read_manifest, sha256_of, verify_files
+from mmtp.conformance.vectors.format import read_manifest, verify_files
+from mmtp.spec.files import sha256_of
 from mmtp.spec import Config, init_weights, load_weights, parameter_shapes, read_npz, small_config
 
 COMMITTED = Path(__file__).resolve().parent / "data" / "vectors" / "small"

@@ -33,6 +33,7 @@ from matplotlib.colors import LinearSegmentedColormap, Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from mmtp.scenes import Sample  # noqa: E402
+from mmtp.spec.files import atomic_path  # noqa: E402
 
 ATTENTION_THRESHOLD = 0.01  # the paper's Fig. 4: waypoints with attention above this are drawn
 MARGIN_M = 8.0  # metres of context around the drawn trajectories
@@ -206,14 +207,17 @@ def fig4(sample: Sample, outputs: dict[str, np.ndarray], label: str = "",
 
 
 def save(fig: Figure, path: str | Path) -> Path:
-    """Write `fig` as PNG or SVG (by the suffix) and close it."""
+    """Write `fig` as PNG or SVG (by the suffix), atomically, and close it."""
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower()
     if fmt not in FORMATS:
         raise ValueError(f"path: expected a .png or .svg file name, got {path.name!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, format=fmt)
-    plt.close(fig)
+    try:
+        with atomic_path(path, what="figure") as tmp:
+            fig.savefig(tmp, format=fmt)
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -14,7 +14,6 @@ passed / FAILED / not supported. The exit code is 0 when nothing failed, 1 other
 from __future__ import annotations
 
 import inspect
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mmtp.spec import INPUT_KEYS, Config, load_weights
+from mmtp.spec.files import write_json
 
 from ..adapter import CAPABILITIES, load_adapter
 from .format import read_case_arrays, read_manifest, safe_path, verify_files
@@ -95,7 +95,7 @@ class VectorReport:
                 "rows": [{k: clean(v) for k, v in asdict(r).items()} for r in self.rows]}
 
     def write_json(self, path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n")
+        write_json(path, self.to_dict(), indent=1, what="report")
 
 
 def compare(case: str, output: str, actual, expected: np.ndarray, tol: dict, mask: np.ndarray | None = None) -> Row:

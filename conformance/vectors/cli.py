@@ -18,7 +18,6 @@ from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_COUNT, SEED, ConfigArg, InputFolder, NewFolder, OutputFile
 
 from ..adapters import adapters_help
-from pathlib import Path
 
 
 def _config(value: str):

@@ -29,10 +29,11 @@ from mmtp.conformance.tolerances import tolerance
 from mmtp.reference import evaluate, forward, loss
 from mmtp.reference.layers import softmax
 from mmtp.spec import CONVENTIONS, INPUT_KEYS, INTERMEDIATE_KEYS, OUTPUT_KEYS, Config, init_weights, save_weights
+from mmtp.spec.files import atomic_folder, atomic_write, sha256_of
 from mmtp.spec.schema import BEST_MODE, SAMPLE_MISS
 
 from .cases import Case, build_cases, float32_exact, real_cases
-from .format import FORMAT, array_listing, sha256_of, write_manifest, write_safetensors
+from .format import FORMAT, array_listing, write_manifest, write_safetensors
 
 DTYPES = ("float32", "float64")
 DISCRETE = (BEST_MODE, SAMPLE_MISS)
@@ -117,10 +118,20 @@ def case_arrays(case: Case, weights: dict[str, np.ndarray], config: Config) -> d
 
 def export_vectors(root: str | os.PathLike, config: Config, seed: int = 0, argoverse2_dir=None,
                    real_limit: int = 1, overwrite: bool = False) -> dict:
-    """Write a vector set to `root` (created; it must be empty unless `overwrite`). Returns the manifest."""
-    root = Path(root)
-    if root.exists() and any(root.iterdir()) and not overwrite:
-        raise ValueError(f"DIR {os.fspath(root)!r}: not empty (pass --overwrite to replace the set)")
+    """Write a vector set to `root`, a new folder (an existing one only with `overwrite`: it is
+    replaced whole once the new set is complete, so a failed export leaves it as it was).
+    Returns the manifest."""
+    target = Path(root)
+    if target.exists() and target.is_dir() and not any(target.iterdir()):
+        target.rmdir()  # an empty folder is as good as none
+    if target.exists() and not overwrite:
+        raise ValueError(f"DIR {os.fspath(target)!r}: not empty (pass --overwrite to replace the set)")
+    with atomic_folder(target, replace=overwrite, what="vector set") as root:
+        return _export(root, config, seed, argoverse2_dir, real_limit)
+
+
+def _export(root: Path, config: Config, seed: int, argoverse2_dir, real_limit: int) -> dict:
+    """`export_vectors` into the folder being built."""
     (root / "weights").mkdir(parents=True, exist_ok=True)
     (root / "cases").mkdir(exist_ok=True)
     configs = groups(config)
@@ -152,7 +163,7 @@ def export_vectors(root: str | os.PathLike, config: Config, seed: int = 0, argov
             raise ValueError(f"case {case.name!r}: a discrete output could flip in float32 ({'; '.join(problems)}); "
                              "choose another seed")
         relative = f"cases/{case.name}.npz"
-        with open(root / relative, "wb") as f:
+        with atomic_write(root / relative, clean=False, what="vector case") as f:
             np.savez_compressed(f, **arrays)
         files[relative] = relative
         entry = {"name": case.name, "description": case.description, "weights": case.group, "file": relative,

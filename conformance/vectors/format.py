@@ -17,8 +17,8 @@ differs from the manifest's is refused, naming it, before anything is read from 
 
 from __future__ import annotations
 
-import hashlib
 import json
+import math
 import os
 import struct
 from collections.abc import Mapping
@@ -28,20 +28,12 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec import read_npz
+from mmtp.spec.files import atomic_write, read_json, sha256_of, write_text
 
 FORMAT = "mmtp-vectors/1"
 MANIFEST = "manifest.json"
 SAFETENSORS_DTYPES = {np.dtype("<f8"): "F64", np.dtype("<f4"): "F32", np.dtype("<i8"): "I64", np.dtype("bool"): "BOOL"}
 _MAX_MANIFEST_BYTES = 16 * 1024**2
-
-
-def sha256_of(path: str | os.PathLike) -> str:
-    """The hex sha256 of a file, read in 1 MiB blocks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def safe_path(root: str | os.PathLike, relative: Any, what: str = "manifest") -> Path:
@@ -62,28 +54,82 @@ def safe_path(root: str | os.PathLike, relative: Any, what: str = "manifest") ->
 
 def write_manifest(root: str | os.PathLike, manifest: Mapping[str, Any]) -> None:
     text = json.dumps(manifest, indent=1, sort_keys=False, allow_nan=False)
-    (Path(root) / MANIFEST).write_text(text + "\n", encoding="utf-8")
+    write_text(Path(root) / MANIFEST, text + "\n", what="vector manifest")
 
 
 def read_manifest(root: str | os.PathLike) -> dict[str, Any]:
-    """The manifest of a vector folder, its format checked; ValueError naming what is wrong."""
+    """The manifest of a vector folder, its format and its own consistency checked (`check_manifest`);
+    ValueError naming what is wrong."""
     path = Path(root) / MANIFEST
     if not Path(root).is_dir():
         raise ValueError(f"vector set {os.fspath(root)!r}: not a folder")
     if not path.is_file():
         raise ValueError(f"vector set {os.fspath(root)!r}: no {MANIFEST}")
-    if path.stat().st_size > _MAX_MANIFEST_BYTES:
-        raise ValueError(f"{os.fspath(path)!r}: larger than {_MAX_MANIFEST_BYTES} bytes")
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise ValueError(f"{os.fspath(path)!r}: not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+    manifest = read_json(path, "vector manifest", max_bytes=_MAX_MANIFEST_BYTES)
+    if manifest.get("format") != FORMAT:
         raise ValueError(f"{os.fspath(path)!r}: expected a JSON object with \"format\": {FORMAT!r}")
     for key, kind in (("files", dict), ("weights", dict), ("cases", list), ("tolerances", dict)):
         if not isinstance(manifest.get(key), kind):
             raise ValueError(f"{os.fspath(path)!r}: expected {key!r} to be a JSON {kind.__name__}")
+    check_manifest(manifest, f"vector manifest {os.fspath(path)!r}")
     return manifest
+
+
+def _tolerance_problem(entry: Any) -> str | None:
+    """What is wrong with one {dtype: {"atol", "rtol", "reason"}} tolerance entry (None: nothing)."""
+    if not isinstance(entry, dict):
+        return f"expected an object of tolerances per dtype, got {entry!r}"
+    for dtype, tol in entry.items():
+        if dtype in ("present_only", "reason"):
+            continue
+        if not isinstance(tol, dict) or not {"atol", "rtol"} <= set(tol):
+            return f"{dtype}: expected {{\"atol\": ..., \"rtol\": ...}}, got {tol!r}"
+        for bound in ("atol", "rtol"):
+            value = tol[bound]
+            if (not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value)
+                    or value < 0):
+                return f"{dtype} {bound} is {value!r}; a tolerance is a finite number >= 0"
+    return None
+
+
+def check_manifest(manifest: Mapping[str, Any], where: str) -> None:
+    """The manifest against itself, before any file is read: every tolerance a finite number >= 0
+    (a manifest that admits anything would pass any implementation), case names unique, each
+    case of a listed weight group with its file and its arrays listed, each output compared with
+    a tolerance. ValueError beginning with `where` and naming the entry."""
+    for output, entry in manifest["tolerances"].items():
+        problem = _tolerance_problem(entry)
+        if problem:
+            raise ValueError(f"{where}: tolerances of {output!r}: {problem}")
+    names = []
+    for k, case in enumerate(manifest["cases"]):
+        if not isinstance(case, dict) or not isinstance(case.get("name"), str):
+            raise ValueError(f"{where}: case {k} has no \"name\"")
+        names.append(case["name"])
+        label = f"{where}: case {case['name']!r}"
+        if case.get("weights") not in manifest["weights"]:
+            raise ValueError(f"{label}: its weight group {case.get('weights')!r} is not under \"weights\"")
+        if not isinstance(case.get("file"), str) or not isinstance(case.get("arrays"), dict) or not case["arrays"]:
+            raise ValueError(f"{label}: needs a \"file\" and a non-empty \"arrays\" listing")
+        if not isinstance(case.get("parameters"), dict):
+            raise ValueError(f"{label}: needs its \"parameters\" (alpha, beta, k, miss_threshold)")
+        for name, listing in case["arrays"].items():
+            if (not isinstance(listing, dict) or not isinstance(listing.get("dtype"), str)
+                    or not isinstance(listing.get("shape"), list)
+                    or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in listing["shape"])):
+                raise ValueError(f"{label}: array {name!r} needs a \"dtype\" and a \"shape\" of ints >= 0")
+            if not name.startswith(("input.", "prediction.")) and name not in manifest["tolerances"]:
+                raise ValueError(f"{label}: output {name!r} has no tolerance under \"tolerances\"")
+        for output, entry in (case.get("tolerances") or {}).items():
+            problem = _tolerance_problem(entry)
+            if problem:
+                raise ValueError(f"{label}: its own tolerances of {output!r}: {problem}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"{where}: case names given twice: {twice[:5]}")
+    for group, entry in manifest["weights"].items():
+        if not isinstance(entry, dict) or not isinstance(entry.get("config"), dict) or "npz" not in entry:
+            raise ValueError(f"{where}: weight group {group!r} needs a \"config\" and an \"npz\"")
 
 
 def verify_files(root: str | os.PathLike, manifest: Mapping[str, Any]) -> None:
@@ -165,12 +211,13 @@ def write_safetensors(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
         header["__metadata__"] = {str(k): str(v) for k, v in metadata.items()}
     text = json.dumps(header, separators=(",", ":")).encode("utf-8")
     text += b" " * (-len(text) % 8)
-    with open(path, "wb") as f:
+    with atomic_write(path, what="safetensors file") as f:
         f.write(struct.pack("<Q", len(text)))
         f.write(text)
         for data in blobs:
             f.write(data)
 
 
-__all__ = ["FORMAT", "MANIFEST", "array_listing", "read_case_arrays", "read_manifest", "safe_path", "sha256_of",
+__all__ = ["FORMAT", "MANIFEST", "array_listing", "check_manifest", "read_case_arrays", "read_manifest", "safe_path",
+           "sha256_of",
            "verify_files", "write_manifest", "write_safetensors"]

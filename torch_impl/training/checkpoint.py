@@ -22,9 +22,13 @@ A checkpoint is one `torch.save` file holding only tensors, numbers, strings, li
 of both, `VERSION` bumped, and `Checkpoint.from_entries` giving files of the older versions in
 `READABLE_VERSIONS` a default for it.
 
-Writing: `torch.save` into `.<name>.tmp-<pid>` in the same folder, flush, fsync, `os.replace`
-onto the name, fsync the folder: a reader sees the old file or the new one, never a torn one,
-even after SIGKILL or a power cut.
+Writing: `torch.save` through `mmtp.spec.files.atomic_write` (a temporary in the same folder,
+flush, fsync, `os.replace` onto the name, fsync the folder): a reader sees the old file or the
+new one, never a torn one, even after SIGKILL or a power cut.
+
+Reading: a checkpoint is a zip archive whose members PyTorch's reader takes without checking
+their CRC-32s or their names; `mmtp.spec.files.check_zip` checks both first, so a flipped byte in
+a tensor or a member given twice is a ValueError naming the file, never a changed weight.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import numpy as np
 import torch
 
 from mmtp.spec import Config
+from mmtp.spec.files import atomic_write, check_zip
 
 FORMAT = "mmtp-checkpoint"
 VERSION = 1  # what `Checkpoint.save` writes
@@ -48,27 +53,11 @@ READABLE_VERSIONS = (1,)  # what `load_checkpoint` reads: a new version keeps re
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
-    """torch.save(obj) to `path` through a same-folder temporary, fsync and rename."""
+    """torch.save(obj) to `path` atomically (`mmtp.spec.files.atomic_write`); the folder is made if missing."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)  # the rename itself survives a power cut
-        finally:
-            os.close(fd)
-    except OSError:  # some filesystems cannot fsync a folder
-        pass
+    with atomic_write(path, what="checkpoint") as f:
+        torch.save(obj, f)
     return path
 
 
@@ -182,6 +171,7 @@ def load_checkpoint(path: str | os.PathLike, config: Config | None = None) -> Ch
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such checkpoint")
+    check_zip(path, "checkpoint")  # torch.load checks neither CRCs nor duplicate names
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torn file, not a torch file, a pickle with objects: all refused alike

@@ -8,16 +8,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mmtp.spec.files import atomic_path
 from mmtp.spec.schema import LOSS, MIN_FDE, SCORE_LOSS, TRAJECTORY_LOSS
 
 from .evaluate import KS
 from .metrics_log import BEST_EPOCH, EPOCH, TRAIN_MIN_FDE, read_metrics, val_key
 
 LOSS_LABELS = {LOSS: "L", SCORE_LOSS: "L_score", TRAJECTORY_LOSS: "L_traj"}
+FORMATS = ("png", "svg", "pdf")  # by the file name's suffix
 
 
 def plot_learning_curves(metrics: str | Path, out: str | Path, title: str | None = None) -> Path:
-    """Draw the curves of `metrics` (a metrics.jsonl) into `out` (PNG)."""
+    """Draw the curves of `metrics` (a metrics.jsonl) into `out` (PNG, SVG or PDF by its suffix), atomically."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -43,9 +45,16 @@ def plot_learning_curves(metrics: str | Path, out: str | Path, title: str | None
     fig.suptitle(title or str(Path(metrics).parent.name))
     fig.tight_layout()
     out = Path(out)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    fmt = out.suffix.lower().lstrip(".")
+    if fmt not in FORMATS:
+        plt.close(fig)
+        raise ValueError(f"out {str(out)!r}: expected a file name ending in {', '.join('.' + f for f in FORMATS)}")
+    try:
+        with atomic_path(out, what="learning curves") as tmp:
+            fig.savefig(tmp, dpi=100, format=fmt)
+    finally:
+        plt.close(fig)
     return out
 
 
-__all__ = ["plot_learning_curves", "read_metrics"]
+__all__ = ["FORMATS", "plot_learning_curves", "read_metrics"]

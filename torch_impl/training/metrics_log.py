@@ -20,6 +20,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from mmtp.spec.files import append_line as append_to_log
+from mmtp.spec.files import check_input, parse_json, write_text
 from mmtp.spec.schema import LOSS, MIN_FDE, SCORE_LOSS, TRAJECTORY_LOSS
 
 from .evaluate import k_label
@@ -43,31 +45,34 @@ SELECTION_KEY = val_key(MIN_FDE, 6)  # the validation metric that chooses best.p
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:
     """The lines of a metrics.jsonl (ValueError naming the file and line for a bad one)."""
-    path = Path(path)
+    path = check_input(path, "metrics log")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"metrics log {str(path)!r}: cannot be read ({exc})") from None
     lines = []
-    for number, text in enumerate(path.read_text().splitlines(), 1):
-        if not text.strip():
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
             continue
-        try:
-            lines.append(json.loads(text))
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}:{number}: not a JSON line ({exc})") from None
+        entry = parse_json(line, f"{path}:{number}", allow_nan=True)  # a diverged epoch logs NaN
+        if not isinstance(entry, dict) or not isinstance(entry.get(EPOCH), int):
+            raise ValueError(f"{path}:{number}: not an epoch's line (a JSON object with an integer {EPOCH!r})")
+        lines.append(entry)
     if not lines:
         raise ValueError(f"{path}: no epochs logged yet")
     return lines
 
 
 def append_line(path: Path, line: dict[str, Any]) -> None:
-    """Add one epoch's line to `path`."""
-    with open(path, "a") as f:
-        f.write(json.dumps(line) + "\n")
+    """Add one epoch's line to `path` (whole or not at all: `mmtp.spec.files.append_line`)."""
+    append_to_log(path, json.dumps(line))
 
 
 def keep_epochs_before(path: Path, epoch: int) -> None:
-    """Rewrite `path` with only the lines of epochs before `epoch` (none if the file is new)."""
+    """Rewrite `path` (atomically) with only the lines of epochs before `epoch` (none if the file is new)."""
     kept = [line for line in (path.read_text().splitlines() if path.exists() else [])
-            if line.strip() and json.loads(line)[EPOCH] < epoch]
-    path.write_text("".join(line + "\n" for line in kept))
+            if line.strip() and parse_json(line, str(path), allow_nan=True)[EPOCH] < epoch]
+    write_text(path, "".join(line + "\n" for line in kept))
 
 
 __all__ = ["BEST_EPOCH", "EPOCH", "LOSS_KEYS", "LR", "SAMPLES", "SAMPLES_PER_S", "SECONDS", "SELECTION_KEY", "STEP",

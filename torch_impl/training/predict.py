@@ -34,6 +34,7 @@ import numpy as np
 
 from mmtp.scenes.frame import points_to_city
 from mmtp.spec import WINDOWS, Config
+from mmtp.spec.files import atomic_path, atomic_write
 
 from .data import as_dataset
 from .evaluate import Predictor, iterate_batches
@@ -67,11 +68,11 @@ def predictions(predictor: Predictor, data, config: Config, batch_size: int = 25
 def write_jsonl(records, path: str | Path) -> int:
     """One JSON line per record (arrays as nested lists). Returns the number written."""
     n = 0
-    with open(path, "w") as f:
+    with atomic_write(path, what="predictions") as f:
         for r in records:
-            f.write(json.dumps({"scenario_id": r["scenario_id"], "track_id": r["track_id"],
-                                "current_step": r["current_step"], "probabilities": r["probabilities"].tolist(),
-                                "trajectories": r["trajectories"].tolist()}) + "\n")
+            f.write((json.dumps({"scenario_id": r["scenario_id"], "track_id": r["track_id"],
+                                 "current_step": r["current_step"], "probabilities": r["probabilities"].tolist(),
+                                 "trajectories": r["trajectories"].tolist()}) + "\n").encode("utf-8"))
             n += 1
     return n
 
@@ -108,7 +109,8 @@ def write_submission(records, path: str | Path, *, require_av2_horizon: bool = T
     schema = pa.schema([("scenario_id", pa.string()), ("track_id", pa.string()), ("probability", pa.float64()),
                         ("predicted_trajectory_x", pa.list_(pa.float64())),
                         ("predicted_trajectory_y", pa.list_(pa.float64()))])
-    pq.write_table(pa.table(cols, schema=schema), path)
+    with atomic_path(path, what="submission") as tmp:
+        pq.write_table(pa.table(cols, schema=schema), tmp)
     return len(seen)
 
 

@@ -32,14 +32,16 @@ mid-epoch, at whatever step the run has reached). `metrics.jsonl` keeps only the
 epochs the checkpoint had finished.
 
 Files in `out_dir`: settings.json (resolved settings, config, data), metrics.jsonl, last.pt,
-best.pt, and, with `plot=True`, learning_curves.png.
+best.pt, and, with `plot=True`, learning_curves.png; each written atomically, and the folder
+held by one run at a time (`mmtp.spec.files.folder_lock`: a second run into it is refused, naming
+the first; the lock of a killed run is taken over by the next, `--resume` included).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +49,7 @@ from typing import Any
 import torch
 
 from mmtp.spec import Config
+from mmtp.spec.files import folder_lock, write_json
 from mmtp.spec.schema import FINAL_DISPLACEMENT_ERRORS, LOSS, SAMPLE_MIN_FDE
 
 from . import distributed as dist_
@@ -139,9 +142,10 @@ def train(config: Config, settings: TrainSettings | None = None, train_data=None
                              f"{context.world_size} processes")
         run = Run(data, val, None if out_dir is None else Path(out_dir), context, device, DTYPES[settings.dtype],
                   settings.uses_bf16(device), progress)
-        state = _start_state(run, config, settings, resume)
-        _prepare_folder(run, state)
-        return _train(state, run, plot)
+        with folder_lock(run.out_dir, what="run folder") if run.writes else nullcontext():  # one writer
+            state = _start_state(run, config, settings, resume)
+            _prepare_folder(run, state)
+            return _train(state, run, plot)
     finally:
         dist_.teardown(context)
         torch.set_num_threads(threads)  # `settings.threads` holds for this run only
@@ -178,10 +182,10 @@ def _prepare_folder(run: Run, state: TrainState) -> None:
     if not run.writes:
         return
     run.out_dir.mkdir(parents=True, exist_ok=True)
-    (run.out_dir / "settings.json").write_text(json.dumps({
+    write_json(run.out_dir / "settings.json", {
         "settings": state.settings.to_dict(), "config": state.config.to_dict(), "train": run.data.sources,
         "val": None if run.val is None else run.val.sources, "world_size": run.context.world_size,
-        "encoding": run.data.encoding}, indent=2, sort_keys=True))
+        "encoding": run.data.encoding}, indent=2, sort_keys=True)
     keep_epochs_before(run.out_dir / LOG, state.epoch)
 
 
