@@ -7,6 +7,10 @@ measured side by side in one run against this machine's float32 matmul rate.
     mmtp bench --device cuda            the torch parts on a GPU (where one exists)
     mmtp bench --part forward.torch     only the parts whose names start so (repeatable; --list)
 
+The exit status is 1 when a part errored (or timed out), or when no part ran: leave a part out
+on purpose with --skip. A part that cannot run here (no CUDA, no data, not built) is reported
+as skipped and does not fail the run.
+
 Each part runs in its own subprocess (`python -m mmtp.benchmarks.parts`), so its peak memory
 is its own; `--in-process` runs them here instead (faster, no per-part peak memory). Threads
 are set per part with `threadpoolctl` and torch.set_num_threads (default: the CPUs this process
@@ -173,6 +177,14 @@ def _bench(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, result, indent=1)
         print(f"written to {args.json}")
+    errored = sorted(name for name, part in result["parts"].items() if part.get("status") == "error")
+    if errored:  # a part that errored is not a measurement: the run fails (skip it on purpose with --skip)
+        print(f"mmtp bench: {len(errored)} part(s) errored: {', '.join(errored)} (leave a part out on purpose "
+              f"with --skip)", file=sys.stderr)
+        return 1
+    if not result["parts"]:
+        print("mmtp bench: no part ran (every part was left out); nothing was measured", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -8,10 +8,12 @@
 
 `module:factory` is imported with the current folder on the path (as `python -m` would).
 
-Exit codes: 0 every selected check ran and none failed (passed, not supported, skipped or
-xfail); 1 a check failed, errored (an adapter raising anything, SystemExit(0) included, is an
-error), an expected failure passed, or the run did not complete; 2 a usage error (an unknown check or file, an
-implementation that cannot be loaded).
+Exit codes: 0 every selected check ran, none failed (passed, not supported, skipped or
+xfail), at least one passed, and every `--require`d capability was there; 1 a check failed or
+errored (an adapter raising anything, SystemExit(0) included, is an error), an expected
+failure passed, nothing was checked (no check passed), a required capability was missing, or
+the run did not complete; 2 a usage error (an unknown check or file, an implementation that
+cannot be loaded).
 Nothing here imports hypothesis or torch until the command runs.
 """
 
@@ -22,9 +24,14 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
-from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile, OutputFile, Text
+from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile, NameList, OutputFile, Text
+
+from .adapter import CAPABILITIES
 
 from .adapters import ADAPTERS, adapters_help
+
+
+REQUIRE = NameList(tuple(CAPABILITIES), "capabilities")
 
 
 def _config_arg(value: str):
@@ -59,7 +66,7 @@ def _conform(args: argparse.Namespace) -> int:
 
     report = run_suite(args.impl, profile=args.profile, seed=args.seed, checks=args.check or None,
                        configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress,
-                       blas_threads=args.blas_threads or None)
+                       blas_threads=args.blas_threads or None, require=args.require)
     print(report.table())
     if args.junit_xml:
         try:
@@ -101,6 +108,9 @@ def register(subparsers) -> None:
     p.add_argument("--xfail", action="append", default=[], type=InputFile(("id list",)), metavar="FILE",
                    help="a file of checks expected to fail, one a line (a passing one fails the run)")
     p.add_argument("--no-shrink", action="store_true", help="report the first failing example without shrinking it")
+    p.add_argument("--require", type=REQUIRE, default=(), metavar="CAP[,CAP...]",
+                   help="capabilities the implementation must have (" + ", ".join(CAPABILITIES) + "): the run fails "
+                        "if it lacks one or a check needing only these is not supported")
     p.add_argument("--list", action="store_true", help="list the checks and exit")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=_conform)

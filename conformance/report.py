@@ -41,6 +41,7 @@ class CheckResult:
     message: str = ""
     falsifying_example: str | None = None
     reproduce: str | None = None
+    requires: tuple[str, ...] = ()  # the capabilities the check needs
 
     @property
     def worst(self) -> Comparison | None:
@@ -81,15 +82,35 @@ class Report:
     warnings: list[str] = field(default_factory=list)
     planned: int | None = None  # how many (check, configuration) results the run was to produce
     threads: dict = field(default_factory=dict)  # the BLAS thread limit and the pools' sizes
+    required: list[str] = field(default_factory=list)  # capabilities the run demands (`--require`)
 
     @property
     def complete(self) -> bool:
         """Every selected check produced a result (a run cut short never passes)."""
         return self.planned is None or len(self.results) >= self.planned
 
+    def unmet(self) -> list[str]:
+        """Why a run without a failure still does not pass: it checked nothing (no check passed:
+        each was not supported, skipped or an expected failure), or a capability it was required
+        to have is not declared, or a check needing only required capabilities was not supported."""
+        reasons = []
+        if not any(r.status == "passed" for r in self.results):
+            reasons.append("no check passed: nothing was checked (every selected check was not supported, skipped "
+                           "or an expected failure)")
+        lacking = [c for c in self.required if c not in self.capabilities]
+        if lacking:
+            reasons.append(f"--require {','.join(lacking)}: the implementation does not declare "
+                           f"{'it' if len(lacking) == 1 else 'them'}")
+        unsupported = sorted({r.name for r in self.results if r.status == "not supported" and r.requires
+                              and set(r.requires) <= set(self.required)})
+        if unsupported:
+            reasons.append(f"--require: {len(unsupported)} check(s) needing only required capabilities were not "
+                           f"supported: {unsupported[:5]}")
+        return reasons
+
     @property
     def passed(self) -> bool:
-        return self.complete and not any(r.status in FAILING for r in self.results)
+        return self.complete and not any(r.status in FAILING for r in self.results) and not self.unmet()
 
     @property
     def exit_code(self) -> int:
@@ -131,6 +152,7 @@ class Report:
             "verdict": "passed" if self.passed else "failed", "exit_code": self.exit_code,
             "counts": self.counts(), "seconds": round(self.seconds, 3),
             "complete": self.complete, "planned": self.planned, "threads": self.threads,
+            "required": self.required, "unmet": self.unmet(),
             "worst_fraction_of_tolerance": worst, "worst_at": where,
             "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
                             "hypothesis": hypothesis.__version__, "platform": platform.platform()},
@@ -169,6 +191,9 @@ class Report:
         if not self.complete:
             case = ET.SubElement(suite, "testcase", classname="mmtp.conformance", name="run completed")
             ET.SubElement(case, "error", message=f"{len(self.results)} of {self.planned} checks ran", type="incomplete")
+        for reason in self.unmet():
+            case = ET.SubElement(suite, "testcase", classname="mmtp.conformance", name="something was checked")
+            ET.SubElement(case, "failure", message=reason, type="vacuous")
         return ET.tostring(suites, encoding="unicode", xml_declaration=True)
 
     def write_junit_xml(self, path) -> None:
@@ -204,6 +229,7 @@ class Report:
                   f"verdict: {'PASSED' if self.passed else 'FAILED'}"
                   + ("" if self.complete else f" (the run did not complete: {len(self.results)} of {self.planned} "
                                               "checks ran)")]
+        lines += [f"  not passed: {reason}" for reason in self.unmet()]
         for r in self.results:
             if r.status == "not supported":
                 lines.append(f"  not supported: {r.name}: {r.message}")

@@ -138,7 +138,7 @@ def _example_repr(example: Any) -> str:
 def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, shrink: bool = True,
               config_name: str = "small", reproduce: str | None = None) -> CheckResult:
     """Run one check as a hypothesis test and return its result."""
-    result = CheckResult(check.name, check.doc, "passed", config_name)
+    result = CheckResult(check.name, check.doc, "passed", config_name, requires=tuple(check.requires))
     missing = [c for c in check.requires if not ctx.has(c)]
     if missing:
         result.status = "not supported"
@@ -267,7 +267,8 @@ def apply_xfail(result: CheckResult, xfail: Iterable[str]) -> CheckResult:
 
 def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable[str] | None = None,
               configs: Sequence[Any] | None = None, skip: Iterable[str] = (), xfail: Iterable[str] = (),
-              shrink: bool = True, progress=None, blas_threads: int | None = 1) -> Report:
+              shrink: bool = True, progress=None, blas_threads: int | None = 1,
+              require: Iterable[str] = ()) -> Report:
     """Run the suite on `impl`: a built-in name ("reference", "torch", "torch64"), "package.module:factory",
     a factory `f(config) -> adapter`, or an adapter (for one configuration).
 
@@ -277,15 +278,26 @@ def run_suite(impl: Any, profile: str = "ci", *, seed: int = 0, checks: Iterable
     (`threadpoolctl.threadpool_limits`; default 1 per process: on a shared machine the
     reference ran ~10x slower with the default pools while another process held a core);
     None leaves them as they are. The report records the limit and the pools' sizes.
+    `require`: capabilities (`mmtp.conformance.adapter.CAPABILITIES`) the implementation must
+    have; a run lacking one, or in which a check needing only required ones was not supported,
+    does not pass (nor does a run in which no check passed: nothing was checked).
     """
+    from .adapter import CAPABILITIES
+
+    require = list(require)
+    unknown = [c for c in require if c not in CAPABILITIES]
+    if unknown:
+        raise ValueError(f"require: unknown capabilities {unknown}; expected some of {sorted(CAPABILITIES)}")
     if blas_threads is not None and (isinstance(blas_threads, bool) or not isinstance(blas_threads, int)
                                      or blas_threads < 1):
         raise ValueError(f"blas_threads: expected an int >= 1 or None, got {blas_threads!r}")
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=blas_threads):
-        return _run_suite(impl, profile, seed=seed, checks=checks, configs=configs, skip=skip, xfail=xfail,
-                          shrink=shrink, progress=progress, blas_threads=blas_threads)
+        report = _run_suite(impl, profile, seed=seed, checks=checks, configs=configs, skip=skip, xfail=xfail,
+                            shrink=shrink, progress=progress, blas_threads=blas_threads)
+    report.required = require
+    return report
 
 
 def _thread_pools() -> list[dict]:
@@ -317,7 +329,8 @@ def _run_suite(impl, profile, *, seed, checks, configs, skip, xfail, shrink, pro
             adapter = load_adapter(impl, config)
             contexts[config_name] = Context(adapter, config)
         if any(matches(p, check.name) for p in skip):
-            results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list"))
+            results.append(CheckResult(check.name, check.doc, "skipped", config_name, message="in the skip list",
+                                       requires=tuple(check.requires)))
             continue
         repro = reproduce_command(impl, profile, seed, check.name, config_name, name_config=name_config)
         r = run_check(check, contexts[config_name], profile=prof, seed=seed, shrink=shrink, config_name=config_name,

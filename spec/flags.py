@@ -20,6 +20,7 @@ is covered without a new test:
                                     time (`mmtp.spec.files.folder_lock`)
     NewFolder()                     a folder the command creates whole (`mmtp.spec.files.atomic_folder`)
     Text(what, pattern)             free text: a name, `module:factory`, a device, a glob
+    NameList(choices, what)         comma-separated names, each one of `choices`
 
 Each kind is also a checker of Python values (`kind.check(value, where)`, a ValueError naming
 `where`), so a record whose fields are set from flags (training settings, encoding options)
@@ -290,7 +291,28 @@ class Text(Kind):
         return text
 
 
-IMPLEMENTATION = Text("a built-in adapter or package.module:factory", r"[A-Za-z_][\w.]*(:[A-Za-z_]\w*)?")
+class NameList(Kind):
+    """Comma-separated names, each one of `choices` (`what` says what they are): a tuple."""
+
+    kind = "names"
+
+    def __init__(self, choices: tuple[str, ...], what: str) -> None:
+        self.choices, self.what = tuple(choices), what
+
+    def describe(self) -> str:
+        return f"{self.what}, comma-separated: some of {', '.join(self.choices)}"
+
+    def __call__(self, text: str) -> tuple[str, ...]:
+        names = tuple(n.strip() for n in str(text).split(","))
+        unknown = [n for n in names if n not in self.choices]
+        if not text.strip() or unknown:
+            raise _refuse(f"expected {self.describe()}; got {text!r}"
+                          + (f" ({', '.join(map(repr, unknown))} unknown)" if text.strip() else ""))
+        return names
+
+
+IMPLEMENTATION = Text("a built-in adapter, package.module:factory or exec:COMMAND",
+                      r"exec:.+|[A-Za-z_][\w.]*(:[A-Za-z_]\w*)?")
 FACTORY = Text("package.module:factory", r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
 DEVICE = Text("a torch device: cpu, cuda or cuda:N", r"cpu|cuda(:[0-9]+)?|mps")
 
@@ -308,5 +330,5 @@ def kind_of(action: argparse.Action) -> Kind | tuple | None:
 
 
 __all__ = ["COUNT", "ConfigArg", "DEVICE", "FACTORY", "IMPLEMENTATION", "INT64_MAX", "InputFile", "InputFolder",
-           "InputPath", "Integer", "Kind", "NewFolder", "OPTIONAL_COUNT", "OPTIONAL_PROCESSES", "OutputFile",
+           "InputPath", "Integer", "Kind", "NameList", "NewFolder", "OPTIONAL_COUNT", "OPTIONAL_PROCESSES", "OutputFile",
            "OutputFolder", "PROCESSES", "Real", "SEED", "Text", "kind_of"]

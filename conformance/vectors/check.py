@@ -8,7 +8,10 @@ weights, and run on each case: `forward` (attention and intermediates where it d
 them), `loss` and `metrics` (Argoverse 1; Argoverse 2 where its `metrics` takes a
 `convention`) on the case's stored predictions. Every output gets a row: the largest
 absolute and relative errors, the tolerance of the adapter's dtype and its reason, and
-passed / FAILED / not supported. The exit code is 0 when nothing failed, 1 otherwise.
+passed / FAILED / not supported. The exit code is 0 when nothing failed and something was
+checked, 1 otherwise: a set with no case, or an implementation that supports none of its
+outputs, checked nothing and does not pass; with `require` (capabilities), an output needing a
+required capability that is not supported fails the run too.
 """
 
 from __future__ import annotations
@@ -54,14 +57,32 @@ class VectorReport:
     dtype: str
     folder: str
     rows: list[Row]
+    required: tuple[str, ...] = ()  # capabilities the run demands (`--require`)
+    lacking: tuple[str, ...] = ()  # those of them the implementation lacks
 
     @property
     def failed(self) -> list[Row]:
         return [r for r in self.rows if r.status == "FAILED"]
 
+    def unmet(self) -> list[str]:
+        """Why a run without a failure does not pass: nothing was checked, or a required
+        capability is missing."""
+        reasons = []
+        if not any(r.status == "passed" for r in self.rows):
+            reasons.append("nothing was checked: " + ("the set holds no case" if not self.rows else
+                                                      "the implementation supports none of the outputs"))
+        if self.lacking:
+            reasons.append(f"--require {','.join(self.lacking)}: the implementation does not support "
+                           f"{'it' if len(self.lacking) == 1 else 'them'}")
+        return reasons
+
+    @property
+    def passed(self) -> bool:
+        return not self.failed and not self.unmet()
+
     @property
     def exit_code(self) -> int:
-        return 1 if self.failed else 0
+        return 0 if self.passed else 1
 
     def worst(self) -> Row | None:
         passed = [r for r in self.rows if r.status == "passed"]
@@ -83,15 +104,16 @@ class VectorReport:
                         if worst else ""))
         for r in self.failed:
             lines.append(f"  FAILED: case {r.case!r}, output {r.output!r}: {r.detail}")
-        lines.append(f"verdict: {'FAILED' if self.failed else 'PASSED'}")
+        lines += [f"  not passed: {reason}" for reason in self.unmet()]
+        lines.append(f"verdict: {'PASSED' if self.passed else 'FAILED'}")
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
         def clean(x):
             return x if not isinstance(x, float) or math.isfinite(x) else str(x)
         return {"format": "mmtp-vectors-report/1", "implementation": self.implementation, "adapter": self.adapter,
-                "dtype": self.dtype, "folder": self.folder, "verdict": "FAILED" if self.failed else "PASSED",
-                "exit_code": self.exit_code,
+                "dtype": self.dtype, "folder": self.folder, "verdict": "PASSED" if self.passed else "FAILED",
+                "exit_code": self.exit_code, "required": list(self.required), "unmet": self.unmet(),
                 "rows": [{k: clean(v) for k, v in asdict(r).items()} for r in self.rows]}
 
     def write_json(self, path) -> None:
@@ -145,25 +167,40 @@ def _takes_convention(method) -> bool:
         return False
 
 
-def check_vectors(root, impl) -> VectorReport:
-    """Run `impl` (a built-in name, "module:factory", a factory or an adapter) through the set at `root`."""
+def check_vectors(root, impl, *, require: tuple[str, ...] = ()) -> VectorReport:
+    """Run `impl` (a built-in name, "module:factory", a factory or an adapter) through the set at
+    `root`. `require`: capabilities it must support (for every output that needs one)."""
+    unknown = [c for c in require if c not in CAPABILITIES]
+    if unknown:
+        raise ValueError(f"require: unknown capabilities {unknown}; expected some of {sorted(CAPABILITIES)}")
     root = Path(root)
     manifest = read_manifest(root)
     verify_files(root, manifest)
     rows: list[Row] = []
     label, dtype = str(impl), "?"
+    declared: set[str] = set()
     for group_name, group in manifest["weights"].items():
         config = Config.from_dict(group["config"])
         weights, _ = load_weights(safe_path(root, group["npz"]), config)
         adapter = load_adapter(impl, config)
         label, dtype = adapter.name, np.dtype(adapter.dtype).name
         caps = set(adapter.capabilities)
+        declared |= caps
         adapter.load_weights(weights)
         for case in manifest["cases"]:
             if case.get("weights") != group_name:
                 continue
             rows += _run_case(root, manifest, case, adapter, caps, dtype)
-    return VectorReport(str(impl) if isinstance(impl, str) else label, label, dtype, str(root), rows)
+    lacking = tuple(c for c in require if c not in declared or any(
+        r.status == "not supported" and _needs(r.output) == c for r in rows))
+    return VectorReport(str(impl) if isinstance(impl, str) else label, label, dtype, str(root), rows,
+                        tuple(require), lacking)
+
+
+def _needs(output: str) -> str:
+    """The capability an output needs."""
+    section = next(s for s in sorted(SECTIONS, key=len, reverse=True) if output.startswith(s + "."))
+    return "attention" if output in _ATTENTION else SECTIONS[section]
 
 
 def _run_case(root, manifest, case, adapter, caps, dtype) -> list[Row]:
@@ -173,7 +210,11 @@ def _run_case(root, manifest, case, adapter, caps, dtype) -> list[Row]:
     outputs = [n for n in arrays if not n.startswith(("input.", "prediction."))]
 
     def tol(output):
-        return overrides.get(output, {}).get(dtype) or manifest["tolerances"][output][dtype]
+        found = overrides.get(output, {}).get(dtype) or manifest["tolerances"][output].get(dtype)
+        if found is None:
+            raise ValueError(f"vector manifest: output {output!r} has no tolerance for {dtype}, the "
+                             f"implementation's dtype (it has {sorted(manifest['tolerances'][output])})")
+        return found
 
     got: dict[str, object] = {}
     unsupported: dict[str, str] = {}
@@ -201,7 +242,7 @@ def _run_case(root, manifest, case, adapter, caps, dtype) -> list[Row]:
     rows = []
     for output in outputs:
         section = next(s for s in sorted(SECTIONS, key=len, reverse=True) if output.startswith(s + "."))
-        need = "attention" if output in _ATTENTION else SECTIONS[section]
+        need = _needs(output)
         if need not in caps or section in unsupported:
             why = unsupported.get(section, f"the adapter lacks {need!r}")
             rows.append(Row(name, output, "not supported", detail=why))

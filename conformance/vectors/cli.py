@@ -4,8 +4,10 @@
         real Argoverse 2 scenes are added when MMTP_ARGOVERSE2_DIR is set (--real N of them)
     mmtp vectors check DIR --impl reference|torch|torch64|onnx|keras|module:factory [--json FILE]
 
-`check` exits 0 when every supported output is within its tolerance, 1 when one is not,
-2 when the set is refused (a hash mismatch, a path leaving the folder, a bad manifest).
+`check` exits 0 when every supported output is within its tolerance (and at least one was
+checked), 1 when one is not, nothing was checked (no case, nothing supported) or a `--require`d
+capability is missing, 2 when the set is refused (a hash mismatch, a path leaving the folder, a
+bad manifest: tolerances that are not finite numbers >= 0 included).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_COUNT, SEED, ConfigArg, InputFolder, NewFolder, OutputFile
 
 from ..adapters import adapters_help
+from ..cli import REQUIRE
 
 
 def _config(value: str):
@@ -44,7 +47,7 @@ def _check(args: argparse.Namespace) -> int:
 
     if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
         sys.path.insert(0, os.getcwd())
-    report = check_vectors(args.dir, args.impl)
+    report = check_vectors(args.dir, args.impl, require=args.require)
     print(report.table())
     if args.json:
         report.write_json(args.json)
@@ -68,6 +71,9 @@ def register(subparsers) -> None:
     c.add_argument("dir", type=InputFolder(("vector set",)), metavar="DIR")
     c.add_argument("--impl", required=True, type=IMPLEMENTATION, metavar="NAME|module:factory",
                    help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
+    c.add_argument("--require", type=REQUIRE, default=(), metavar="CAP[,CAP...]",
+                   help="capabilities the implementation must support (forward, loss, metrics, ...): an output "
+                        "needing one that is not supported fails the run")
     c.add_argument("--json", type=OutputFile((".json",)), metavar="FILE", help="also write the report as JSON")
     c.set_defaults(func=_check)
 
