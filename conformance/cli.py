@@ -9,9 +9,9 @@
 `module:factory` is imported with the current folder on the path (as `python -m` would).
 
 Exit codes: 0 every selected check ran, none failed (passed, not supported, skipped or
-xfail), at least one passed, and every `--require`d capability was there; 1 a check failed or
+xfail), at least one ran, and every `--require`d capability was there; 1 a check failed or
 errored (an adapter raising anything, SystemExit(0) included, is an error), an expected
-failure passed, nothing was checked (no check passed), a required capability was missing, or
+failure passed, nothing was checked (no check ran), a required capability was missing, or
 the run did not complete; 2 a usage error (an unknown check or file, an implementation that
 cannot be loaded).
 Nothing here imports hypothesis or torch until the command runs.

@@ -90,13 +90,12 @@ class Report:
         return self.planned is None or len(self.results) >= self.planned
 
     def unmet(self) -> list[str]:
-        """Why a run without a failure still does not pass: it checked nothing (no check passed:
-        each was not supported, skipped or an expected failure), or a capability it was required
-        to have is not declared, or a check needing only required capabilities was not supported."""
+        """Why a run without a failure still does not pass: it checked nothing (no check ran: each
+        was not supported or skipped), or a capability it was required to have is not declared,
+        or a check needing only required capabilities was not supported."""
         reasons = []
-        if not any(r.status == "passed" for r in self.results):
-            reasons.append("no check passed: nothing was checked (every selected check was not supported, skipped "
-                           "or an expected failure)")
+        if not any(r.status not in ("not supported", "skipped") for r in self.results):
+            reasons.append("no check ran: nothing was checked (every selected check was not supported or skipped)")
         lacking = [c for c in self.required if c not in self.capabilities]
         if lacking:
             reasons.append(f"--require {','.join(lacking)}: the implementation does not declare "

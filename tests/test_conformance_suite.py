@@ -148,7 +148,7 @@ def test_cli_usage_errors_exit_2(capsys):
 def test_cli_refuses_a_json_path_it_cannot_write_before_running(capsys, tmp_path):
     for path in (tmp_path, tmp_path / "no_such_folder" / "report.json"):
         code, out, err = _cli(capsys, "--impl", "reference", "--json", str(path), "--quiet")
-        assert code == 2 and "--json" in err and "expected a file path in an existing folder" in err
+        assert code == 2 and "argument --json" in err and ("ending in .json" in err or "does not exist" in err), err
         assert "verdict" not in out  # nothing ran
 
 
@@ -176,10 +176,11 @@ def test_cli_xfail_and_skip_lists(capsys, tmp_path):
 def test_cli_id_lists_that_are_folders_or_binary_are_named_usage_errors(capsys, tmp_path):
     binary = tmp_path / "skip.bin"
     binary.write_bytes(b"\xff\xfe\x00\x81")
-    for path in (binary, tmp_path):
-        code, _, err = _cli(capsys, "--impl", "reference", "--skip", str(path), "--quiet")
-        assert code == 2 and f"id list '{path}': cannot be read as a text file of check ids" in err, err
-        assert "Traceback" not in err
+    code, _, err = _cli(capsys, "--impl", "reference", "--skip", str(binary), "--quiet")
+    assert code == 2 and f"id list '{binary}': cannot be read as a text file of check ids" in err, err
+    code, _, err = _cli(capsys, "--impl", "reference", "--skip", str(tmp_path), "--quiet")  # refused by argparse
+    assert code == 2 and f"argument --skip: '{tmp_path}' is a folder; expected a file" in err, err
+    assert "Traceback" not in err
 
 
 # ---- capabilities: never silently passed -----------------------------------------------------------
