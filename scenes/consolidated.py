@@ -15,7 +15,8 @@ Layout of `out/` (built beside it and renamed into place when complete, `mmtp.sp
     layout.json          {"format": "mmtp-consolidated", "version": 1, "count": S, "config": {...},
                           "files": [cache file names, in order], "file_sizes": [samples per file],
                           "sources": [cache folders], "manifests": [their manifest.json], "scene_ids": [...],
-                          "digests": {"<name>.npy": {"sha256": ..., "bytes": ...}}}
+                          "digests": {"<name>.npy": {"sha256": ..., "bytes": ...}},
+                          "layout_sha256": the sha256 of the rest (`mmtp.spec.files.with_digest`)}
     agents.npy (S, N, T_h, 5), lanes.npy (S, L, W, 3), future.npy (S, T_f, 2)   as stored (float32 or float64)
     agents_mask.npy (S, N), lanes_mask.npy (S, L)                               bool
     lane_attributes.npy (S, L, 3)                                               int8
@@ -28,8 +29,8 @@ Samples are in the order of `EncodedDataset` over the folders given (file-name o
 folder, folders in the order given), so file-grouped orders stay valid on it.
 
 Reading (`ConsolidatedDataset`) holds the folder to what was written before any sample is
-served: every `.npy` against its sha256 in layout.json (a `.npy` has no checksum of its own),
-layout.json against the arrays (counts, shapes, dtypes, file sizes, scene indices), and every
+served: layout.json against its own digest, every `.npy` against its sha256 in layout.json (a
+`.npy` has no checksum of its own), layout.json against the arrays (counts, shapes, dtypes, file sizes, scene indices), and every
 value against its domain (`cache.check_values`: finite present coordinates, attributes in
 range), a ValueError naming the folder and the array otherwise.
 """
@@ -44,7 +45,8 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec import Config
-from mmtp.spec.files import atomic_folder, check_digest, read_json, sha256_of, write_json
+from mmtp.spec.files import (atomic_folder, check_digest, check_document_digest, read_json, sha256_of, with_digest,
+                             write_json)
 
 from .cache import check_values, count_samples, load_cache_file
 
@@ -53,6 +55,7 @@ VERSION = 1
 ARRAYS = ("agents", "agents_mask", "lanes", "lane_attributes", "lanes_mask", "future", "origin", "heading",
           "current_step")
 EXTRA_ARRAYS = ("scene_index", "target_ids")
+LAYOUT_DIGEST = "layout_sha256"
 
 
 def _cache_files(root: Path) -> list[Path]:
@@ -123,7 +126,7 @@ def consolidate(cache_dirs: Sequence[str | os.PathLike], out: str | os.PathLike)
                   "files": [f"{root.name}/{path.name}" for (root, path), _ in keep], "file_sizes": [n for _, n in keep],
                   "sources": [str(r) for r in roots], "manifests": manifests, "scene_ids": scene_ids,
                   "digests": digests}
-        write_json(tmp / "layout.json", layout, indent=None, sort_keys=True, clean=False)
+        write_json(tmp / "layout.json", with_digest(layout, LAYOUT_DIGEST), indent=None, sort_keys=True, clean=False)
     return out
 
 
@@ -147,6 +150,8 @@ class ConsolidatedDataset:
         layout = read_json(self.root / "layout.json", "consolidated layout")
         if layout.get("format") != FORMAT or layout.get("version") != VERSION:
             raise ValueError(f"{where}: layout.json is not {FORMAT} version {VERSION}")
+        if verify:
+            check_document_digest(layout, LAYOUT_DIGEST, f"{where}: layout.json")
         self.layout = layout
         self.count = _layout_count(layout, where)
         if config is not None:

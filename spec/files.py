@@ -30,6 +30,8 @@ One writer per folder
 Reading
     sha256_of(path), check_digest(path, sha256, what)   the digest the project writes beside data
                                   whose container has none (a consolidated folder's .npy files)
+    with_digest / check_document_digest   an index or manifest (JSON) carrying the sha256 of its own
+                                  canonical content, so that no edit of it passes unseen
     check_zip(path, what)         a zip archive (an .npz, a torch checkpoint) with unique member
                                   names and every member's CRC-32 correct; PyTorch's own reader
                                   checks neither
@@ -469,6 +471,32 @@ def check_digest(path: str | os.PathLike, sha256: Any, what: str, size: Any = No
                          f"was written")
 
 
+def document_digest(document: dict[str, Any], key: str) -> str:
+    """The sha256 of a JSON document without its field `key`, serialised canonically (keys sorted,
+    no spaces, ASCII, no NaN): what `with_digest` records and `check_document_digest` verifies."""
+    body = {k: v for k, v in document.items() if k != key}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def with_digest(document: dict[str, Any], key: str) -> dict[str, Any]:
+    """`document` with `key` set to its own digest (`document_digest`): an index or manifest that
+    carries the checksum its JSON container does not have."""
+    return {**{k: v for k, v in document.items() if k != key}, key: document_digest(document, key)}
+
+
+def check_document_digest(document: dict[str, Any], key: str, where: str) -> None:
+    """Refuse a document whose field `key` is not the digest of the rest (ValueError naming `where`):
+    a changed digit, a dropped entry, an edited name."""
+    recorded = document.get(key)
+    if not isinstance(recorded, str):
+        raise ValueError(f"{where}: has no {key!r} (the digest of its own content)")
+    actual = document_digest(document, key)
+    if actual != recorded:
+        raise ValueError(f"{where}: its content does not match its {key!r} ({actual} computed, {recorded} "
+                         f"recorded); it is not the document that was written")
+
+
 def zip_member_names(archive: zipfile.ZipFile, where: str) -> list[str]:
     """The member names of an open archive, refusing duplicates (a reader would see only one)."""
     names = [info.filename for info in archive.infolist()]
@@ -587,5 +615,5 @@ def buffer_of(write) -> bytes:
 
 __all__ = ["FolderLocked", "HOST", "append_line", "INPUT_KINDS", "LOCK_NAME", "Lock", "STALE_SECONDS", "TEMPORARY", "atomic_folder",
            "atomic_path", "atomic_write", "buffer_of", "check_digest", "check_input", "check_output_file",
-           "check_zip", "clean_temporaries", "folder_lock", "is_temporary", "parse_json", "read_json", "sha256_of",
-           "temporary_name", "write_bytes", "write_json", "write_text", "zip_member_names"]
+           "check_document_digest", "check_zip", "clean_temporaries", "document_digest", "folder_lock", "is_temporary", "parse_json", "read_json", "sha256_of",
+           "temporary_name", "with_digest", "write_bytes", "write_json", "write_text", "zip_member_names"]

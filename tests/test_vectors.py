@@ -17,7 +17,7 @@ import pytest
 from mmtp.cli import main as mmtp_main
 from mmtp.conformance.vectors.check import check_vectors
 from mmtp.conformance.vectors.export import export_vectors
-from mmtp.conformance.vectors.format import read_manifest, verify_files
+from mmtp.conformance.vectors.format import read_manifest, verify_files, write_manifest
 from mmtp.spec.files import sha256_of
 from mmtp.spec import Config, init_weights, load_weights, parameter_shapes, read_npz, small_config
 
@@ -41,7 +41,7 @@ def _rehash(root: Path, relative: str) -> None:
     """Update the manifest's sha256 and size of one file (so a deliberate change passes the hash check)."""
     manifest = json.loads((root / "manifest.json").read_text())
     manifest["files"][relative] = {"sha256": sha256_of(root / relative), "bytes": (root / relative).stat().st_size}
-    (root / "manifest.json").write_text(json.dumps(manifest))
+    write_manifest(root, manifest)  # a deliberate edit, its digest renewed
 
 
 # ---- export then check --------------------------------------------------------------------------------
@@ -96,7 +96,7 @@ def test_paths_cannot_leave_the_folder(vector_set, tmp_path, bad):
     manifest = json.loads((root / "manifest.json").read_text())
     manifest["cases"][0]["file"] = bad
     manifest["files"][bad] = {"sha256": "0" * 64}
-    (root / "manifest.json").write_text(json.dumps(manifest))
+    write_manifest(root, manifest)  # a deliberate edit, its digest renewed
     with pytest.raises(ValueError, match="path"):
         check_vectors(root, "reference")
 
@@ -115,7 +115,7 @@ def test_an_unlisted_file_is_refused(vector_set, tmp_path):
     root = _copy(vector_set, tmp_path)
     manifest = json.loads((root / "manifest.json").read_text())
     del manifest["files"]["cases/ties.npz"]
-    (root / "manifest.json").write_text(json.dumps(manifest))
+    write_manifest(root, manifest)  # a deliberate edit, its digest renewed
     with pytest.raises(ValueError, match=r"'cases/ties\.npz' is used but not listed"):
         check_vectors(root, "reference")
 
@@ -124,7 +124,7 @@ def test_an_array_that_differs_from_its_listing_is_refused(vector_set, tmp_path)
     root = _copy(vector_set, tmp_path)
     manifest = json.loads((root / "manifest.json").read_text())
     manifest["cases"][0]["arrays"]["forward.scores"]["shape"] = [9, 9]
-    (root / "manifest.json").write_text(json.dumps(manifest))
+    write_manifest(root, manifest)  # a deliberate edit, its digest renewed
     with pytest.raises(ValueError, match="arrays differ from the manifest"):
         check_vectors(root, "reference")
 

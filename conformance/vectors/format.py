@@ -10,6 +10,11 @@ Every `.npz` is a plain zip of `.npy` arrays (no pickle); every array name is
 The manifest lists every file with its sha256 and size, every case with its arrays' dtype
 and shape, and the tolerance each output must meet in float32 and float64 with its reason.
 
+The manifest carries the sha256 of its own content, "manifest_sha256" (of the manifest without
+that field, as JSON with keys sorted, no spaces, ASCII: `mmtp.spec.files.document_digest`), so a
+changed tolerance, parameter or listing is refused as a manifest; it lists every file of the set
+and the set holds no file it does not list.
+
 Paths in a manifest are relative POSIX paths inside the folder: no absolute path, no `..`,
 no backslash, and nothing that resolves (through a link) outside it. A file whose sha256
 differs from the manifest's is refused, naming it, before anything is read from it.
@@ -28,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec import read_npz
-from mmtp.spec.files import atomic_write, read_json, sha256_of, write_text
+from mmtp.spec.files import (atomic_write, check_document_digest, read_json, sha256_of, with_digest,  # noqa: F401
+                             write_text)
 
 FORMAT = "mmtp-vectors/1"
 MANIFEST = "manifest.json"
@@ -52,8 +58,12 @@ def safe_path(root: str | os.PathLike, relative: Any, what: str = "manifest") ->
     return target
 
 
+MANIFEST_DIGEST = "manifest_sha256"
+
+
 def write_manifest(root: str | os.PathLike, manifest: Mapping[str, Any]) -> None:
-    text = json.dumps(manifest, indent=1, sort_keys=False, allow_nan=False)
+    """`manifest` with its own digest (`MANIFEST_DIGEST`) into the folder's manifest.json."""
+    text = json.dumps(with_digest(dict(manifest), MANIFEST_DIGEST), indent=1, sort_keys=False, allow_nan=False)
     write_text(Path(root) / MANIFEST, text + "\n", what="vector manifest")
 
 
@@ -68,6 +78,7 @@ def read_manifest(root: str | os.PathLike) -> dict[str, Any]:
     manifest = read_json(path, "vector manifest", max_bytes=_MAX_MANIFEST_BYTES)
     if manifest.get("format") != FORMAT:
         raise ValueError(f"{os.fspath(path)!r}: expected a JSON object with \"format\": {FORMAT!r}")
+    check_document_digest(manifest, MANIFEST_DIGEST, f"vector manifest {os.fspath(path)!r}")
     for key, kind in (("files", dict), ("weights", dict), ("cases", list), ("tolerances", dict)):
         if not isinstance(manifest.get(key), kind):
             raise ValueError(f"{os.fspath(path)!r}: expected {key!r} to be a JSON {kind.__name__}")
@@ -133,29 +144,41 @@ def check_manifest(manifest: Mapping[str, Any], where: str) -> None:
 
 
 def verify_files(root: str | os.PathLike, manifest: Mapping[str, Any]) -> None:
-    """Every listed file: a safe path, present, of the listed size and sha256. Every path the
-    weights and cases name must be listed (so that every byte read is hash-checked)."""
+    """Every listed file: a safe path, present, of the listed size and sha256. The listing and the
+    folder agree both ways: every path the weights and cases name is listed (so that every byte
+    read is hash-checked), every listed file is used, and the folder holds no file it does not list."""
+    where = f"vector set {os.fspath(root)!r}"
     files = manifest["files"]
     for relative, entry in files.items():
-        path = safe_path(root, relative, "manifest files")
+        path = safe_path(root, relative, f"{where}: manifest files")
         if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
-            raise ValueError(f"manifest files: {relative!r} needs a \"sha256\"")
+            raise ValueError(f"{where}: manifest files: {relative!r} needs a \"sha256\"")
         if not path.is_file():
-            raise ValueError(f"vector file {relative!r}: missing")
+            raise ValueError(f"{where}: file {relative!r}: missing")
         if "bytes" in entry and path.stat().st_size != entry["bytes"]:
-            raise ValueError(f"vector file {relative!r}: {path.stat().st_size} bytes, the manifest says "
+            raise ValueError(f"{where}: file {relative!r}: {path.stat().st_size} bytes, the manifest says "
                              f"{entry['bytes']} (sha256 not checked further)")
         actual = sha256_of(path)
         if actual != entry["sha256"]:
-            raise ValueError(f"vector file {relative!r}: sha256 {actual} does not match the manifest's "
+            raise ValueError(f"{where}: file {relative!r}: sha256 {actual} does not match the manifest's "
                              f"{entry['sha256']}; refusing the set")
     named = [g.get("npz") for g in manifest["weights"].values() if isinstance(g, dict)]
     named += [g.get("safetensors") for g in manifest["weights"].values() if isinstance(g, dict) and "safetensors" in g]
     named += [c.get("file") for c in manifest["cases"] if isinstance(c, dict)]
     for relative in named:
-        safe_path(root, relative, "manifest")
+        safe_path(root, relative, f"{where}: manifest")
         if relative not in files:
-            raise ValueError(f"manifest: {relative!r} is used but not listed (with its sha256) under \"files\"")
+            raise ValueError(f"{where}: manifest: {relative!r} is used but not listed (with its sha256) under "
+                             f"\"files\"")
+    unused = sorted(set(files) - set(named))
+    if unused:
+        raise ValueError(f"{where}: manifest lists files no weight group or case uses: {unused[:5]}")
+    base = Path(root)
+    on_disk = sorted(p.relative_to(base).as_posix() for p in base.rglob("*")
+                     if p.is_file() and p.name != MANIFEST and not p.name.startswith("."))
+    unlisted = sorted(set(on_disk) - set(files))
+    if unlisted:
+        raise ValueError(f"{where}: holds files its manifest does not list: {unlisted[:5]}")
 
 
 def read_case_arrays(root: str | os.PathLike, case: Mapping[str, Any]) -> dict[str, np.ndarray]:
