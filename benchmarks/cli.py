@@ -202,8 +202,8 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=PROCESSES, default=2, help="worker processes of the parallel encoding (2)")
     p.add_argument("--data", type=InputFolder(("argoverse2",)), metavar="DIR", help="Argoverse 2 data (default $MMTP_ARGOVERSE2_DIR)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the torch parts run (cpu)")
-    p.add_argument("--part", action="append", default=[], type=Text("a part name or its prefix"), metavar="PREFIX", help="only parts starting so (repeatable)")
-    p.add_argument("--skip", action="append", default=[], type=Text("a part name, prefix or glob"), metavar="PREFIX|GLOB", help="skip these parts (repeatable)")
+    p.add_argument("--part", action="append", default=[], type=Text("a part name or its prefix", example="matmul"), metavar="PREFIX", help="only parts starting so (repeatable)")
+    p.add_argument("--skip", action="append", default=[], type=Text("a part name, prefix or glob", example="suite.*"), metavar="PREFIX|GLOB", help="skip these parts (repeatable)")
     p.add_argument("--part-timeout", type=COUNT, default=600, metavar="S",
                    help="stop a part after S seconds and report it as timed out (600)")
     p.add_argument("--in-process", action="store_true", help="run the parts in this process (no per-part peak memory)")

@@ -99,7 +99,7 @@ def register(subparsers) -> None:
     p.add_argument("--junit-xml", type=OutputFile((".xml",)), metavar="PATH", help="also write a JUnit XML report (one test case per check)")
     p.add_argument("--blas-threads", type=OPTIONAL_PROCESSES, default=1, metavar="N",
                    help="BLAS / OpenMP threads per process during the run (default 1; 0 leaves them as they are)")
-    p.add_argument("--check", action="append", type=Text("a check name, a section or a glob"), metavar="NAME",
+    p.add_argument("--check", action="append", type=Text("a check name, a section or a glob", example="determinism.forward"), metavar="NAME",
                    help="run only these checks (a name, a section such as 'masking', or a glob); repeatable")
     p.add_argument("--config", action="append", type=ConfigArg(), metavar=CONFIG_METAVAR,
                    help="the configuration(s) to run on instead of the profile's, repeatable: " + named_configs_help(None))

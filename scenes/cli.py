@@ -207,7 +207,7 @@ def register(subparsers) -> None:
     enc.add_argument("--synthetic", type=Integer(1, MAX_SYNTHETIC), default=100, metavar="N", help="with PATH synthetic: N scenes")
     enc.add_argument("--seed", type=SEED, default=0, help="with PATH synthetic: the seed")
     enc.add_argument("--workers", type=PROCESSES, default=1, help="worker processes (default 1)")
-    enc.add_argument("--shard", type=Text("I/N", r"[0-9]+/[0-9]+"), metavar="I/N", help="only every N-th item, from the I-th (0-based)")
+    enc.add_argument("--shard", type=Text("I/N", r"[0-9]+/[0-9]+", "0/1"), metavar="I/N", help="only every N-th item, from the I-th (0-based)")
     enc.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     enc.add_argument("--compress", action="store_true", help="zip-compress the cache files")
     enc.add_argument("--strict", action="store_true", help="stop at the first bad item")

@@ -254,7 +254,7 @@ def atomic_folder(out: str | os.PathLike, *, replace: bool = False, what: str = 
     parent = out.parent
     if not parent.is_dir():
         raise ValueError(f"{what} {os.fspath(out)!r}: its folder {os.fspath(parent)!r} does not exist")
-    with folder_lock(parent, name=f".{out.name}.lock", what=what, remove=True):
+    with new_folder_lock(out, what=what):
         clean_temporaries(parent, out.name)
         tmp = temporary_name(out)
         tmp.mkdir()
@@ -291,6 +291,12 @@ def _install_folder(tmp: Path, out: Path, replace: bool, what: str) -> None:
 
 class FolderLocked(ValueError):
     """A folder another process is writing into; the message names that process."""
+
+
+def new_folder_lock(out: str | os.PathLike, what: str = "output folder"):
+    """The lock `atomic_folder` holds while it builds `out`: `.<name>.lock` beside it."""
+    out = Path(out)
+    return folder_lock(out.parent, name=f".{out.name}.lock", what=what, remove=True)
 
 
 def _process_start(pid: int) -> str | None:
@@ -615,5 +621,5 @@ def buffer_of(write) -> bytes:
 
 __all__ = ["FolderLocked", "HOST", "append_line", "INPUT_KINDS", "LOCK_NAME", "Lock", "STALE_SECONDS", "TEMPORARY", "atomic_folder",
            "atomic_path", "atomic_write", "buffer_of", "check_digest", "check_input", "check_output_file",
-           "check_document_digest", "check_zip", "clean_temporaries", "document_digest", "folder_lock", "is_temporary", "parse_json", "read_json", "sha256_of",
+           "check_document_digest", "check_zip", "clean_temporaries", "document_digest", "folder_lock", "is_temporary", "new_folder_lock", "parse_json", "read_json", "sha256_of",
            "temporary_name", "with_digest", "write_bytes", "write_json", "write_text", "zip_member_names"]

@@ -273,12 +273,12 @@ class NewFolder(OutputFolder):
 
 class Text(Kind):
     """Free text (`what` says which): a name, `module:factory`, a device, a pattern; `pattern`,
-    if given, is a regular expression the whole value must match."""
+    if given, is a regular expression the whole value must match; `example`, a valid value."""
 
     kind = "text"
 
-    def __init__(self, what: str, pattern: str | None = None) -> None:
-        self.what, self.pattern = what, pattern
+    def __init__(self, what: str, pattern: str | None = None, example: str | None = None) -> None:
+        self.what, self.pattern, self.example = what, pattern, example
 
     def describe(self) -> str:
         return self.what
@@ -312,9 +312,9 @@ class NameList(Kind):
 
 
 IMPLEMENTATION = Text("a built-in adapter, package.module:factory or exec:COMMAND",
-                      r"exec:.+|[A-Za-z_][\w.]*(:[A-Za-z_]\w*)?")
-FACTORY = Text("package.module:factory", r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
-DEVICE = Text("a torch device: cpu, cuda or cuda:N", r"cpu|cuda(:[0-9]+)?|mps")
+                      r"exec:.+|[A-Za-z_][\w.]*(:[A-Za-z_]\w*)?", "reference")
+FACTORY = Text("package.module:factory", r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*", "json:loads")
+DEVICE = Text("a torch device: cpu, cuda or cuda:N", r"cpu|cuda(:[0-9]+)?|mps", "cpu")
 
 
 def kind_of(action: argparse.Action) -> Kind | tuple | None:

@@ -93,3 +93,45 @@ def scratch(tmp_path_factory):
         counter["n"] += 1
         return tmp_path_factory.mktemp(f"probe{counter['n']}")
     return make
+
+
+@pytest.fixture(scope="session")
+def samples(tmp_path_factory):
+    """One valid sample of each file format (`entry_points.FORMATS`), made on first use."""
+    from entry_points import Samples
+
+    return Samples(tmp_path_factory.mktemp("samples"))
+
+
+UNACTIONABLE = ("need at least one array", "range() arg", "DecodeError", "index out of range", "KeyError",
+                "has no attribute", "NoneType", "not subscriptable", "unhashable", "division by zero",
+                "object is not", "values to unpack", "IndexError", "AttributeError", "TypeError")
+"""Phrases of messages a user cannot act on: an error with one of them is a defect wherever it comes from."""
+
+
+def check_command_outcome(argv: list[str], status: int, stderr: str, entry: str | None = None) -> str:
+    """The outcome rule for a command (`test_fuzz_cli.check_outcome`, for any command): exit status
+    0, 1 or 2; never a traceback; a failure with status 2 is one line from argparse or from mmtp
+    that names an argument (a value given, a flag, a file under a path given); no unactionable
+    message. Returns the outcome recorded."""
+    entry = entry or f"mmtp {' '.join(w for w in argv[:2] if not w.startswith('-') and '/' not in w)}"
+    assert status in (0, 1, 2, 130), (argv, status, stderr)
+    assert "Traceback" not in stderr, (argv, stderr)
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    own = [ln for ln in lines if ln.startswith("mmtp ") and ": error: " in ln]  # the command's own errors
+    bad = [p for p in UNACTIONABLE for ln in own if p in ln]
+    assert not bad, (argv, f"an unactionable message ({bad}): {own}")
+    if status == 2:
+        assert lines, (argv, "exit 2 without a message")
+        last = lines[-1]
+        argparse_error = "error:" in last and any(ln.startswith("usage:") for ln in lines)
+        mmtp_error = last.startswith("mmtp ") and ": error: " in last
+        assert argparse_error or mmtp_error, (argv, stderr)
+        named = [a for a in argv if len(a) > 2 and a in last] + [f for f in argv if f.startswith("--") and f in last]
+        named += [p for a in argv if os.sep in a for p in [os.path.basename(a.rstrip(os.sep))] if len(p) > 2 and p in last]
+        assert named or "synthetic" in last or argparse_error and "argument" in last, (argv, last)
+        outcome = "refused (argparse)" if argparse_error else "refused (mmtp)"
+    else:
+        outcome = f"exit {status}"
+    record(entry, outcome)
+    return outcome
