@@ -48,6 +48,8 @@ from .encoding import Sample
 FORMAT_VERSION = 1
 DTYPES = ("float32", "float64")
 _FLOAT_KEYS = ("agents", "lanes", "future")
+FILE_KEYS = SAMPLE_KEYS + ("origin", "heading", "current_step", "track_ids", "lane_table", "agent_index", "lane_index")
+"""The arrays of a cache file (besides `meta`), every one of them always written."""
 
 
 def sample_arrays(samples: Iterable[Sample], config: Config, dtype: str = "float32",
@@ -129,9 +131,11 @@ def load_cache_file(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
         raise ValueError(f"{where}: has a meta entry that is not a JSON object")
     if meta.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{where}: cache format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}")
-    missing = [k for k in SAMPLE_KEYS + ("current_step",) if k not in arrays]
-    if missing:
-        raise ValueError(f"{where}: missing arrays {missing}")
+    missing = [k for k in FILE_KEYS if k not in arrays]
+    unexpected = sorted(set(arrays) - set(FILE_KEYS))
+    if missing or unexpected:
+        raise ValueError(f"{where}: holds other arrays than a cache file's: missing {missing}, unexpected "
+                         f"{unexpected}")
     count = arrays["current_step"].shape[0] if arrays["current_step"].ndim == 1 else -1
     wrong = [k for k in SAMPLE_KEYS if arrays[k].ndim < 1 or arrays[k].shape[0] != count]
     if count < 0 or wrong:
@@ -257,5 +261,5 @@ def load_samples(path: str | Path) -> list[Sample]:
     return out
 
 
-__all__ = ["DTYPES", "FORMAT_VERSION", "INDEX", "check_values", "count_samples", "index_entries",
+__all__ = ["DTYPES", "FILE_KEYS", "FORMAT_VERSION", "INDEX", "check_values", "count_samples", "index_entries",
            "load_cache_file", "load_samples", "sample_arrays", "save_samples", "slot_ids"]

@@ -216,7 +216,7 @@ def _make_cache_folder(samples, folder):
     from mmtp.scenes.sources import synthetic_items
 
     out = folder / "caches"
-    encode_dataset(synthetic_items(3, seed=1), out, CONFIG, EncodingOptions(max_samples_per_scene=2),
+    encode_dataset(synthetic_items(3, seed=1), out, CONFIG, EncodingOptions(targets="all", max_samples_per_scene=3),
                    progress=False)
     return out
 
