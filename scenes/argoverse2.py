@@ -8,8 +8,10 @@ A scenario folder holds `scenario_<id>.parquet` (one row per track and timestep,
   displacement: stationary agents keep a meaningful heading); `present` from the rows that
   exist (a timestep without a row is a gap, zero-padded in histories). The `observed` column
   only sets the default current step: the focal track's last observed step (49).
-- object types: the dataset's own (`vehicle`, `pedestrian`, ...); an unrecognised type string
-  becomes "unknown".
+- time: `timestep` is the 10 Hz step index; timesteps that do not advance by one (the median
+  gap: times in another unit) are refused.
+- object types: the dataset's own (`vehicle`, `pedestrian`, ...), one per track (a track whose
+  type changes is refused); an unrecognised type string becomes "unknown".
 - focal track: `focal_track_id` (one value per file, and it must be one of the tracks).
 - map: `load_av2_map`, lanes from `lane_segments` with attributes
       turn_direction      derived from the centreline's heading change (`lanes.turn_direction`)
@@ -38,7 +40,7 @@ import numpy as np
 from .lanes import centreline_from_boundaries, check_coordinates, turn_direction
 from .map_protocol import Lane, LaneSet
 from .scene import OBJECT_TYPES, Scene, Tracks
-from .tables import (check_grid, check_one_row_per_step, check_one_type_per_track, check_types, column,
+from .tables import (check_grid, check_one_row_per_step, check_one_type_per_track, check_rate, check_types, column,
                      first_appearance, read_table, require_columns)
 
 SCENARIO_COLUMNS = ("track_id", "object_type", "timestep", "position_x", "position_y", "heading",
@@ -175,6 +177,7 @@ def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     if timestep.min() < 0:
         raise ValueError(f"{path}: negative timestep {int(timestep.min())}")
     ids, track, first = first_appearance(track_id)
+    check_rate(np.unique(timestep), 1, path, "timestep", 0, "steps")
     check_grid(len(ids), float(timestep.max()), path)
     num_steps = int(timestep.max()) + 1
     check_one_row_per_step(track, timestep, num_steps, ids, path, unit="timestep")

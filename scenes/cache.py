@@ -105,11 +105,13 @@ def sample_arrays(samples: Iterable[Sample], config: Config, dtype: str = "float
 
 def save_samples(path: str | Path, samples: Iterable[Sample], config: Config, *, meta: dict[str, Any] | None = None,
                  dtype: str = "float32", compress: bool = False, count: int | None = None, clean: bool = True) -> Path:
-    """One cache file holding `samples` (all from one scene), written atomically. `count`: see
+    """One cache file holding `samples` (all from one scene), written atomically, its values held to
+    what `load_cache_file` admits (`check_values`) first. `count`: see
     `sample_arrays` (needed when `samples` is an iterator). `clean`: remove the temporaries of
     this name left by killed writers first (`encode_dataset` cleans its folder once instead)."""
     path = Path(path)
     arrays = sample_arrays(samples, config, dtype, count)
+    check_values(arrays, {"config": config.to_dict()}, f"cache file {str(path)!r}")  # what is written reads back
     arrays["meta"] = np.array(json.dumps({"format_version": FORMAT_VERSION, **(meta or {})}, sort_keys=True))
     with atomic_write(path, clean=clean, what="cache file") as f:
         (np.savez_compressed if compress else np.savez)(f, **arrays)

@@ -150,11 +150,17 @@ def collate(items: Sequence[dict[str, Any]], dtype: torch.dtype = torch.float32)
         if isinstance(values[0], str):
             batch[key] = values
             continue
-        array = np.stack([np.asarray(v) for v in values])
+        arrays = [np.asarray(v) for v in values]
+        integer = [np.issubdtype(a.dtype, np.integer) for a in arrays]
+        if any(integer):  # each cast on its own: stacking int64 with uint64 would give float64
+            if not all(integer):
+                raise ValueError(f"collate: {key!r} is an integer array in some items and not in others")
+            batch[key] = torch.from_numpy(np.stack([exact_integers(f"collate: item {i}: {key!r}", a)
+                                                    for i, a in enumerate(arrays)]))
+            continue
+        array = np.stack(arrays)
         if array.dtype == np.bool_:
             batch[key] = torch.from_numpy(array)
-        elif np.issubdtype(array.dtype, np.integer):
-            batch[key] = torch.from_numpy(exact_integers(f"collate: {key!r}", array))
         elif key in ("origin", "heading"):
             batch[key] = torch.from_numpy(array.astype(np.float64))  # city coordinates need float64
         else:

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec import SAMPLE_KEYS, WINDOWS, Config
+from mmtp.spec.flags import COUNT
 
 from .frame import Frame
 from .scene import DYNAMIC_TYPES, OBJECT_TYPES, Scene
@@ -78,17 +79,14 @@ class EncodingOptions:
                               ("target_history", HISTORY_MODES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"EncodingOptions.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
-        if not isinstance(self.step_stride, int) or self.step_stride < 1:
-            raise ValueError(f"EncodingOptions.step_stride: expected an int >= 1, got {self.step_stride!r}")
+        COUNT.check(self.step_stride, "EncodingOptions.step_stride")  # the domain --stride declares
         for name in ("target_types", "neighbour_types"):
             value = tuple(getattr(self, name))
             unknown = sorted(set(value) - set(OBJECT_TYPES))
             if unknown:
                 raise ValueError(f"EncodingOptions.{name}: unknown types {unknown}; expected some of {OBJECT_TYPES}")
             object.__setattr__(self, name, value)
-        m = self.max_samples_per_scene
-        if m is not None and (not isinstance(m, int) or m < 1):
-            raise ValueError(f"EncodingOptions.max_samples_per_scene: expected None or an int >= 1, got {m!r}")
+        COUNT.check(self.max_samples_per_scene, "EncodingOptions.max_samples_per_scene", optional=True)
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)

@@ -10,8 +10,9 @@ frame, at a denser set of timestamps that includes every sweep) and `map/log_map
   their column types checked against av2-api's (`COLUMN_TYPES`: a bool `tx_m` is refused);
   an empty ego-pose table is a ValueError naming it.
 - step grid: the annotated sweeps, each assigned to step round((t - t_0) / 100 ms) with t_0 the
-  first sweep. The shared logs' sweeps sit within 3.3 ms of that 10 Hz grid; a sweep more than
-  25 ms off it raises ValueError, two sweeps on one step raise, and a dropped sweep leaves an
+  first sweep. Sweeps that do not advance by 100 ms (the median gap: timestamps in another unit
+  than nanoseconds) are refused, and so is a timestamp that int64 cannot hold. The shared logs'
+  sweeps sit within 3.3 ms of that 10 Hz grid; a sweep more than 25 ms off it raises ValueError, two sweeps on one step raise, and a dropped sweep leaves an
   unobserved step. Positions are the raw annotated ones (no interpolation, no smoothing), so a
   sample's ground truth is exactly the annotation rows.
 - city pose of a cuboid: R_city = R_ego R_object, t_city = R_ego t_object + t_ego, with the
@@ -20,7 +21,8 @@ frame, at a denser set of timestamps that includes every sweep) and `map/log_map
   Argoverse 2); a missing one raises ValueError.
 - velocities: `kinematics.velocities_from_positions` over the true sweep times (backward
   differences; the first step of a run takes the forward difference).
-- tracks: one per `track_uuid`; gaps in a track stay gaps (not interpolated). The ego vehicle is
+- tracks: one per `track_uuid`, of one category (a track whose category changes is refused);
+  gaps in a track stay gaps (not interpolated). The ego vehicle is
   a track of its own, "ego" (type vehicle), from the ego poses at the sweeps; EGO_VEHICLE
   annotation rows (log 3b3570b4 has them, at the ego origin) are dropped as duplicates of it.
 - object types: `CATEGORY_TYPES` maps the sensor taxonomy onto the forecasting one. BICYCLE,

@@ -56,6 +56,9 @@ class Argument:
     def __repr__(self) -> str:
         return f"Argument({self.name}: {self.kind!r})"
 
+    def _repr_pretty_(self, printer, cycle) -> None:  # how hypothesis prints a drawn one
+        printer.text(repr(self))
+
 
 @dataclass(frozen=True)
 class Command:
@@ -76,6 +79,9 @@ class Command:
 
     def __repr__(self) -> str:
         return f"Command(mmtp {self.name})"
+
+    def _repr_pretty_(self, printer, cycle) -> None:
+        printer.text(repr(self))
 
 
 def _walk(parser: argparse.ArgumentParser, words: tuple[str, ...]):
@@ -329,6 +335,53 @@ class Samples:
         return dst
 
 
+# ---- dataset readers -----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Reader:
+    """A dataset reader (a kind of `mmtp.scenes.sources.KINDS`), as the tests rewrite its files:
+    `write(scene, folder) -> item path`; the table file holding the rows (`table(item)`), its time
+    column (`time`, advancing by `step` per 10 Hz step, the other times of the file that must move
+    with it in `also`), and its type column (`type`, the values it admits in `types`)."""
+
+    kind: str
+    write: Callable[[Any, Path], Path]
+    table: Callable[[Path], list[Path]]
+    time: str
+    step: float
+    type: str
+    types: tuple[str, ...]
+    integer_time: bool
+
+
+def _write_av2(scene, folder):
+    from mmtp.scenes.writers import write_av2_scenario
+
+    return write_av2_scenario(scene, folder / "scenario", scenario_id="s")
+
+
+def _write_log(scene, folder):
+    from mmtp.scenes.writers import write_sensor_log
+
+    return write_sensor_log(scene, folder / "log")
+
+
+def _write_av1(scene, folder):
+    from mmtp.scenes.writers import write_argoverse1_csv
+
+    return write_argoverse1_csv(scene, folder / "seq.csv")
+
+
+READERS: dict[str, Reader] = {r.kind: r for r in [
+    Reader("argoverse2", _write_av2, lambda item: [next(item.glob("scenario_*.parquet"))], "timestep", 1, "object_type",
+           ("vehicle", "pedestrian", "cyclist", "bus", "motorcyclist"), True),
+    Reader("sensor_log", _write_log, lambda item: [item / "annotations.feather", item / "city_SE3_egovehicle.feather"],
+           "timestamp_ns", 100_000_000, "category", ("REGULAR_VEHICLE", "PEDESTRIAN", "BICYCLIST", "BUS"), True),
+    Reader("argoverse1", _write_av1, lambda item: [item], "TIMESTAMP", 0.1, "OBJECT_TYPE", ("OTHERS", "AV"), False),
+]}
+"""Every reader of a dataset's files (synthetic scenes are generated, not read)."""
+
+
 # ---- command lines -----------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -460,6 +513,7 @@ def argv_paths(argv: list[str]) -> list[str]:
     return [a for a in argv if os.sep in a or os.path.exists(a)]
 
 
-__all__ = ["Argument", "CONFIG", "Command", "FORMATS", "Format", "RECIPES", "Recipe", "Samples", "argv_paths",
+__all__ = ["Argument", "CONFIG", "Command", "FORMATS", "Format", "READERS", "RECIPES", "Reader", "Recipe", "Samples",
+           "argv_paths",
            "command", "commands", "example_value", "fast_commands", "formats_named_by_arguments", "invocation",
            "names_one_of", "same"]
