@@ -68,7 +68,8 @@ from mmtp.spec.files import (HOST, FolderLocked, append_line, clean_temporaries,
 
 from .cache import DTYPES, FORMAT_VERSION, INDEX, count_samples, index_entries, save_samples
 from .encoding import EncodingOptions, SceneEncoder
-from .sources import SourceItem, check_map_factory, discover, load_item, select
+from . import sources
+from .sources import SourceItem, check_load_options, discover, load_item, select
 
 MAX_IN_FLIGHT_PER_WORKER = 4
 _OUTPUT_ERRORS = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
@@ -215,9 +216,13 @@ def write_index(out: Path, new_counts: dict[str, int] | None = None) -> dict[str
     raise ValueError(f"{out / INDEX}: another shard kept it locked for 10 s")
 
 
-def _watch_parent(parent: int) -> None:
-    """Worker initializer: exit as soon as the process that started the pool is gone (killed
-    with SIGKILL, it cannot tell its workers), instead of waiting for work forever."""
+def _start_worker(parent: int, readers: list) -> None:
+    """Worker initializer: the parent's table of readers (one registered at run time reaches a
+    worker started by spawn or forkserver too), and exit as soon as the process that started the
+    pool is gone (killed with SIGKILL, it cannot tell its workers), instead of waiting for work
+    forever."""
+    sources.READERS[:] = readers
+
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(0.5)
@@ -227,7 +232,7 @@ def _watch_parent(parent: int) -> None:
 
 
 def _pool(workers: int) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=workers, initializer=_watch_parent, initargs=(os.getpid(),))
+    return ProcessPoolExecutor(max_workers=workers, initializer=_start_worker, initargs=(os.getpid(), sources.READERS))
 
 
 def _run_pool(todo: list[SourceItem], out: str, settings: EncodeSettings, workers: int, record) -> None:
@@ -282,7 +287,7 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
         raise ValueError(f"dtype: expected one of {DTYPES}, got {dtype!r}")
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers (--workers): expected an int >= 1, got {workers!r}")
-    check_map_factory(av1_map)
+    check_load_options(av1_map=av1_map, allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: is a file; the output is a folder (one cache file per scenario)")

@@ -11,7 +11,7 @@ is covered without a new test:
     Real(low, high, open_low, open_high)   a finite number in the interval
     InputFile(formats)              an existing file, not a folder, of one of `formats`
     InputFolder(formats)            an existing folder of one of `formats`
-    InputPath(formats, names)       an existing file or folder, or one of `names` (`synthetic[:SEED]`)
+    InputPath(formats, text_items)  an existing file or folder, or a text naming an item (`synthetic:3`)
     ConfigArg()                     a named configuration or a Config JSON file
     OutputFile(suffixes)            a file to write: its folder exists, it is not a folder, and its
                                     suffix is one the command writes (no other format is written
@@ -35,6 +35,7 @@ import argparse
 import math
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -144,15 +145,22 @@ OPTIONAL_PROCESSES = Integer(0, 4096)  # ... or 0 for "in this process" / "the l
 
 
 class _Path(Kind):
-    def __init__(self, formats: tuple[str, ...] = (), names: tuple[str, ...] = (), prefixes: tuple[str, ...] = ()) -> None:
-        self.formats, self.names, self.prefixes = tuple(formats), tuple(names), tuple(prefixes)
+    """`formats`: what the path holds; `names`: texts that are no path but name an input (the named
+    configurations); `text_items`: a callable saying whether a text names an item that is no path
+    (`synthetic:3`, for a dataset reader's text items), read when called, so a reader registered
+    later counts; `example`: a valid value that is no path."""
+
+    def __init__(self, formats: tuple[str, ...] = (), names: tuple[str, ...] = (),
+                 text_items: Callable[[str], bool] | None = None, example: str | None = None) -> None:
+        self.formats, self.names, self.text_items = tuple(formats), tuple(names), text_items
+        self.example = example if example is not None else (names[0] if names else None)
 
     def special(self, text: str) -> bool:
-        return text in self.names or any(text.startswith(p) for p in self.prefixes)
+        return text in self.names or (self.text_items is not None and bool(self.text_items(text)))
 
     def describe(self) -> str:
         what = f"{self.kind}" + (f" ({' or '.join(self.formats)})" if self.formats else "")
-        extra = [*self.names, *(f"{p}..." for p in self.prefixes)]
+        extra = [*self.names] + ([f"an item such as {self.example}"] if self.text_items is not None else [])
         return what + (f" or one of {', '.join(extra)}" if extra else "")
 
 
@@ -198,8 +206,7 @@ class InputPath(_Path):
             return text
         if not os.path.lexists(text):
             raise _refuse(f"no such file or folder: {text!r}" + (
-                f" (nor one of {', '.join([*self.names, *(p + '...' for p in self.prefixes)])})"
-                if self.names or self.prefixes else ""))
+                f" (nor {self.describe().split(' or ', 1)[1]})" if self.names or self.text_items else ""))
         return text
 
 

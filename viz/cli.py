@@ -18,6 +18,7 @@ import re
 from pathlib import Path
 
 from mmtp.spec import CONFIG_METAVAR, Config, named_configs_help
+from mmtp.scenes.sources import is_text_item
 from mmtp.spec.flags import OPTIONAL_COUNT, SEED, ConfigArg, InputFile, InputPath, OutputFolder
 
 
@@ -55,7 +56,7 @@ def _plot(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("plot", help="the paper's Fig. 3 (predictions) and Fig. 4 (per-mode attention)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scene", type=InputPath(("scene", "cache file"), names=("synthetic",), prefixes=("synthetic:",)),
+    p.add_argument("scene", type=InputPath(("scene", "cache file"), text_items=is_text_item, example="synthetic"),
                    metavar="SCENE", help="synthetic[:SEED], an Argoverse 2 scenario or sensor log, "
                                                   "or a cache .npz")
     which = p.add_mutually_exclusive_group()

@@ -48,7 +48,7 @@ def _check(args: argparse.Namespace) -> int:
     if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
         sys.path.insert(0, os.getcwd())
     report = check_vectors(args.dir, args.impl, require=args.require)
-    print(report.table())
+    print(report.table(every_row=args.every_row))
     if args.json:
         report.write_json(args.json)
         print(f"report written to {args.json}")
@@ -59,7 +59,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("vectors", help="golden vectors: export a language-neutral set, check an implementation")
     sub = p.add_subparsers(dest="vectors_command", metavar="ACTION")
     e = sub.add_parser("export", help="write a vector set from the reference (float64)")
-    e.add_argument("dir", type=NewFolder(), metavar="DIR")
+    e.add_argument("dir", type=NewFolder(), metavar="DIR", help="a new (or, with --overwrite, an existing) folder for the set")
     e.add_argument("--config", type=ConfigArg(), default="small", metavar=CONFIG_METAVAR,
                    help=named_configs_help(default="small: a set of about 1 MB"))
     e.add_argument("--seed", type=SEED, default=0, help="weights and cases seed (default 0)")
@@ -68,13 +68,17 @@ def register(subparsers) -> None:
     e.add_argument("--overwrite", action="store_true", help="replace the files of an existing set")
     e.set_defaults(func=_export)
     c = sub.add_parser("check", help="run an implementation through a vector set (exit 1 on any failure)")
-    c.add_argument("dir", type=InputFolder(("vector set",)), metavar="DIR")
+    c.add_argument("dir", type=InputFolder(("vector set",)), metavar="DIR",
+                   help="a vector set's folder (its manifest.json), e.g. tests/data/vectors/small")
     c.add_argument("--impl", required=True, type=IMPLEMENTATION, metavar="NAME|module:factory",
                    help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
     c.add_argument("--require", type=REQUIRE, default=(), metavar="CAP[,CAP...]",
                    help="capabilities the implementation must support (forward, loss, metrics, ...): an output "
                         "needing one that is not supported fails the run")
-    c.add_argument("--json", type=OutputFile((".json",)), metavar="FILE", help="also write the report as JSON")
+    c.add_argument("--json", type=OutputFile((".json",)), metavar="FILE",
+                   help="also write the report as JSON (every case and output)")
+    c.add_argument("--every-row", action="store_true",
+                   help="one line per case and output (default: each output's worst case, failures in full)")
     c.set_defaults(func=_check)
 
     def usage(args: argparse.Namespace) -> int:

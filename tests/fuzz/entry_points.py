@@ -27,7 +27,7 @@ import numpy as np
 
 from mmtp.cli import build_parser
 from mmtp.spec import Config, init_weights, save_weights, small_config
-from mmtp.spec.flags import (ConfigArg, InputFile, InputFolder, InputPath, Integer, Kind, NameList, NewFolder,
+from mmtp.spec.flags import (ConfigArg, InputFile, InputFolder, InputPath, Integer, NameList, NewFolder,
                              OutputFile, OutputFolder, Real, Text, kind_of)
 
 CONFIG = small_config()
@@ -424,8 +424,8 @@ def example_value(argument: Argument, samples: Samples, out: Path, recipe: Recip
     if isinstance(kind, ConfigArg):
         return "small"
     if isinstance(kind, (InputFile, InputFolder, InputPath)):
-        if kind.names:
-            return kind.names[0]
+        if kind.example is not None:
+            return kind.example
         return str(samples.path(recipe.inputs.get(argument.name, kind.formats[0])))
     if isinstance(kind, OutputFile):
         return str(out / f"out-{argument.action.dest}{kind.suffixes[0]}")

@@ -27,19 +27,16 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 from pathlib import Path
 
 import numpy as np
-import pytest
 from conftest import LONG, check_command_outcome, examples, probe, record
-from entry_points import CONFIG, READERS, RECIPES, commands, fast_commands, invocation
+from entry_points import CONFIG, READERS, RECIPES, commands, invocation
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from mmtp.cli import build_parser, main
-from mmtp.spec.flags import (INT64_MAX, InputFile, InputFolder, InputPath, Integer, Kind, NewFolder, OutputFile,
-                             OutputFolder, Real, kind_of)
+from mmtp.spec.flags import INT64_MAX, InputFile, InputFolder, InputPath, Integer, Kind, OutputFile, Real, kind_of
 
 # ---- arguments ---------------------------------------------------------------------------------------------
 
@@ -294,7 +291,7 @@ def _poisoned_cache_folder(samples, folder: Path, poison: str, seed: int) -> Pat
 @given(data=st.data())
 def test_stored_values_outside_their_domain_are_refused_where_they_enter(samples, scratch, capsys, data):
     from mmtp.scenes.cache import load_cache_file
-    from mmtp.scenes.consolidated import ConsolidatedDataset, consolidate
+    from mmtp.scenes.consolidated import consolidate
     from mmtp.scenes.dataset import EncodedDataset
 
     poison = data.draw(st.sampled_from(sorted(POISONS)), label="poison")
@@ -466,7 +463,7 @@ def _table_io(path: Path):
 def test_time_stamps_at_the_rate_and_one_type_per_track(scratch, data):
     import pyarrow as pa
 
-    from mmtp.scenes.sources import detect, discover, load_item
+    from mmtp.scenes.sources import discover, load_item
     from mmtp.scenes.synthetic import generate_scene
 
     kind = data.draw(st.sampled_from(sorted(READERS)), label="reader")
