@@ -218,8 +218,11 @@ def check_vectors(root, impl, *, require: tuple[str, ...] = ()) -> VectorReport:
 
 
 def _needs(output: str) -> str:
-    """The capability an output needs."""
+    """The capability an output needs (Argoverse 2's metrics: `metrics_argoverse2`, where the suite
+    defines it)."""
     section = next(s for s in sorted(SECTIONS, key=len, reverse=True) if output.startswith(s + "."))
+    if section == "metrics.argoverse2" and "metrics_argoverse2" in CAPABILITIES:
+        return "metrics_argoverse2"
     return "attention" if output in _ATTENTION else SECTIONS[section]
 
 
