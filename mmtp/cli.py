@@ -99,7 +99,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         hint = missing_extra_hint(exc)
         kind = "" if isinstance(exc, (ValueError, FileNotFoundError)) or hint else f"{type(exc).__name__}: "
-        print(f"mmtp {args.command}: error: {kind}{exc}{': ' + hint if hint else ''}", file=sys.stderr)
+        message = " ".join(f"{kind}{exc}{': ' + hint if hint else ''}".split())  # one line, whatever a library said
+        print(f"mmtp {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 

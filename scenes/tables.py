@@ -72,7 +72,7 @@ def read_table(path: str | Path, fmt: str, columns: Sequence[str] | None = None)
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such file") from None
     except (pa.ArrowException, OSError, ValueError, TypeError, IndexError, KeyError) as exc:
-        raise ValueError(f"{path}: not a readable {fmt} file ({type(exc).__name__}: {exc})") from None
+        raise ValueError(f"{path}: not a readable {fmt} file ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
     return table
 
 

@@ -67,8 +67,14 @@ class OnnxAdapter(Adapter):
                         f"onnxruntime {onnxruntime.__version__}")
         self._graph = None
         if self.model_path is not None:
-            self._graph = onnx.load(self.model_path)
-            stored = stored_config(self._graph)
+            try:
+                self._graph = onnx.load(self.model_path)
+            except Exception as exc:  # a protobuf that does not parse, a folder, no permission, ...
+                raise ValueError(f"ONNX model {self.model_path!r}: not a readable ONNX model ({exc})") from None
+            try:
+                stored = stored_config(self._graph)
+            except ValueError as exc:  # no or an unusable configuration inside
+                raise ValueError(f"ONNX model {self.model_path!r}: {exc}") from None
             if stored != config:
                 diff = {k: (v, stored.to_dict()[k]) for k, v in config.to_dict().items() if stored.to_dict()[k] != v}
                 raise ValueError(f"model_path {self.model_path!r}: exported for another configuration: {diff} "

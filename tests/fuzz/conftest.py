@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 import time
 from collections import Counter
@@ -103,9 +104,9 @@ def samples(tmp_path_factory):
     return Samples(tmp_path_factory.mktemp("samples"))
 
 
-UNACTIONABLE = ("need at least one array", "range() arg", "DecodeError", "index out of range", "KeyError",
-                "has no attribute", "NoneType", "not subscriptable", "unhashable", "division by zero",
-                "object is not", "values to unpack", "IndexError", "AttributeError", "TypeError")
+UNACTIONABLE = (r"need at least one array", r"range\(\) arg", r"(?<![A-Za-z])DecodeError|Error parsing message", r"index out of range",
+                r"KeyError", r"has no attribute", r"NoneType", r"not subscriptable", r"unhashable", r"division by zero",
+                r"object is not", r"values to unpack", r"IndexError", r"AttributeError", r"TypeError")
 """Phrases of messages a user cannot act on: an error with one of them is a defect wherever it comes from."""
 
 
@@ -119,7 +120,7 @@ def check_command_outcome(argv: list[str], status: int, stderr: str, entry: str 
     assert "Traceback" not in stderr, (argv, stderr)
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     own = [ln for ln in lines if ln.startswith("mmtp ") and ": error: " in ln]  # the command's own errors
-    bad = [p for p in UNACTIONABLE for ln in own if p in ln]
+    bad = [p for p in UNACTIONABLE for ln in own if re.search(p, ln)]
     assert not bad, (argv, f"an unactionable message ({bad}): {own}")
     if status == 2:
         assert lines, (argv, "exit 2 without a message")
