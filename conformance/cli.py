@@ -3,6 +3,8 @@
     mmtp conform --impl torch                       the built-in torch model (float32)
     mmtp conform --impl reference                   the NumPy reference itself
     mmtp conform --impl mypkg.port:make_adapter     a third-party implementation
+    mmtp conform --impl "exec:./my-port --flag"     a port in any language, over the process protocol
+    mmtp conform --impl torch --isolate             an in-process adapter in a child process (timeouts)
     mmtp conform --impl torch64 --profile thorough --json report.json
     mmtp conform --list                             the checks, with what each needs
 
@@ -24,7 +26,8 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
-from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile, NameList, OutputFile, Text
+from mmtp.spec.flags import (IMPLEMENTATION, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile, NameList, OutputFile, Real,
+                             Text)
 
 from .adapter import CAPABILITIES
 
@@ -41,6 +44,21 @@ def _config_arg(value: str):
     return value if value in NAMED_CONFIGS else Config.resolve(value)
 
 
+SECONDS = Real(0, 24 * 3600, open_low=True)  # a deadline: more than a day is no bound
+
+
+def add_process_options(parser) -> None:
+    """`--isolate`, `--timeout` and `--start-timeout`, for `mmtp conform` and `mmtp vectors check`."""
+    parser.add_argument("--isolate", action="store_true",
+                        help="run the implementation (a name or module:factory) in a child process over the process "
+                             "protocol, so that a hang, a crash or an exit fails the check instead of the run")
+    parser.add_argument("--timeout", type=SECONDS, metavar="S",
+                        help="seconds each request to a port in a child process (exec:, c or --isolate) may take, "
+                             "its reply included (default 60)")
+    parser.add_argument("--start-timeout", type=SECONDS, metavar="S",
+                        help="seconds such a port may take to start and say hello (default 120)")
+
+
 def _conform(args: argparse.Namespace) -> int:
     from .checks import all_checks
     from .runner import read_id_list, run_suite
@@ -52,7 +70,8 @@ def _conform(args: argparse.Namespace) -> int:
     if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
         sys.path.insert(0, os.getcwd())
     if not args.impl:
-        print(f"mmtp conform: error: --impl is required ({', '.join(ADAPTERS)}, or package.module:factory)",
+        print(f"mmtp conform: error: --impl is required ({', '.join(ADAPTERS)}, package.module:factory or "
+              "exec:COMMAND)",
               file=sys.stderr)
         return 2
     configs = [_config_arg(c) for c in args.config] if args.config else None
@@ -66,8 +85,11 @@ def _conform(args: argparse.Namespace) -> int:
 
     report = run_suite(args.impl, profile=args.profile, seed=args.seed, checks=args.check or None,
                        configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress,
-                       blas_threads=args.blas_threads or None, require=args.require)
+                       blas_threads=args.blas_threads or None, isolate=args.isolate, timeout=args.timeout,
+                       start_timeout=args.start_timeout, require=args.require)
     print(report.table())
+    if args.stats:
+        print("\n" + report.coverage())
     if args.junit_xml:
         try:
             report.write_junit_xml(args.junit_xml)
@@ -90,8 +112,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "conform", help="run the conformance suite on an implementation (exit code = verdict)",
         description=__doc__.split("\n\n")[0])
-    p.add_argument("--impl", type=IMPLEMENTATION, metavar="NAME|module:factory",
-                   help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
+    p.add_argument("--impl", type=IMPLEMENTATION, metavar="NAME|module:factory|exec:COMMAND",
+                   help=f"a built-in adapter ({adapters_help()}), package.module:factory, or exec:COMMAND (a port "
+                        "in any language, run as a child process: docs/protocol.md)")
+    add_process_options(p)
     p.add_argument("--profile", choices=("ci", "thorough"), default="ci",
                    help="ci: few examples, small configuration (default); thorough: many, small and paper")
     p.add_argument("--seed", type=SEED, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")
@@ -112,5 +136,7 @@ def register(subparsers) -> None:
                    help="capabilities the implementation must have (" + ", ".join(CAPABILITIES) + "): the run fails "
                         "if it lacks one or a check needing only these is not supported")
     p.add_argument("--list", action="store_true", help="list the checks and exit")
+    p.add_argument("--stats", action="store_true",
+                   help="also print, for each dimension of the contract's domain, how often each value was drawn")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=_conform)

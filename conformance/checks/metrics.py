@@ -38,8 +38,9 @@ from mmtp.spec.schema import (BEST_MODE, BEST_PROBABILITY, BRIER_MIN_FDE, MIN_AD
 
 from .. import brute_force
 from ..compare import Comparison, compare, compare_exact, condition
-from ..strategies import CONFIDENCES, MISS_THRESHOLDS, PredictionSpec, prediction_specs
-from ._predictions import best_mode_comparison, hand_worked_losses, inputs, rotate, unique_best
+from ..strategies import CONFIDENCES, MISS_THRESHOLDS, PredictionSpec, choice, prediction_specs
+from ..strategies import record
+from ._predictions import best_mode_comparison, hand_worked_losses, inputs, number, rotate, unique_best
 from .base import Context, Example, register
 
 
@@ -62,9 +63,10 @@ def miss_comparison(ctx: Context, name: str, actual, expected, min_fde: np.ndarr
     return compare_exact(name, np.where(near, expected, actual), expected, f"miss = minFDE > {threshold} m, strictly")
 
 
-def threshold_of(spec) -> float:
-    """The miss threshold an example is scored at: its spec's (drawn), 2.0 for hand-worked examples."""
-    return float(getattr(spec, "miss_threshold", THRESHOLD))
+def threshold_of(spec):
+    """The miss threshold an example is scored at: its spec's (drawn, as the spec's type of number),
+    2.0 for hand-worked examples."""
+    return number(spec, "miss_threshold", THRESHOLD)
 
 
 METRIC_SAMPLES = (SAMPLE_MIN_ADE, SAMPLE_MIN_FDE, SAMPLE_BRIER_MIN_FDE, BEST_PROBABILITY)
@@ -74,6 +76,12 @@ METRIC_MEANS = (MIN_ADE, MIN_FDE, MISS_RATE, BRIER_MIN_FDE)
 def _metric_comparisons(ctx: Context, x: dict, with_probabilities: bool, k: int, suffix: str = "",
                         threshold: float = THRESHOLD, convention: str = "argoverse1") -> list[Comparison]:
     p = x["probabilities"] if with_probabilities else None
+    m = x["trajectories"].shape[1]
+    record("metrics.convention", convention)
+    record("metrics.k", int(k))
+    record("metrics.k_relation", "M<K" if m < k else ("M=K" if m == k else "M>K"))
+    record("metrics.miss_threshold", float(threshold))
+    record("metrics.probabilities", with_probabilities)
     if convention == "argoverse2":
         got = ctx.call("metrics_argoverse2", x["trajectories"], x["future"], p, k=k, miss_threshold=threshold)
         want = brute_force.metrics_argoverse2(x["trajectories"], x["future"], p, miss_threshold=threshold)
@@ -109,20 +117,37 @@ def _metrics_strategy(ks=KS, **kwargs):
     miss threshold and the kind of confidences drawn too (issue 15, gaps 5 to 7)."""
     kwargs.setdefault("thresholds", MISS_THRESHOLDS)
     kwargs.setdefault("confidences", CONFIDENCES)
-    return st.sampled_from(tuple(ks)).flatmap(
-        lambda k: st.tuples(prediction_specs(k=k, **kwargs), st.booleans(), st.just(k)))
+    @st.composite
+    def draw_k(draw):
+        return choice(draw, "metrics.k", tuple(ks))
+
+    @st.composite
+    def with_probabilities(draw):
+        return choice(draw, "metrics.probabilities")
+
+    return draw_k().flatmap(lambda k: st.tuples(prediction_specs(k=k, **kwargs), with_probabilities(), st.just(k)))
 
 
 def constructed_cases() -> list[tuple]:
     """Run every time: ties at the top-K cut (M = 4 to 8, two tied groups), unnormalised
-    confidences and exact zeros, exact-boundary FDEs at thresholds other than 2."""
+    confidences and exact zeros, exact-boundary FDEs at thresholds other than 2 (0 included),
+    one-hot and uniform confidences, every prediction dtype and layout, both orders of modes and
+    samples, NumPy scalars as arguments, kilometre-scale FDEs."""
     base = PredictionSpec(batch_size=3, num_modes=6, steps=4, scale="realistic", ties="cut", near_threshold=False,
                           seed=31, k=3, confidences="unnormalised")
     return [(base, True, 3), (base.replace(num_modes=4, k=2, seed=32), True, 2),
             (base.replace(num_modes=8, k=6, seed=33, ties="fde"), True, 6),
             (base.replace(confidences="zeros", ties="probability", seed=34, num_modes=5, k=6), True, 6),
             (base.replace(ties="none", near_threshold=True, miss_threshold=0.5, seed=35, confidences="softmax"), True, 3),
-            (base.replace(ties="none", near_threshold=True, miss_threshold=3.0, seed=36), False, 3)]
+            (base.replace(ties="none", near_threshold=True, miss_threshold=3.0, seed=36), False, 3),
+            (base.replace(ties="none", near_threshold=True, miss_threshold=0.0, seed=37, dtype="float32",
+                          layout="strided", number_type="numpy"), True, 3),
+            (base.replace(confidences="one_hot", ties="fde", seed=38, dtype="float16", layout="reversed",
+                          mode_order="reversed", sample_order="reversed"), True, 6),
+            (base.replace(confidences="uniform", ties="fde", seed=39, dtype="int32", layout="F",
+                          mode_order="by_probability", num_modes=4, k=2), True, 2),
+            (base.replace(scale="kilometres", ties="none", seed=40, dtype="int64", layout="readonly",
+                          number_type="numpy", num_modes=2, k=5), True, 5)]
 
 
 @register("metrics.brute_force", "minADE, minFDE, miss, brier-minFDE and best mode equal the brute-force evaluator",
@@ -131,7 +156,7 @@ def constructed_cases() -> list[tuple]:
           + constructed_cases())
 def metrics_brute_force(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
-    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k, threshold=threshold_of(spec))
+    return _metric_comparisons(ctx, inputs(ctx, spec), with_p, number(spec, "k", k), threshold=threshold_of(spec))
 
 
 @register("metrics.min_fde_bound", "minFDE <= the FDE of every scored mode; minFDE and minADE >= 0",
@@ -227,9 +252,24 @@ def ties(ctx: Context, example) -> list[Comparison]:
     return _metric_comparisons(ctx, inputs(ctx, spec), with_p, k, threshold=threshold_of(spec))
 
 
+def mode_count_cases() -> list[tuple]:
+    """Run every time: every K of the domain, with fewer, as many and more modes than K by turns,
+    at every miss threshold, with and without probabilities, scales and ties varied."""
+    from mmtp.spec.domains import KS, MISS_THRESHOLDS, PREDICTION_SCALES, TIES
+
+    out = []
+    for i, k in enumerate(KS):
+        m = max(1, k + (i % 3) - 1)  # K - 1, K, K + 1
+        spec = PredictionSpec(batch_size=2, num_modes=m, steps=3, scale=PREDICTION_SCALES[i % len(PREDICTION_SCALES)],
+                              ties=TIES[i % len(TIES)], near_threshold=i % 2 == 0, seed=60 + i, k=k,
+                              miss_threshold=MISS_THRESHOLDS[i % len(MISS_THRESHOLDS)], confidences="unnormalised")
+        out.append((spec, i % 4 != 3, k))
+    return out
+
+
 @register("metrics.mode_count", "fewer, as many or more modes than K: the first K (by probability) are scored",
           strategy=lambda ctx: _metrics_strategy(ks=range(1, 9), min_modes=1, max_modes=12),
-          requires=("metrics",), uses_model=False)
+          requires=("metrics",), uses_model=False, examples=lambda ctx: mode_count_cases())
 def mode_count(ctx: Context, example) -> list[Comparison]:
     spec, with_p, k = example
     x = inputs(ctx, spec)

@@ -2,7 +2,8 @@
 
     mmtp vectors export DIR [--config small|paper|FILE.json] [--seed 0] [--overwrite]
         real Argoverse 2 scenes are added when MMTP_ARGOVERSE2_DIR is set (--real N of them)
-    mmtp vectors check DIR --impl reference|torch|torch64|onnx|keras|module:factory [--json FILE]
+    mmtp vectors check DIR --impl reference|torch|torch64|onnx|keras|module:factory|exec:COMMAND [--json FILE]
+        [--isolate] [--timeout S] [--start-timeout S]
 
 `check` exits 0 when every supported output is within its tolerance (and at least one was
 checked), 1 when one is not, nothing was checked (no case, nothing supported) or a `--require`d
@@ -20,7 +21,7 @@ from mmtp.spec import CONFIG_METAVAR, named_configs_help
 from mmtp.spec.flags import IMPLEMENTATION, OPTIONAL_COUNT, SEED, ConfigArg, InputFolder, NewFolder, OutputFile
 
 from ..adapters import adapters_help
-from ..cli import REQUIRE
+from ..cli import REQUIRE, add_process_options
 
 
 def _config(value: str):
@@ -47,7 +48,8 @@ def _check(args: argparse.Namespace) -> int:
 
     if os.getcwd() not in sys.path:  # like `python -m`: a factory in the current folder is importable
         sys.path.insert(0, os.getcwd())
-    report = check_vectors(args.dir, args.impl, require=args.require)
+    report = check_vectors(args.dir, args.impl, isolate=args.isolate, timeout=args.timeout,
+                           start_timeout=args.start_timeout, require=args.require)
     print(report.table(every_row=args.every_row))
     if args.json:
         report.write_json(args.json)
@@ -70,8 +72,10 @@ def register(subparsers) -> None:
     c = sub.add_parser("check", help="run an implementation through a vector set (exit 1 on any failure)")
     c.add_argument("dir", type=InputFolder(("vector set",)), metavar="DIR",
                    help="a vector set's folder (its manifest.json), e.g. tests/data/vectors/small")
-    c.add_argument("--impl", required=True, type=IMPLEMENTATION, metavar="NAME|module:factory",
-                   help=f"a built-in adapter ({adapters_help()}) or package.module:factory")
+    c.add_argument("--impl", required=True, type=IMPLEMENTATION, metavar="NAME|module:factory|exec:COMMAND",
+                   help=f"a built-in adapter ({adapters_help()}), package.module:factory, or exec:COMMAND (a port "
+                        "in any language, run as a child process: docs/protocol.md)")
+    add_process_options(c)
     c.add_argument("--require", type=REQUIRE, default=(), metavar="CAP[,CAP...]",
                    help="capabilities the implementation must support (forward, loss, metrics, ...): an output "
                         "needing one that is not supported fails the run")
