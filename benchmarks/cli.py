@@ -9,6 +9,10 @@ measured side by side in one run against this machine's float32 matmul rate.
     mmtp bench --baseline main          also time the parts the targets compare with REV's code,
                                         alternately with this code's (`benchmarks.baseline`)
 
+The exit status is 1 when a part errored (or timed out), or when no part ran: leave a part out
+on purpose with --skip. A part that cannot run here (no CUDA, no data, not built) is reported
+as skipped and does not fail the run.
+
 Each part runs in its own subprocess (`python -m mmtp.benchmarks.parts`), so its peak memory
 is its own; `--in-process` runs them here instead (faster, no per-part peak memory). Threads
 are set per part with `threadpoolctl` and torch.set_num_threads (default: the CPUs this process
@@ -29,6 +33,8 @@ import tempfile
 import time
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+from mmtp.spec.files import write_json
+from mmtp.spec.flags import COUNT, PROCESSES, ConfigArg, InputFolder, Integer, IntegerList, OutputFile, Text
 from pathlib import Path
 from typing import Any
 
@@ -192,10 +198,6 @@ def _bench(args: argparse.Namespace) -> int:
         for name, fn in PARTS.items():
             print(f"{name:<28} {(fn.__doc__ or '').strip().splitlines()[0]}")
         return 0
-    if args.json:
-        target = Path(args.json)
-        if target.is_dir() or not target.parent.is_dir():
-            raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
     unknown = [p for p in args.part if not any(n.startswith(p) for n in PARTS)]
     if unknown:
         raise ValueError(f"--part {unknown}: no part starts so; see mmtp bench --list")
@@ -215,47 +217,41 @@ def _bench(args: argparse.Namespace) -> int:
     print(table(result))
     del result["config_object"]
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1, sort_keys=False) + "\n")
+        write_json(args.json, result, indent=1)
         print(f"written to {args.json}")
+    errored = sorted(name for name, part in result["parts"].items() if part.get("status") == "error")
+    if errored:  # a part that errored is not a measurement: the run fails (skip it on purpose with --skip)
+        print(f"mmtp bench: {len(errored)} part(s) errored: {', '.join(errored)} (leave a part out on purpose "
+              f"with --skip)", file=sys.stderr)
+        return 1
+    if not result["parts"]:
+        print("mmtp bench: no part ran (every part was left out); nothing was measured", file=sys.stderr)
+        return 1
     return 0
-
-
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
-    return value
-
-
-def _sizes(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(_positive(t) for t in text.split(","))
-    except (ValueError, argparse.ArgumentTypeError):
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers >= 1, got {text!r}") from None
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="time the implementations, training, data and the suite on this machine",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="fewer repeats; skip torch.compile and the thorough suite")
-    p.add_argument("--json", metavar="PATH", help="also write every figure as JSON")
-    p.add_argument("--config", default="paper", metavar=CONFIG_METAVAR, help=named_configs_help())
-    p.add_argument("--batch", type=_positive, default=64, help="batch size of the forward and training parts (64)")
-    p.add_argument("--repeats", type=_positive, help="timed runs per fast part (7; --quick 3)")
-    p.add_argument("--slow-repeats", type=_positive, help="timed runs per slow part: reference, literal, data (3; --quick 1)")
-    p.add_argument("--threads", type=_positive, help="threads for every part but the suite (default: usable CPUs)")
-    p.add_argument("--matmul-sizes", type=_sizes, default=(512, 1024, 1536, 2048), metavar="N,N,...",
-                   help="n of the n x n float32 matmuls whose best rate is the peak (512,1024,1536,2048)")
-    p.add_argument("--workers", type=_positive, default=2, help="worker processes of the parallel encoding (2)")
-    p.add_argument("--data", metavar="DIR", help="Argoverse 2 data (default $MMTP_ARGOVERSE2_DIR)")
+    p.add_argument("--json", type=OutputFile((".json",)), metavar="PATH", help="also write every figure as JSON")
+    p.add_argument("--config", type=ConfigArg(), default="paper", metavar=CONFIG_METAVAR, help=named_configs_help())
+    p.add_argument("--batch", type=Integer(1, 65536), default=64, help="batch size of the forward and training parts (64)")
+    p.add_argument("--repeats", type=Integer(1, 10_000), help="timed runs per fast part (7; --quick 3)")
+    p.add_argument("--slow-repeats", type=Integer(1, 10_000), help="timed runs per slow part: reference, literal, data (3; --quick 1)")
+    p.add_argument("--threads", type=PROCESSES, help="threads for every part but the suite (default: usable CPUs)")
+    p.add_argument("--matmul-sizes", type=IntegerList(1, 32768, "512,1024"), default=(512, 1024, 1536, 2048),
+                   metavar="N,N,...", help="n of the n x n float32 matmuls whose best rate is the peak (512,1024,1536,2048)")
+    p.add_argument("--workers", type=PROCESSES, default=2, help="worker processes of the parallel encoding (2)")
+    p.add_argument("--data", type=InputFolder(("argoverse2",)), metavar="DIR", help="Argoverse 2 data (default $MMTP_ARGOVERSE2_DIR)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the torch parts run (cpu)")
-    p.add_argument("--part", action="append", default=[], metavar="PREFIX", help="only parts starting so (repeatable)")
-    p.add_argument("--skip", action="append", default=[], metavar="PREFIX|GLOB", help="skip these parts (repeatable)")
-    p.add_argument("--part-timeout", type=_positive, default=600, metavar="S",
+    p.add_argument("--part", action="append", default=[], type=Text("a part name or its prefix", example="matmul"), metavar="PREFIX", help="only parts starting so (repeatable)")
+    p.add_argument("--skip", action="append", default=[], type=Text("a part name, prefix or glob", example="suite.*"), metavar="PREFIX|GLOB", help="skip these parts (repeatable)")
+    p.add_argument("--part-timeout", type=COUNT, default=600, metavar="S",
                    help="stop a part after S seconds and report it as timed out (600)")
-    p.add_argument("--baseline", metavar="REV", help="also time the compared parts with git revision REV's code, "
+    p.add_argument("--baseline", type=Text("a git revision", r"[^\s-][^\s]*", "HEAD"), metavar="REV", help="also time the compared parts with git revision REV's code, "
                    "in the same run (needs a git checkout)")
-    p.add_argument("--baseline-rounds", type=_positive, default=2, metavar="N",
+    p.add_argument("--baseline-rounds", type=Integer(1, 100), default=2, metavar="N",
                    help="alternations of this code and REV's per compared part (2)")
     p.add_argument("--in-process", action="store_true", help="run the parts in this process (no per-part peak memory)")
     p.add_argument("--list", action="store_true", help="list the parts and exit")

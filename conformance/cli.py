@@ -10,10 +10,12 @@
 
 `module:factory` is imported with the current folder on the path (as `python -m` would).
 
-Exit codes: 0 every selected check ran and none failed (passed, not supported, skipped or
-xfail); 1 a check failed, errored (an adapter raising anything, SystemExit(0) included, is an
-error), an expected failure passed, or the run did not complete; 2 a usage error (an unknown check or file, an
-implementation that cannot be loaded).
+Exit codes: 0 every selected check ran, none failed (passed, not supported, skipped or
+xfail), at least one ran, and every `--require`d capability was there; 1 a check failed or
+errored (an adapter raising anything, SystemExit(0) included, is an error), an expected
+failure passed, nothing was checked (no check ran), a required capability was missing, or
+the run did not complete; 2 a usage error (an unknown check or file, an implementation that
+cannot be loaded).
 Nothing here imports hypothesis or torch until the command runs.
 """
 
@@ -24,9 +26,15 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
+from mmtp.spec.flags import (IMPLEMENTATION, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile, NameList, OutputFile, Real,
+                             Text)
+
+from .adapter import CAPABILITIES
 
 from .adapters import ADAPTERS, adapters_help
-from pathlib import Path
+
+
+REQUIRE = NameList(tuple(CAPABILITIES), "capabilities")
 
 
 def _config_arg(value: str):
@@ -36,11 +44,7 @@ def _config_arg(value: str):
     return value if value in NAMED_CONFIGS else Config.resolve(value)
 
 
-def _timeout_arg(text: str) -> float:
-    value = float(text)
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text}")
-    return value
+SECONDS = Real(0, 24 * 3600, open_low=True)  # a deadline: more than a day is no bound
 
 
 def add_process_options(parser) -> None:
@@ -48,10 +52,10 @@ def add_process_options(parser) -> None:
     parser.add_argument("--isolate", action="store_true",
                         help="run the implementation (a name or module:factory) in a child process over the process "
                              "protocol, so that a hang, a crash or an exit fails the check instead of the run")
-    parser.add_argument("--timeout", type=_timeout_arg, metavar="S",
+    parser.add_argument("--timeout", type=SECONDS, metavar="S",
                         help="seconds each request to a port in a child process (exec:, c or --isolate) may take, "
                              "its reply included (default 60)")
-    parser.add_argument("--start-timeout", type=_timeout_arg, metavar="S",
+    parser.add_argument("--start-timeout", type=SECONDS, metavar="S",
                         help="seconds such a port may take to start and say hello (default 120)")
 
 
@@ -70,10 +74,6 @@ def _conform(args: argparse.Namespace) -> int:
               "exec:COMMAND)",
               file=sys.stderr)
         return 2
-    if args.json:  # refused before the run, not after minutes of checks
-        target = Path(args.json)
-        if target.is_dir() or not target.parent.is_dir():
-            raise ValueError(f"--json {args.json!r}: expected a file path in an existing folder")
     configs = [_config_arg(c) for c in args.config] if args.config else None
     skip = [p for f in args.skip for p in read_id_list(f)]
     xfail = [p for f in args.xfail for p in read_id_list(f)]
@@ -83,17 +83,10 @@ def _conform(args: argparse.Namespace) -> int:
             print(f"  {result.name:<30} {result.status:<13} {result.examples:>4} examples  {result.seconds:5.1f}s",
                   file=sys.stderr, flush=True)
 
-    if args.junit_xml:
-        target = Path(args.junit_xml)
-        if target.is_dir() or not target.parent.is_dir():
-            raise ValueError(f"--junit-xml {args.junit_xml!r}: expected a file path in an existing folder")
-    if args.blas_threads is not None and args.blas_threads < 0:
-        raise ValueError(f"--blas-threads: expected 0 (leave the pools as they are) or a count >= 1, got "
-                         f"{args.blas_threads}")
     report = run_suite(args.impl, profile=args.profile, seed=args.seed, checks=args.check or None,
                        configs=configs, skip=skip, xfail=xfail, shrink=not args.no_shrink, progress=progress,
                        blas_threads=args.blas_threads or None, isolate=args.isolate, timeout=args.timeout,
-                       start_timeout=args.start_timeout)
+                       start_timeout=args.start_timeout, require=args.require)
     print(report.table())
     if args.stats:
         print("\n" + report.coverage())
@@ -119,26 +112,29 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "conform", help="run the conformance suite on an implementation (exit code = verdict)",
         description=__doc__.split("\n\n")[0])
-    p.add_argument("--impl", metavar="NAME|module:factory|exec:COMMAND",
+    p.add_argument("--impl", type=IMPLEMENTATION, metavar="NAME|module:factory|exec:COMMAND",
                    help=f"a built-in adapter ({adapters_help()}), package.module:factory, or exec:COMMAND (a port "
                         "in any language, run as a child process: docs/protocol.md)")
     add_process_options(p)
     p.add_argument("--profile", choices=("ci", "thorough"), default="ci",
                    help="ci: few examples, small configuration (default); thorough: many, small and paper")
-    p.add_argument("--seed", type=int, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")
-    p.add_argument("--json", metavar="PATH", help="also write a machine-readable report")
-    p.add_argument("--junit-xml", metavar="PATH", help="also write a JUnit XML report (one test case per check)")
-    p.add_argument("--blas-threads", type=int, default=1, metavar="N",
+    p.add_argument("--seed", type=SEED, default=0, help="hypothesis seed (default 0); the same seed reproduces a run")
+    p.add_argument("--json", type=OutputFile((".json",)), metavar="PATH", help="also write a machine-readable report")
+    p.add_argument("--junit-xml", type=OutputFile((".xml",)), metavar="PATH", help="also write a JUnit XML report (one test case per check)")
+    p.add_argument("--blas-threads", type=OPTIONAL_PROCESSES, default=1, metavar="N",
                    help="BLAS / OpenMP threads per process during the run (default 1; 0 leaves them as they are)")
-    p.add_argument("--check", action="append", metavar="NAME",
+    p.add_argument("--check", action="append", type=Text("a check name, a section or a glob", example="determinism.forward"), metavar="NAME",
                    help="run only these checks (a name, a section such as 'masking', or a glob); repeatable")
-    p.add_argument("--config", action="append", metavar=CONFIG_METAVAR,
+    p.add_argument("--config", action="append", type=ConfigArg(), metavar=CONFIG_METAVAR,
                    help="the configuration(s) to run on instead of the profile's, repeatable: " + named_configs_help(None))
-    p.add_argument("--skip", action="append", default=[], metavar="FILE",
+    p.add_argument("--skip", action="append", default=[], type=InputFile(("id list",)), metavar="FILE",
                    help="a file of check names or patterns to skip, one a line")
-    p.add_argument("--xfail", action="append", default=[], metavar="FILE",
+    p.add_argument("--xfail", action="append", default=[], type=InputFile(("id list",)), metavar="FILE",
                    help="a file of checks expected to fail, one a line (a passing one fails the run)")
     p.add_argument("--no-shrink", action="store_true", help="report the first failing example without shrinking it")
+    p.add_argument("--require", type=REQUIRE, default=(), metavar="CAP[,CAP...]",
+                   help="capabilities the implementation must have (" + ", ".join(CAPABILITIES) + "): the run fails "
+                        "if it lacks one or a check needing only these is not supported")
     p.add_argument("--list", action="store_true", help="list the checks and exit")
     p.add_argument("--stats", action="store_true",
                    help="also print, for each dimension of the contract's domain, how often each value was drawn")

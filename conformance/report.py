@@ -10,7 +10,6 @@ The runner (`mmtp.conformance.runner`) fills these in; nothing here runs a check
 
 from __future__ import annotations
 
-import json
 import math
 import platform
 import sys
@@ -18,6 +17,8 @@ from dataclasses import dataclass, field
 
 import hypothesis
 import numpy as np
+
+from mmtp.spec.files import write_json, write_text
 
 from .compare import Comparison, Worst, _fmt
 from .tolerances import table as tolerance_table
@@ -40,6 +41,7 @@ class CheckResult:
     message: str = ""
     falsifying_example: str | None = None
     reproduce: str | None = None
+    requires: tuple[str, ...] = ()  # the capabilities the check needs
 
     @property
     def worst(self) -> Comparison | None:
@@ -81,15 +83,34 @@ class Report:
     planned: int | None = None  # how many (check, configuration) results the run was to produce
     threads: dict = field(default_factory=dict)  # the BLAS thread limit and the pools' sizes
     drawn: dict = field(default_factory=dict)  # {"drawn" | "constructed": {"dimension=value": examples}}
+    required: list[str] = field(default_factory=list)  # capabilities the run demands (`--require`)
 
     @property
     def complete(self) -> bool:
         """Every selected check produced a result (a run cut short never passes)."""
         return self.planned is None or len(self.results) >= self.planned
 
+    def unmet(self) -> list[str]:
+        """Why a run without a failure still does not pass: it checked nothing (no check ran: each
+        was not supported or skipped), or a capability it was required to have is not declared,
+        or a check needing only required capabilities was not supported."""
+        reasons = []
+        if not any(r.status not in ("not supported", "skipped") for r in self.results):
+            reasons.append("no check ran: nothing was checked (every selected check was not supported or skipped)")
+        lacking = [c for c in self.required if c not in self.capabilities]
+        if lacking:
+            reasons.append(f"--require {','.join(lacking)}: the implementation does not declare "
+                           f"{'it' if len(lacking) == 1 else 'them'}")
+        unsupported = sorted({r.name for r in self.results if r.status == "not supported" and r.requires
+                              and set(r.requires) <= set(self.required)})
+        if unsupported:
+            reasons.append(f"--require: {len(unsupported)} check(s) needing only required capabilities were not "
+                           f"supported: {unsupported[:5]}")
+        return reasons
+
     @property
     def passed(self) -> bool:
-        return self.complete and not any(r.status in FAILING for r in self.results)
+        return self.complete and not any(r.status in FAILING for r in self.results) and not self.unmet()
 
     @property
     def exit_code(self) -> int:
@@ -131,6 +152,7 @@ class Report:
             "verdict": "passed" if self.passed else "failed", "exit_code": self.exit_code,
             "counts": self.counts(), "seconds": round(self.seconds, 3),
             "complete": self.complete, "planned": self.planned, "threads": self.threads,
+            "required": self.required, "unmet": self.unmet(),
             "worst_fraction_of_tolerance": worst, "worst_at": where,
             "environment": {"python": sys.version.split()[0], "numpy": np.__version__,
                             "hypothesis": hypothesis.__version__, "platform": platform.platform()},
@@ -170,17 +192,16 @@ class Report:
         if not self.complete:
             case = ET.SubElement(suite, "testcase", classname="mmtp.conformance", name="run completed")
             ET.SubElement(case, "error", message=f"{len(self.results)} of {self.planned} checks ran", type="incomplete")
+        for reason in self.unmet():
+            case = ET.SubElement(suite, "testcase", classname="mmtp.conformance", name="something was checked")
+            ET.SubElement(case, "failure", message=reason, type="vacuous")
         return ET.tostring(suites, encoding="unicode", xml_declaration=True)
 
     def write_junit_xml(self, path) -> None:
-        with open(path, "w", encoding="utf-8") as f:
-            f.write(self.to_junit_xml())
-            f.write("\n")
+        write_text(path, self.to_junit_xml() + "\n", what="JUnit XML report")
 
     def write_json(self, path) -> None:
-        with open(path, "w", encoding="utf-8") as f:
-            json.dump(self.to_dict(), f, indent=2, allow_nan=False)
-            f.write("\n")
+        write_json(path, self.to_dict(), indent=2, what="report")
 
     def table(self) -> str:
         multi = len(self.configs) > 1
@@ -209,6 +230,7 @@ class Report:
                   f"verdict: {'PASSED' if self.passed else 'FAILED'}"
                   + ("" if self.complete else f" (the run did not complete: {len(self.results)} of {self.planned} "
                                               "checks ran)")]
+        lines += [f"  not passed: {reason}" for reason in self.unmet()]
         for r in self.results:
             if r.status == "not supported":
                 lines.append(f"  not supported: {r.name}: {r.message}")

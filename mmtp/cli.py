@@ -79,7 +79,10 @@ def missing_extra_hint(exc: BaseException) -> str | None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a usage error (argparse printed it), or --help
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
@@ -96,7 +99,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         hint = missing_extra_hint(exc)
         kind = "" if isinstance(exc, (ValueError, FileNotFoundError)) or hint else f"{type(exc).__name__}: "
-        print(f"mmtp {args.command}: error: {kind}{exc}{': ' + hint if hint else ''}", file=sys.stderr)
+        message = " ".join(f"{kind}{exc}{': ' + hint if hint else ''}".split())  # one line, whatever a library said
+        print(f"mmtp {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 

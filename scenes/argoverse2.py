@@ -10,10 +10,12 @@ A scenario folder holds `scenario_<id>.parquet` (one row per track and timestep,
   only sets the default current step: the focal track's last observed step (49). A test-split
   scenario (50 observed steps, no rows after them) ends at that step: its scene has no future
   (`Scene.has_future`), and it encodes samples without one.
+- time: `timestep` is the 10 Hz step index; timesteps that do not advance by one (the median
+  gap: times in another unit) are refused.
 - scored tracks: `object_category` 2 (SCORED_TRACK), the multi-agent challenge's targets
   beside the focal track (category 3), as `Scene.scored_ids`.
-- object types: the dataset's own (`vehicle`, `pedestrian`, ...); an unrecognised type string
-  becomes "unknown".
+- object types: the dataset's own (`vehicle`, `pedestrian`, ...), one per track (a track whose
+  type changes is refused); an unrecognised type string becomes "unknown".
 - focal track: `focal_track_id` (one value per file, and it must be one of the tracks).
 - map: `load_av2_map`, lanes from `lane_segments` with attributes
       turn_direction      derived from the centreline's heading change (`lanes.turn_direction`)
@@ -43,8 +45,8 @@ from .lanes import centreline_from_boundaries, check_coordinates, turn_direction
 from .map_protocol import Lane, LaneSet
 from .reader import Reader
 from .scene import OBJECT_TYPES, Scene, Tracks
-from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
-                     require_columns)
+from .tables import (check_grid, check_one_row_per_step, check_one_type_per_track, check_rate, check_types, column,
+                     first_appearance, read_table, require_columns)
 
 SCENARIO_COLUMNS = ("track_id", "object_type", "timestep", "position_x", "position_y", "heading",
                     "velocity_x", "velocity_y", "observed", "focal_track_id")
@@ -181,6 +183,7 @@ def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     if timestep.min() < 0:
         raise ValueError(f"{path}: negative timestep {int(timestep.min())}")
     ids, track, first = first_appearance(track_id)
+    check_rate(np.unique(timestep), 1, path, "timestep", 0, "steps")
     check_grid(len(ids), float(timestep.max()), path)
     num_steps = int(timestep.max()) + 1
     check_one_row_per_step(track, timestep, num_steps, ids, path, unit="timestep")
@@ -196,6 +199,7 @@ def read_scenario_tracks(path: str | Path) -> tuple[Tracks, dict]:
     states[track, timestep] = values
     present[track, timestep] = True
     object_type = column(table, "object_type", path).astype(str)
+    check_one_type_per_track(track, object_type, ids, path, "object_type")
     raw_types = object_type[first]
     types = [t if t in OBJECT_TYPES else "unknown" for t in raw_types]
     focal = np.unique(column(table, "focal_track_id", path).astype(str))

@@ -10,8 +10,9 @@ frame, at a denser set of timestamps that includes every sweep) and `map/log_map
   their column types checked against av2-api's (`COLUMN_TYPES`: a bool `tx_m` is refused);
   an empty ego-pose table is a ValueError naming it.
 - step grid: the annotated sweeps, each assigned to step round((t - t_0) / 100 ms) with t_0 the
-  first sweep. The shared logs' sweeps sit within 3.3 ms of that 10 Hz grid; a sweep more than
-  25 ms off it raises ValueError, two sweeps on one step raise, and a dropped sweep leaves an
+  first sweep. Sweeps that do not advance by 100 ms (the median gap: timestamps in another unit
+  than nanoseconds) are refused, and so is a timestamp that int64 cannot hold. The shared logs'
+  sweeps sit within 3.3 ms of that 10 Hz grid; a sweep more than 25 ms off it raises ValueError, two sweeps on one step raise, and a dropped sweep leaves an
   unobserved step. Positions are the raw annotated ones (no interpolation, no smoothing), so a
   sample's ground truth is exactly the annotation rows.
 - city pose of a cuboid: R_city = R_ego R_object, t_city = R_ego t_object + t_ego, with the
@@ -20,7 +21,8 @@ frame, at a denser set of timestamps that includes every sweep) and `map/log_map
   Argoverse 2); a missing one raises ValueError.
 - velocities: `kinematics.velocities_from_positions` over the true sweep times (backward
   differences; the first step of a run takes the forward difference).
-- tracks: one per `track_uuid`; gaps in a track stay gaps (not interpolated). The ego vehicle is
+- tracks: one per `track_uuid`, of one category (a track whose category changes is refused);
+  gaps in a track stay gaps (not interpolated). The ego vehicle is
   a track of its own, "ego" (type vehicle), from the ego poses at the sweeps; EGO_VEHICLE
   annotation rows (log 3b3570b4 has them, at the ego origin) are dropped as duplicates of it.
 - object types: `CATEGORY_TYPES` maps the sensor taxonomy onto the forecasting one. BICYCLE,
@@ -40,13 +42,15 @@ from pathlib import Path
 
 import numpy as np
 
+from mmtp.spec.arguments import exact_integers
+
 from .argoverse2 import load_av2_map
 from .kinematics import velocities_from_positions
 from .lanes import check_coordinates
 from .reader import Reader
 from .scene import Scene, Tracks
-from .tables import (check_grid, check_one_row_per_step, check_types, column, first_appearance, read_table,
-                     require_columns)
+from .tables import (check_grid, check_one_row_per_step, check_one_type_per_track, check_rate, check_types, column,
+                     first_appearance, read_table, require_columns)
 
 ANNOTATION_COLUMNS = ("timestamp_ns", "track_uuid", "category", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
 POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
@@ -145,9 +149,11 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
     if len(pose["timestamp_ns"]) == 0:
         raise ValueError(f"{pose_path}: no ego poses (the table is empty)")
 
-    sweeps = np.unique(ann["timestamp_ns"].astype(np.int64))  # sorted
+    ann_t = exact_integers(f"{ann_path}: column 'timestamp_ns'", ann["timestamp_ns"])  # int64 nanoseconds
+    pose_t = exact_integers(f"{pose_path}: column 'timestamp_ns'", pose["timestamp_ns"])
+    sweeps = np.unique(ann_t)  # sorted
+    check_rate(sweeps, STEP_NS, ann_path, "timestamp_ns", MAX_GRID_OFFSET_NS, "ns")
     steps = sweep_steps(sweeps, str(ann_path))
-    pose_t = pose["timestamp_ns"].astype(np.int64)
     order = np.argsort(pose_t, kind="stable")
     pose_t = pose_t[order]
     at = np.clip(np.searchsorted(pose_t, sweeps), 0, len(pose_t) - 1)
@@ -169,9 +175,9 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
 
     def cuboid(k: int) -> str:
         r = int(file_row[k])
-        return f"row {r} (track {ann['track_uuid'][r]}, {int(ann['timestamp_ns'][r])} ns)"
+        return f"row {r} (track {ann['track_uuid'][r]}, {int(ann_t[r])} ns)"
 
-    sweep_of_row = np.searchsorted(sweeps, ann["timestamp_ns"].astype(np.int64)[keep])
+    sweep_of_row = np.searchsorted(sweeps, ann_t[keep])
     r_obj = quaternion_matrices(*(ann[c][keep] for c in ("qw", "qx", "qy", "qz")), where=str(ann_path), name=cuboid)
     t_obj = np.stack([ann[c][keep] for c in ("tx_m", "ty_m", "tz_m")], axis=-1).astype(np.float64)
     if not np.all(np.isfinite(t_obj)):
@@ -184,6 +190,7 @@ def load_sensor_log(path: str | Path, *, lane_types: tuple[str, ...] | None = No
 
     uuid = ann["track_uuid"].astype(str)[keep]
     ids, track, first = first_appearance(uuid)
+    check_one_type_per_track(track, category[keep], ids, ann_path, "category")
     raw_types = category[keep][first].tolist()
     num_steps = int(steps[-1]) + 1
     check_grid(len(ids) + 1, float(num_steps - 1), ann_path, unit="sweep timestamp")

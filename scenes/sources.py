@@ -94,6 +94,11 @@ class SourceItem:
         return f"{self.kind}-{self.name}"
 
 
+def is_text_item(text: str) -> bool:
+    """Whether a text that is no path names an item of some reader (`synthetic:3`)."""
+    return any(r.text_item is not None and r.text_item(text) for r in READERS)
+
+
 def detect(path: str | Path) -> str | None:
     for reader in READERS:
         if reader.detect(path):
@@ -230,5 +235,5 @@ def load_item(item: SourceItem, config: Config | None = None, *, av1_map: Any = 
     return scene
 
 
-__all__ = ["KINDS", "READERS", "SourceItem", "check_load_options", "describe_kinds", "detect", "discover", "kinds",
-           "load_item", "parse_shard", "reader_of", "register_reader", "select", "synthetic_items"]
+__all__ = ["KINDS", "READERS", "SourceItem", "check_load_options", "describe_kinds", "detect", "discover",
+           "is_text_item", "kinds", "load_item", "parse_shard", "reader_of", "register_reader", "select", "synthetic_items"]

@@ -32,7 +32,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .arguments import dtype_kind, real_array
+from .arguments import dtype_kind, exact_integers, real_array
 from .config import Config
 from .domains import INPUT_DTYPES, accepted_dtype
 from .schema import FUTURE_KEY, INPUT_KEYS, INPUTS, shape_of
@@ -103,9 +103,9 @@ def validate_batch(batch: Mapping, config: Config, *, require_future: bool = Fal
     with np.errstate(over="ignore", invalid="ignore"):  # an overflowing cast is reported below
         agents = np.where(agents_mask[:, :, None, None], arrays["agents"], 0).astype(dtype)
         lanes = np.where(lanes_mask[:, :, None, None], arrays["lanes"], 0).astype(dtype)
-    raw = arrays["lane_attributes"]  # any integer dtype: compared in its own, then cast (uint8 cannot hold -1)
+    raw = arrays["lane_attributes"]  # any integer dtype: compared in its own, then cast without wrapping
     present_lanes = np.broadcast_to(lanes_mask[:, :, None], raw.shape)
-    attributes = np.where(present_lanes, raw, 0).astype(np.int64)
+    attributes = exact_integers("batch['lane_attributes']", np.where(present_lanes, raw, 0))  # 2**64 - 1 is not -1
     attributes[~present_lanes] = -1
     for key, arr in (("agents", agents), ("lanes", lanes)):
         if not np.all(np.isfinite(arr)):

@@ -279,12 +279,12 @@ def test_version_1_caches_and_layouts_are_still_read(tmp_path, synthetic_sources
     for a, b in zip(samples, load_samples(tmp_path / "old.npz"), strict=True):
         _same_sample(a, b, np.dtype("float32"))
     np.savez(tmp_path / "torn.npz", meta=np.array(json.dumps(meta)), **arrays)  # version 2 without has_future
-    with pytest.raises(ValueError, match=r"torn.npz: missing arrays \['has_future'\]"):
+    with pytest.raises(ValueError, match=r"torn.npz.*missing \['has_future'\]"):
         load_cache_file(tmp_path / "torn.npz")
     np.savez(tmp_path / "bad.npz", meta=np.array(json.dumps(meta)), has_future=np.ones(len(samples), np.int8), **arrays)
     with pytest.raises(ValueError, match="bad.npz: has_future must be a bool array"):
         load_cache_file(tmp_path / "bad.npz")
-    # a consolidated folder of version 1: no has_future.npy, every sample with a future
+    # a consolidated folder of version 1 (no has_future.npy, no digests): refused, naming the remedy
     cache = tmp_path / "cache"
     cache.mkdir()
     (cache / "manifest.json").write_text("{}")
@@ -293,8 +293,8 @@ def test_version_1_caches_and_layouts_are_still_read(tmp_path, synthetic_sources
     (out / "has_future.npy").unlink()
     layout = json.loads((out / "layout.json").read_text())
     (out / "layout.json").write_text(json.dumps({**layout, "version": 1}))
-    old_layout = ConsolidatedDataset(out)
-    assert old_layout.without_future() == 0 and all(bool(old_layout[i]["has_future"]) for i in range(len(samples)))
+    with pytest.raises(ValueError, match="version 1, expected 2 .*consolidate its cache folders again"):
+        ConsolidatedDataset(out)
 
 
 def test_every_sample_kind_round_trips_through_the_consolidated_layout(tmp_path, synthetic_sources):

@@ -49,15 +49,14 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mmtp.scenes.cache import temporary_name
 from mmtp.spec import WINDOWS, Config
+from mmtp.spec.files import atomic_path, atomic_write
 
 from ..predictor import Predictor, normalised, to_city
 from .data import as_dataset
@@ -112,33 +111,16 @@ def latest_per_track(records: Iterable[dict[str, Any]]) -> Iterator[dict[str, An
         yield from latest.values()
 
 
-def _atomic(path: str | Path, write) -> None:
-    """Run `write(temporary path)`, then rename the result onto `path` (never a partial file)."""
-    path = Path(path)
-    tmp = temporary_name(path)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def write_jsonl(records, path: str | Path) -> int:
-    """One JSON line per record (arrays as nested lists), written atomically. Returns the number written."""
-    count = 0
-
-    def write(tmp: Path) -> None:
-        nonlocal count
-        with open(tmp, "w") as f:
-            for r in records:
-                f.write(json.dumps({"scenario_id": r["scenario_id"], "track_id": r["track_id"],
-                                    "current_step": r["current_step"], "probabilities": r["probabilities"].tolist(),
-                                    "trajectories": r["trajectories"].tolist()}) + "\n")
-                count += 1
-
-    _atomic(path, write)
-    return count
+    """One JSON line per record (arrays as nested lists). Returns the number written."""
+    n = 0
+    with atomic_write(path, what="predictions") as f:
+        for r in records:
+            f.write((json.dumps({"scenario_id": r["scenario_id"], "track_id": r["track_id"],
+                                 "current_step": r["current_step"], "probabilities": r["probabilities"].tolist(),
+                                 "trajectories": r["trajectories"].tolist()}) + "\n").encode("utf-8"))
+            n += 1
+    return n
 
 
 def strictly_decreasing(probabilities: np.ndarray) -> np.ndarray:
@@ -263,7 +245,8 @@ def write_submission(records, path: str | Path, *, layout: str = "single-agent",
             if count == 0:  # an empty file still has the schema
                 writer.write_table(schema.empty_table())
 
-    _atomic(path, write)
+    with atomic_path(path, what="submission") as tmp:
+        write(tmp)
     return count
 
 
