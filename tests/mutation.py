@@ -41,10 +41,12 @@ RESULTS = ROOT / "docs" / "mutation-results.json"  # the last results per mutant
 EQUIVALENT: dict[str, str] = {}
 
 
-def run_mutmut(globs: list[str]) -> None:
+def run_mutmut(names: list[str], jobs: int) -> None:
+    """`mutmut run` under `nice` (the machine is shared), `jobs` mutants at a time."""
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "mutmut", "run", *globs], cwd=ROOT, check=False)
-    print(f"mutmut run {' '.join(globs)}: {time.perf_counter() - start:.0f} s", flush=True)
+    subprocess.run(["nice", "-n", "10", sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs), *names],
+                   cwd=ROOT, check=False)
+    print(f"mutmut run ({len(names)} names or globs): {time.perf_counter() - start:.0f} s", flush=True)
 
 
 def read_results() -> dict[str, str]:
@@ -127,6 +129,10 @@ def main(argv=None) -> int:
     parser.add_argument("--report-only", action="store_true", help="write docs/mutation.md from the last results")
     parser.add_argument("--mutants", metavar="GLOB", action="append", default=[],
                         help="run only these mutants (mutmut's names, e.g. 'torch_impl.training.state.*'), as a group")
+    parser.add_argument("--only", choices=["all", "unfinished", "not-killed"], default="all",
+                        help="which mutants of the groups to run: all of them (default), those without a result "
+                             "(to go on after an interruption), or those the last results did not count as killed")
+    parser.add_argument("--jobs", type=int, default=2, help="mutants run at a time (default 2)")
     args = parser.parse_args(argv)
     unknown = [g for g in args.groups if g not in GROUPS]
     if unknown:
@@ -136,11 +142,21 @@ def main(argv=None) -> int:
     if not args.report_only:
         for glob in groups:
             start = time.perf_counter()
-            run_mutmut([glob])
-            saved["seconds"][glob] = round(time.perf_counter() - start)
-            fresh = read_results()
             pattern = re.compile(fnmatch.translate(glob))
-            saved["results"] = {**{k: v for k, v in saved["results"].items() if not pattern.match(k)},
+            names = [glob]
+            if args.only != "all" and (ROOT / "mutants").is_dir():
+                current = read_results()  # a mutant whose function changed since is "not checked" again
+                names = sorted(n for n, status in current.items() if pattern.match(n) and (
+                    status == "not checked" or args.only == "not-killed" and n not in EQUIVALENT
+                    and saved["results"].get(n, status) not in ("killed", "timeout", "segfault")))
+                if not names:
+                    continue
+            run_mutmut(names, args.jobs)
+            if args.only == "all":
+                saved["seconds"][glob] = round(time.perf_counter() - start)
+            fresh = read_results()
+            saved["results"] = {**{k: v for k, v in saved["results"].items()
+                                   if not pattern.match(k) or (args.only != "all" and k in fresh)},
                                 **{k: v for k, v in fresh.items() if pattern.match(k) and v != "not checked"}}
             RESULTS.write_text(json.dumps(saved, indent=1, sort_keys=True) + "\n")
     write_report(saved["results"], saved["seconds"])
