@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from mmtp.spec.schema import BRIER_MIN_FDE, MIN_FDE
+from mmtp.spec.files import append_line, write_json
 
 SOURCES = {  # name -> path under MMTP_ARGOVERSE2_DIR (the shared data's README)
     "scenario": "scenarios/0a1e6f0a-1817-4a98-b02e-db8c9327d151",
@@ -140,7 +141,7 @@ def _pretrain(args, config, out: Path) -> tuple[str, dict[str, Any]]:
     train(config, settings, samples, None, out_dir=folder, progress=False)
     cost = {"samples": args.pretrain, "epochs": args.pretrain_epochs, "encode_cpu_s": encoded,
             "cpu_s": time.process_time() - cpu, "wall_s": time.perf_counter() - start}
-    done.write_text(json.dumps(cost))
+    write_json(done, cost)
     return str(folder / "last.pt"), cost
 
 
@@ -281,8 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = [(h, seed) for h in args.holdout for seed in args.seeds if (h, seed) not in done]
 
     def record(line: dict[str, Any]) -> None:  # only this process writes the log
-        with open(log, "a") as f:
-            f.write(json.dumps(line) + "\n")
+        append_line(log, json.dumps(line))
         m = line["metrics"]["argoverse1"]
         six, one = k_label(6), k_label(1)
         print(f"{line['holdout']} seed {line['seed']}: model {MIN_FDE}@6 {m['model'][six][MIN_FDE]:.3f} (physics "

@@ -282,7 +282,7 @@ def test_version_1_caches_and_layouts_are_still_read(tmp_path, synthetic_sources
     with pytest.raises(ValueError, match=r"torn.npz.*missing \['has_future'\]"):
         load_cache_file(tmp_path / "torn.npz")
     np.savez(tmp_path / "bad.npz", meta=np.array(json.dumps(meta)), has_future=np.ones(len(samples), np.int8), **arrays)
-    with pytest.raises(ValueError, match="bad.npz: has_future must be a bool array"):
+    with pytest.raises(ValueError, match="bad.npz': has_future must be a bool array"):
         load_cache_file(tmp_path / "bad.npz")
     # a consolidated folder of version 1 (no has_future.npy, no digests): refused, naming the remedy
     cache = tmp_path / "cache"

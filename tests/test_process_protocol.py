@@ -295,7 +295,7 @@ def test_isolate_bounds_an_in_process_adapter(isolated_module, factory, status, 
     report = run_suite(f"{isolated_module}:{factory}", checks=["determinism.forward"], isolate=True, timeout=TIMEOUT)
     (result,) = report.results
     assert result.status == status and says in result.message, (result.status, result.message)
-    assert report.exit_code == (1 if status == "error" else 0)
+    assert report.exit_code == (0 if status == "passed" else 1)  # an error fails; so does a run that checked nothing
 
 
 def test_isolate_keeps_load_errors_load_errors(isolated_module, capsys):

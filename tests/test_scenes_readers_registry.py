@@ -182,9 +182,7 @@ def test_the_docs_usage_block_runs_as_written(tmp_path, capsys, monkeypatch, my_
 def test_help_and_errors_list_the_kinds_of_the_table(tmp_path, capsys, my_tracks):
     register_reader(my_tracks.READER)
     for command in ("inspect", "encode"):
-        with pytest.raises(SystemExit) as stop:
-            main(["scenes", command, "--help"])
-        assert stop.value.code == 0
+        assert main(["scenes", command, "--help"]) == 0  # main returns argparse's exit status
         help_text = capsys.readouterr().out
         for reader in sources.READERS:  # every kind, in the table's order, with its description
             assert f"  {reader.kind:<10}  {reader.description}" in help_text
@@ -192,12 +190,16 @@ def test_help_and_errors_list_the_kinds_of_the_table(tmp_path, capsys, my_tracks
         assert order == sorted(order)
     stray = tmp_path / "stray.txt"
     stray.write_text("hello")
-    for path, message in ((stray, "not an item of a known kind"), (tmp_path / "missing", "no such file or folder")):
-        assert main(["scenes", "inspect", str(path)]) == 2
-        err = capsys.readouterr().err.strip()
-        assert err == f"mmtp scenes: error: {path}: {message}" + err.split(message, 1)[1]
-        assert "my_tracks (a JSON file of tracks and lanes: *.tracks.json)" in err
-        assert all(f"{kind} (" in err for kind in kinds())
+    assert main(["scenes", "inspect", str(stray)]) == 2  # a file of no kind: the kinds it could have been
+    err = capsys.readouterr().err.strip()
+    message = "not an item of a known kind"
+    assert err == f"mmtp scenes: error: {stray}: {message}" + err.split(message, 1)[1]
+    assert "my_tracks (a JSON file of tracks and lanes: *.tracks.json)" in err
+    assert all(f"{kind} (" in err for kind in kinds())
+    missing = tmp_path / "missing"  # no such path: refused as the argument is parsed, naming it
+    assert main(["scenes", "inspect", str(missing)]) == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("mmtp scenes inspect: error: argument path: no such file or folder") and str(missing) in last
     (tmp_path / "empty").mkdir()
     assert main(["scenes", "inspect", str(tmp_path / "empty")]) == 2
     err = capsys.readouterr().err

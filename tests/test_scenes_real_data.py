@@ -272,7 +272,7 @@ def test_scenario_cache_round_trip_is_exact_in_float64(scenario_dir, tmp_path):
 def test_cli_inspect_the_real_scenario(scenario_dir, capsys):
     assert main(["scenes", "inspect", str(scenario_dir)]) == 0
     out = capsys.readouterr().out
-    assert "focal track 138951, default current step 49" in out and "lanes 71" in out
+    assert "focal track 138951, scored tracks 1, default current step 49" in out and "lanes 71" in out
     assert main(["scenes", "inspect", str(scenario_dir), "--json", "--targets", "all", "--steps", "all"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["tracks"] == 58 and summary["samples"] > 500

@@ -185,8 +185,7 @@ def test_the_log_holds_the_score_losss_floor_and_the_best_modes_probability():
 
 
 def test_the_new_settings_have_flags_and_are_checked(tmp_path, capsys):
-    with pytest.raises(SystemExit):
-        main(["train", "--help"])
+    assert main(["train", "--help"]) == 0
     text = capsys.readouterr().out
     for flag in ("--score-temperature", "--ema-decay", "--selection", "--mirror", "--heading-noise", "--init"):
         assert flag in text

@@ -63,9 +63,9 @@ def test_sigkill_mid_epoch_then_resume_is_bit_identical(tmp_path):
     assert torch.get_num_threads() == threads  # the run's thread count did not leak out of it
     final = load_checkpoint(killed / "last.pt")
     assert final.step == reference.step == EPOCHS * SAMPLES // BATCH
-    straight = reference.model.state_dict()
-    assert final.model.keys() == straight.keys()
-    different = [k for k in straight if not torch.equal(final.model[k], straight[k])]
+    straight = reference.model.state_dict()  # the served weights: the moving average's
+    assert final.ema and final.served_weights.keys() == straight.keys()
+    different = [k for k in straight if not torch.equal(final.served_weights[k], straight[k])]
     assert different == []
     # and the log: one line per epoch, the same losses
     lines = [json.loads(s) for s in (killed / "metrics.jsonl").read_text().splitlines()]

@@ -183,8 +183,11 @@ class OnnxAdapter(Adapter):
         if self.model_path is not None:
             try:
                 self._graph = onnx.load(self.model_path)
-            except Exception as exc:  # a protobuf that does not parse, a folder, no permission, ...
-                raise ValueError(f"ONNX model {self.model_path!r}: not a readable ONNX model ({exc})") from None
+            except OSError as exc:  # a folder, no permission, gone
+                raise ValueError(f"ONNX model {self.model_path!r}: cannot be read ({exc.strerror or exc})") from None
+            except Exception:  # noqa: BLE001 -- bytes that do not parse (protobuf's DecodeError and kin)
+                raise ValueError(f"ONNX model {self.model_path!r}: not an ONNX model (its bytes do not parse as an "
+                                 f"ONNX ModelProto; export one with `mmtp export onnx`)") from None
             try:
                 stored = stored_config(self._graph)
             except ValueError as exc:  # no or an unusable configuration inside

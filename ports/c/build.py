@@ -28,6 +28,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from mmtp.spec.files import write_text
+
 SOURCE_DIR = Path(__file__).resolve().parent
 BINARY = "mmtp-c-port"
 
@@ -101,7 +103,7 @@ def build(directory: str | os.PathLike | None = None, force: bool = False) -> Pa
     finally:
         if os.path.exists(temporary):
             os.unlink(temporary)
-    stamp.write_text(fingerprint + "\n")
+    write_text(stamp, fingerprint + "\n")  # atomic: a killed build leaves no half stamp
     return binary
 
 

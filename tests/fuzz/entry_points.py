@@ -408,7 +408,7 @@ RECIPES: dict[str, Recipe] = {
     "train": Recipe(("--synthetic", "4", "--epochs", "1", "--batch-size", "4", "--threads", "1", "--no-progress")
                     + SMALL, slow=True),
     "evaluate": Recipe(("--no-progress",), inputs={"model": "checkpoint"}),
-    "predict": Recipe(("--any-horizon",), inputs={"model": "checkpoint"}),
+    "predict": Recipe(("--any-horizon", "--layout", "multi-agent"), inputs={"model": "checkpoint"}),
     "export-weights": Recipe(()),
     "consolidate": Recipe(()),
     "curves": Recipe(()),

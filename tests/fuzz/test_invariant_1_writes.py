@@ -46,6 +46,8 @@ WRITERS = {"savez", "savez_compressed", "save", "write_table", "write_feather", 
 ATOMIC = {"atomic_write", "atomic_path", "atomic_folder"}
 ALLOWED = {  # (module, function) -> why a raw write there is not a command's output
     ("scenes/pipeline.py", "prepare_output"): "a probe of whether the folder is writable, removed at once",
+    ("benchmarks/profiling.py", "main"): "a developer's profile text; it runs on a baseline revision's import root, "
+                                         "which may predate mmtp.spec.files",
 }
 
 
@@ -65,6 +67,8 @@ def _bound_by_atomic(function: ast.AST) -> set[str]:
                 if isinstance(call, ast.Call) and isinstance(item.optional_vars, ast.Name):
                     callee = call.func.attr if isinstance(call.func, ast.Attribute) else getattr(call.func, "id", "")
                     if callee in ATOMIC:
+                        names.add(item.optional_vars.id)
+                    elif names & set().union(*(_names_in(a) for a in call.args)):  # a writer opened on one
                         names.add(item.optional_vars.id)
     return names
 
@@ -98,7 +102,7 @@ def raw_writes() -> list[str]:
                         or getattr(node.func.value, "id", "") not in ("json", "np", "numpy", "torch", "onnx")):
                     continue  # a function of the project (viz's `save` writes through atomic_path itself)
                 target = [node.func.value] if name in ("write_text", "write_bytes", "savefig", "to_parquet",
-                                                        "to_csv") and isinstance(node.func, ast.Attribute) else []
+                                                        "to_csv", "write_table") and isinstance(node.func, ast.Attribute) else []
                 target += list(node.args[:2]) + [k.value for k in node.keywords]
                 if atomic & set().union(*(_names_in(t) for t in target)) or (rel, function.name) in ALLOWED:
                     continue

@@ -303,6 +303,7 @@ def test_stored_values_outside_their_domain_are_refused_where_they_enter(samples
     root = _poisoned_cache_folder(samples, folder, poison, seed)
     harmless = poison in HARMLESS
     names = [str(root), repr(str(root))] + [p.name for p in root.glob("*.npz")]
+    err = ""  # what a command printed on its standard error
     if entry == "load_cache_file":
         results = [probe(entry, lambda p=p: load_cache_file(p), names) for p in sorted(root.glob("*.npz"))]
         ok = all(r[0] for r in results)
@@ -331,7 +332,7 @@ def test_stored_values_outside_their_domain_are_refused_where_they_enter(samples
             text = Path(next(a for a in argv if a.endswith((".parquet", ".jsonl")))).read_bytes()
             assert b"NaN" not in text and b"nan" not in text
     record(entry, "read" if ok else "refused", poison)
-    assert ok == harmless, (entry, poison, "refused" if not ok else "read a value outside its domain")
+    assert ok == harmless, (entry, poison, "refused" if not ok else "read a value outside its domain", err[-600:])
 
 
 def _poisoned_consolidated(samples, folder: Path, poison: str, seed: int, names) -> bool:

@@ -218,36 +218,33 @@ def write_submission(records, path: str | Path, *, layout: str = "single-agent",
                         ("predicted_trajectory_x", pa.list_(pa.float64())),
                         ("predicted_trajectory_y", pa.list_(pa.float64()))])
     count = 0
-
-    def flush(writer, rows: list[tuple[str, str, float, np.ndarray]]) -> None:
-        if not rows:
-            return
-        points = np.stack([r[3] for r in rows])  # [R, T, 2]
-        offsets = pa.array(np.arange(len(rows) + 1, dtype=np.int32) * points.shape[1])
-        columns = [pa.array([r[0] for r in rows], pa.string()), pa.array([r[1] for r in rows], pa.string()),
-                   pa.array([r[2] for r in rows], pa.float64()),
-                   pa.ListArray.from_arrays(offsets, pa.array(points[:, :, 0].reshape(-1))),
-                   pa.ListArray.from_arrays(offsets, pa.array(points[:, :, 1].reshape(-1)))]
-        writer.write_table(pa.Table.from_arrays(columns, schema=schema))
-        rows.clear()
-
-    def write(tmp: Path) -> None:
-        nonlocal count
-        with pq.ParquetWriter(tmp, schema) as writer:
-            rows: list[tuple[str, str, float, np.ndarray]] = []
-            for scenario_id, group in _scenarios(records):
-                for track_id, prob, traj in _scenario_rows(scenario_id, group, layout, require_av2_horizon):
-                    rows.append((scenario_id, track_id, prob, traj))
-                count += len(group)
-                if len(rows) >= ROWS_PER_GROUP:
-                    flush(writer, rows)
-            flush(writer, rows)
-            if count == 0:  # an empty file still has the schema
-                writer.write_table(schema.empty_table())
-
-    with atomic_path(path, what="submission") as tmp:
-        write(tmp)
+    with atomic_path(path, what="submission") as tmp, pq.ParquetWriter(tmp, schema) as writer:
+        rows: list[tuple[str, str, float, np.ndarray]] = []
+        for scenario_id, group in _scenarios(records):
+            for track_id, prob, traj in _scenario_rows(scenario_id, group, layout, require_av2_horizon):
+                rows.append((scenario_id, track_id, prob, traj))
+            count += len(group)
+            if len(rows) >= ROWS_PER_GROUP:
+                writer.write_table(_rows_table(rows, schema))
+                rows = []
+        if rows or count == 0:  # the last rows; an empty file still has the schema
+            writer.write_table(_rows_table(rows, schema))
     return count
+
+
+def _rows_table(rows: list[tuple[str, str, float, np.ndarray]], schema):
+    """(scenario_id, track_id, probability, trajectory (T, 2)) rows as one table of `schema`."""
+    import pyarrow as pa
+
+    if not rows:
+        return schema.empty_table()
+    points = np.stack([r[3] for r in rows])  # [R, T, 2]
+    offsets = pa.array(np.arange(len(rows) + 1, dtype=np.int32) * points.shape[1])
+    columns = [pa.array([r[0] for r in rows], pa.string()), pa.array([r[1] for r in rows], pa.string()),
+               pa.array([r[2] for r in rows], pa.float64()),
+               pa.ListArray.from_arrays(offsets, pa.array(points[:, :, 0].reshape(-1))),
+               pa.ListArray.from_arrays(offsets, pa.array(points[:, :, 1].reshape(-1)))]
+    return pa.Table.from_arrays(columns, schema=schema)
 
 
 def read_submission(path: str | Path) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
