@@ -150,8 +150,10 @@ def test_the_trained_model_beats_constant_velocity_at_k6_recomputed_independentl
     assert summary["beats_constant_velocity"] is True
 
 
-def test_demo_command_line():
-    args = build_parser().parse_args(["demo", "--data", "some/path", "--out", "here"])
-    assert (args.data, args.out) == ("some/path", "here")
+def test_demo_command_line(tmp_path):
+    data = tmp_path / "logs"
+    data.mkdir()
+    args = build_parser().parse_args(["demo", "--data", str(data), "--out", "here"])
+    assert (args.data, args.out) == (str(data), "here")
     args = build_parser().parse_args(["demo"])
     assert args.data is None and args.out is None

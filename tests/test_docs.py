@@ -158,10 +158,29 @@ def test_python_blocks_compile_and_import_what_exists(page):
     assert not problems, "\n".join(problems)
 
 
-def test_every_mmtp_command_line_parses():
+def syntax_parser():
+    """`mmtp`'s parser with every path argument taking any text: the pages' commands name files
+    that exist only where they are run (their runs are `test_every_block_of_the_page_runs`), so
+    these tests check flags, choices and values, not whether a path exists here."""
+    import argparse
+
     from mmtp.cli import build_parser
+    from mmtp.spec.flags import _Path
 
     parser = build_parser()
+    todo = [parser]
+    while todo:
+        p = todo.pop()
+        for action in p._actions:
+            if isinstance(action.type, _Path):
+                action.type = str
+            if isinstance(action, argparse._SubParsersAction):
+                todo.extend(action.choices.values())
+    return parser
+
+
+def test_every_mmtp_command_line_parses():
+    parser = syntax_parser()
     problems = []
     for page, line, command in command_lines():
         argv = shlex.split(command)
@@ -351,9 +370,7 @@ def _run_page(page: str, folder: Path) -> list[str]:
 
 
 def test_substitutions_keep_every_command_parseable():
-    from mmtp.cli import build_parser
-
-    parser = build_parser()
+    parser = syntax_parser()
     for page, line, command in command_lines():
         argv = shlex.split(_substitute(command).replace("$MMTP_ARGOVERSE2_DIR", "data"))
         while argv and re.match(r"^[A-Z_][A-Z0-9_]*=", argv[0]):

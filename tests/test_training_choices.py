@@ -75,9 +75,21 @@ def test_the_average_follows_its_equation():
             for p in state.model.parameters():
                 p.fill_(value)
         state.update_average()
-    # the first update copies; then theta_ema = 0.9 theta_ema + 0.1 theta: 1 -> 1.2 -> 1.58
+    # the first update copies; the n-th after it: d = min(0.9, (1 + n) / (10 + n)), theta_ema = d theta_ema + (1 - d) theta
+    want = 1.0
+    for n, value in ((1, 3.0), (2, 5.0)):
+        d = min(0.9, (1 + n) / (10 + n))
+        want = d * want + (1 - d) * value  # 1 -> 2.636 -> 4.409
     for p in state.served_model.parameters():
-        torch.testing.assert_close(p, torch.full_like(p, 1.58), rtol=1e-6, atol=1e-6)
+        torch.testing.assert_close(p, torch.full_like(p, want), rtol=1e-6, atol=1e-6)
+    for _ in range(2000):  # warmed up: the plain average at 0.9
+        state.update_average()
+    before = next(state.served_model.parameters()).detach().clone()
+    with torch.no_grad():
+        for p in state.model.parameters():
+            p.fill_(15.0)
+    state.update_average()
+    torch.testing.assert_close(next(state.served_model.parameters()), 0.9 * before + 0.1 * 15.0, rtol=1e-6, atol=1e-6)
     assert TrainState.fresh(SMALL, TrainSettings(ema_decay=0.0).resolve(SMALL), [], torch.device("cpu"),
                             torch.float32).ema is None
 

@@ -10,7 +10,7 @@ a model size, `Config.dropout`). A recipe field left at None here means "the con
     clip_grad_norm_(parameters, gradient_clip_norm)                  every step
     L = L_score + loss_alpha * L_traj                                mmtp.torch_impl.loss
         p_gt = softmax(-FDE / score_temperature)                     L_score's soft targets
-    theta_ema = ema_decay theta_ema + (1 - ema_decay) theta           after every step (ema_decay > 0)
+    theta_ema = d_n theta_ema + (1 - d_n) theta, d_n = min(ema_decay, (1 + n) / (10 + n))   after step n + 1 (ema_decay > 0)
 
 Beyond the paper (each measured in benchmarks/real_cv.md): the uniform sample order (the
 paper's framework shuffles the whole split), the EMA of the weights (what validation scores and

@@ -50,6 +50,23 @@ def zero_sums() -> dict[str, float]:
     return {key: 0.0 for key in RUNNING_KEYS}
 
 
+def warmed_up_ema(decay: float):
+    """The moving average's update with a warm-up (TensorFlow's `ExponentialMovingAverage`
+    with `num_updates`): after n earlier updates,
+
+        d_n = min(decay, (1 + n) / (10 + n))        theta_ema <- d_n theta_ema + (1 - d_n) theta
+
+    so a short run's average forgets its initial weights (with a fixed 0.999 the weights after
+    100 steps would still be 90% the initial ones) and a long run's is the plain EMA at `decay`
+    (from about 10 / (1 - decay) steps on). A `multi_avg_fn` of `torch.optim.swa_utils.AveragedModel`,
+    which copies the weights at its first update (n = 0) and calls this from the second on."""
+    def update(averaged: list[torch.Tensor], current: list[torch.Tensor], num_averaged) -> None:
+        n = int(num_averaged)  # updates before this one
+        d = min(decay, (1 + n) / (10 + n))
+        torch._foreach_lerp_(averaged, current, 1 - d)  # averaged += (1 - d) (current - averaged)
+    return update
+
+
 @dataclass
 class TrainState:
     """A training run's state (module docstring); `to_checkpoint` / `restore` are the checkpoint's two directions."""
@@ -87,9 +104,9 @@ class TrainState:
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=settings.lr_halving_epochs, gamma=0.5)
         ema = None
         if settings.ema_decay > 0:
-            from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+            from torch.optim.swa_utils import AveragedModel
 
-            ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(settings.ema_decay))
+            ema = AveragedModel(model, multi_avg_fn=warmed_up_ema(settings.ema_decay))
         return cls(config, settings, model, optimizer, scheduler, ema, list(encoding))
 
     @property
@@ -101,7 +118,7 @@ class TrainState:
         return self.model
 
     def update_average(self) -> None:
-        """theta_ema = d theta_ema + (1 - d) theta after an optimiser step (d = ema_decay; the first copies)."""
+        """theta_ema = d_n theta_ema + (1 - d_n) theta after an optimiser step (`warmed_up_ema`; the first copies)."""
         if self.ema is not None:
             self.ema.update_parameters(self.model)
 
