@@ -229,7 +229,8 @@ def load_adapter(impl: Any, config: Config, *, isolate: bool = False, timeout: f
     `isolate`: run a named in-process adapter in a child process instead, behind the process
     protocol (`mmtp.conformance.process.server`), so that every call is bounded by `timeout`
     (its start by `start_timeout`) and a crash or an exit of the adapter fails the call
-    instead of ending the caller."""
+    instead of ending the caller. Without it, an in-process adapter's calls are bounded by
+    `timeout` all the same, by the interpreter's alarm (`BoundedAdapter`)."""
     if isolate and not (isinstance(impl, str) and impl.startswith(EXEC_SCHEME)):
         if not isinstance(impl, str):
             raise AdapterError(f"isolate: a child process builds the adapter from its name; expected a built-in "
@@ -256,9 +257,52 @@ def load_adapter(impl: Any, config: Config, *, isolate: bool = False, timeout: f
             label = f"--impl {impl!r}" if isinstance(impl, str) else f"impl {factory!r}"
             raise AdapterError(f"{label}: the factory raised {type(exc).__name__}: {exc}") from exc
     validate_adapter(adapter)
-    return adapter
+    from .process import ProcessAdapter
+
+    if isinstance(adapter, (ProcessAdapter, BoundedAdapter)):  # a child process's calls are bounded already
+        return adapter
+    return BoundedAdapter(adapter, timeout)
 
 
-__all__ = ["Adapter", "AdapterError", "AdapterProtocol", "BUILTINS", "CAPABILITIES", "EXEC_SCHEME", "NotSupported",
-           "load_adapter",
-           "resolve_factory", "validate_adapter"]
+CALLS = ("load_weights", "forward", "loss", "metrics", "loss_gradients", "model_gradients", "parameter_gradients")
+"""The methods through which the suite calls into an implementation."""
+
+
+class BoundedAdapter:
+    """An in-process adapter whose every call (`CALLS`) has a time limit (`mmtp.spec.bounds.deadline`:
+    the interpreter's alarm): a call past it is a `PortTimeout`, which ends its check as an error,
+    unshrunk, and the run goes on to a verdict. Every other attribute is the adapter's own.
+
+    A hang in compiled code that never returns to the interpreter is out of its reach:
+    `--isolate` runs the adapter in a child process, which is killed."""
+
+    def __init__(self, adapter: Any, timeout: float | None = None) -> None:
+        from .process import DEFAULT_TIMEOUT
+
+        self._adapter = adapter
+        self.timeout = DEFAULT_TIMEOUT if timeout is None else float(timeout)
+
+    def __getattr__(self, name: str) -> Any:
+        value = getattr(self._adapter, name)
+        if name not in CALLS or not callable(value):
+            return value
+        from mmtp.spec.bounds import TimeLimitExceeded, deadline
+
+        from .process.errors import PortTimeout
+
+        @functools.wraps(value)
+        def bounded(*args, **kwargs):
+            try:
+                with deadline(self.timeout, f"{getattr(self._adapter, 'name', 'the adapter')}: {name}()"):
+                    return value(*args, **kwargs)
+            except TimeLimitExceeded as exc:
+                raise PortTimeout(f"{exc} (--timeout; --isolate also bounds a hang in compiled code)",
+                                  request=name) from None
+        return bounded
+
+    def __repr__(self) -> str:
+        return f"BoundedAdapter({self._adapter!r}, timeout={self.timeout:g})"
+
+
+__all__ = ["Adapter", "AdapterError", "AdapterProtocol", "BUILTINS", "BoundedAdapter", "CALLS", "CAPABILITIES",
+           "EXEC_SCHEME", "NotSupported", "load_adapter", "resolve_factory", "validate_adapter"]

@@ -26,8 +26,8 @@ import os
 import sys
 
 from mmtp.spec import CONFIG_METAVAR, named_configs_help
-from mmtp.spec.flags import (IMPLEMENTATION, OPTIONAL_PROCESSES, SEED, ConfigArg, InputFile, NameList, OutputFile, Real,
-                             Text)
+from mmtp.spec.flags import (IMPLEMENTATION, OPTIONAL_PROCESSES, SECONDS, SEED, ConfigArg, InputFile, NameList,
+                             OutputFile, Text)
 
 from .adapter import CAPABILITIES
 
@@ -44,9 +44,6 @@ def _config_arg(value: str):
     return value if value in NAMED_CONFIGS else Config.resolve(value)
 
 
-SECONDS = Real(0, 24 * 3600, open_low=True)  # a deadline: more than a day is no bound
-
-
 def add_process_options(parser) -> None:
     """`--isolate`, `--timeout` and `--start-timeout`, for `mmtp conform` and `mmtp vectors check`."""
     parser.add_argument("--isolate", action="store_true",
@@ -54,7 +51,7 @@ def add_process_options(parser) -> None:
                              "protocol, so that a hang, a crash or an exit fails the check instead of the run")
     parser.add_argument("--timeout", type=SECONDS, metavar="S",
                         help="seconds each request to a port in a child process (exec:, c or --isolate) may take, "
-                             "its reply included (default 60)")
+                             "its reply included, and each call into an in-process adapter (default 60)")
     parser.add_argument("--start-timeout", type=SECONDS, metavar="S",
                         help="seconds such a port may take to start and say hello (default 120)")
 

@@ -21,10 +21,12 @@ import sys
 import numpy as np
 
 from mmtp.spec import CONFIG_METAVAR, WINDOWS, Config, named_configs_help, validate_batch, windows_help
-from mmtp.spec.flags import (COUNT, FACTORY, OPTIONAL_COUNT, PROCESSES, SEED, ConfigArg, InputPath, Integer,
+from mmtp.spec.bounds import deadline
+from mmtp.spec.flags import (COUNT, FACTORY, OPTIONAL_COUNT, OPTIONAL_SECONDS, PROCESSES, SEED, ConfigArg, InputPath, Integer,
                              OutputFolder, Text)
 
 from .encoding import STEP_MODES, TARGET_MODES, EncodingOptions, SceneEncoder, stack_samples
+from .pipeline import DEFAULT_ITEM_TIMEOUT
 from . import sources, synthetic
 from .sources import describe_kinds, detect, discover, load_item, parse_shard, synthetic_items
 
@@ -144,7 +146,10 @@ def _inspect(args: argparse.Namespace) -> int:
                              f"{describe_kinds(on_disk=True)})")
         print(f"{args.path}: " + ", ".join(f"{v} {k}" for k, v in kinds.items()) +
               f"; inspecting the first {len(items)}")
-    summaries = [_item_summary(item, args, config, options) for item in items]
+    summaries = []
+    for item in items:  # user code (a reader, an --av1-map factory) bounded as in an encode
+        with deadline(args.item_timeout or None, f"item {item.key} (--item-timeout)"):
+            summaries.append(_item_summary(item, args, config, options))
     if args.json:
         print(json.dumps(summaries if len(summaries) != 1 else summaries[0], indent=2))
     else:
@@ -168,7 +173,7 @@ def _encode(args: argparse.Namespace) -> int:
                             shard=parse_shard(args.shard), dtype=args.dtype, compress=args.compress,
                             progress=not args.no_progress, strict=args.strict, av1_map=args.av1_map,
                             allow_empty_map=args.allow_empty_map,
-                            on_bad_lane="skip" if args.skip_bad_lanes else "error")
+                            on_bad_lane="skip" if args.skip_bad_lanes else "error", item_timeout=args.item_timeout)
     print(report.summary())
     for name in report.damaged:
         print(f"  {args.out}/{name}: was damaged (unreadable); encoded again", file=sys.stderr)
@@ -204,6 +209,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skip-bad-lanes", action="store_true",
                    help="skip (with a warning) lanes with fewer than two points instead of failing")
     p.add_argument("--limit", type=OPTIONAL_COUNT, default=None, help="at most N items")
+    p.add_argument("--item-timeout", type=OPTIONAL_SECONDS, default=DEFAULT_ITEM_TIMEOUT, metavar="S",
+                   help=f"seconds each item may take, its reader and --av1-map factory included (default "
+                        f"{DEFAULT_ITEM_TIMEOUT:g}; 0: no limit); one past it fails as any bad item does")
 
 
 def _path_help() -> tuple[str, str]:

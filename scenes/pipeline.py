@@ -31,6 +31,9 @@ datasets:
   go one at a time into the file's arrays (`SceneEncoder.iter_samples`), so a worker holds
   one scene and its stored arrays, not every sample of it in float64 as well. Each worker
   watches its parent and exits when the parent is gone (killed), so no worker outlives a run.
+- user code is bounded: each item (its reader, an `--av1-map` factory) has `item_timeout`
+  seconds (`mmtp.spec.bounds.deadline`, in the process that runs it); one that runs past it is
+  a failure like any other ("did not finish within"), and the run goes on.
 - a bad item does not stop the run: any exception while loading, encoding or writing it is
   recorded in `out/failures.jsonl` with the item and the reason, writes no file (so the next
   run retries it), and the report counts it; `strict=True` stops at the first one instead.
@@ -62,6 +65,7 @@ from pathlib import Path
 from typing import Any
 
 from mmtp.spec import Config
+from mmtp.spec.bounds import deadline
 
 from mmtp.spec.files import (HOST, FolderLocked, append_line, clean_temporaries, folder_lock,
                              read_json, write_json)
@@ -72,6 +76,7 @@ from . import sources
 from .sources import SourceItem, check_load_options, discover, load_item, select
 
 MAX_IN_FLIGHT_PER_WORKER = 4
+DEFAULT_ITEM_TIMEOUT = 600.0  # seconds: a sensor log of thousands of samples takes well under a minute
 _OUTPUT_ERRORS = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
                   errno.EROFS: "the output folder became read-only"}
 
@@ -87,6 +92,7 @@ class EncodeSettings:
     av1_map: str | None = None
     allow_empty_map: bool = False
     on_bad_lane: str = "error"
+    item_timeout: float | None = DEFAULT_ITEM_TIMEOUT  # seconds an item may take (user code: a map factory, a reader)
 
     def manifest(self) -> dict[str, Any]:
         return {"format_version": FORMAT_VERSION, "config": self.config.to_dict(), "options": self.options.to_dict(),
@@ -110,15 +116,16 @@ def encode_item(item: SourceItem, out_dir: str, settings: EncodeSettings) -> Ite
     start = time.perf_counter()
     result = ItemResult(item.key, item.path)
     try:
-        scene = load_item(item, settings.config, av1_map=settings.av1_map, allow_empty_map=settings.allow_empty_map,
-                          on_bad_lane=settings.on_bad_lane)
-        encoder = SceneEncoder(scene, settings.config, settings.options)
-        pairs = encoder.selection()
-        meta = {"key": item.key, "kind": item.kind, "path": item.path, "scene_id": scene.scene_id,
-                "source": scene.source, "city": scene.city, "config": settings.config.to_dict(),
-                "options": settings.options.to_dict()}
-        save_samples(Path(out_dir) / f"{item.key}.npz", encoder.iter_samples(pairs), settings.config, meta=meta,
-                     dtype=settings.dtype, compress=settings.compress, count=len(pairs), clean=False)
+        with deadline(settings.item_timeout, f"item {item.key} (--item-timeout)"):  # user code: bounded
+            scene = load_item(item, settings.config, av1_map=settings.av1_map,
+                              allow_empty_map=settings.allow_empty_map, on_bad_lane=settings.on_bad_lane)
+            encoder = SceneEncoder(scene, settings.config, settings.options)
+            pairs = encoder.selection()
+            meta = {"key": item.key, "kind": item.kind, "path": item.path, "scene_id": scene.scene_id,
+                    "source": scene.source, "city": scene.city, "config": settings.config.to_dict(),
+                    "options": settings.options.to_dict()}
+            save_samples(Path(out_dir) / f"{item.key}.npz", encoder.iter_samples(pairs), settings.config, meta=meta,
+                         dtype=settings.dtype, compress=settings.compress, count=len(pairs), clean=False)
         result.samples = len(pairs)
     except (Exception, SystemExit) as exc:  # noqa: BLE001 -- one item's failure of any kind (a user's
         # --av1-map factory calling sys.exit included) is recorded, and the run goes on; Ctrl-C is not caught
@@ -278,11 +285,13 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
                    options: EncodingOptions | None = None, *, workers: int = 1, limit: int | None = None,
                    shard: tuple[int, int] | None = None, dtype: str = "float32", compress: bool = False,
                    progress: bool = True, strict: bool = False, av1_map: str | None = None,
-                   allow_empty_map: bool = False, on_bad_lane: str = "error") -> EncodeReport:
-    """Encode every item of `source` (a path, or SourceItems) into `out_dir`, one file each."""
+                   allow_empty_map: bool = False, on_bad_lane: str = "error",
+                   item_timeout: float | None = DEFAULT_ITEM_TIMEOUT) -> EncodeReport:
+    """Encode every item of `source` (a path, or SourceItems) into `out_dir`, one file each;
+    each item within `item_timeout` seconds (None: unbounded), or recorded as failed."""
     config = config or Config()
     settings = EncodeSettings(config, options or EncodingOptions(), dtype, compress, av1_map, allow_empty_map,
-                              on_bad_lane)
+                              on_bad_lane, item_timeout or None)
     if dtype not in DTYPES:
         raise ValueError(f"dtype: expected one of {DTYPES}, got {dtype!r}")
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:

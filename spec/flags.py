@@ -144,6 +144,10 @@ PROCESSES = Integer(1, 4096)  # worker processes: more would exhaust the machine
 OPTIONAL_PROCESSES = Integer(0, 4096)  # ... or 0 for "in this process" / "the library's default"
 
 
+SECONDS = Real(0, 24 * 3600, open_low=True)  # a time limit: more than a day bounds nothing
+OPTIONAL_SECONDS = Real(0, 24 * 3600)  # ... or 0 for none
+
+
 class _Path(Kind):
     """`formats`: what the path holds; `names`: texts that are no path but name an input (the named
     configurations); `text_items`: a callable saying whether a text names an item that is no path
@@ -355,4 +359,4 @@ def kind_of(action: argparse.Action) -> Kind | tuple | None:
 
 __all__ = ["COUNT", "ConfigArg", "DEVICE", "FACTORY", "IMPLEMENTATION", "INT64_MAX", "InputFile", "InputFolder",
            "InputPath", "Integer", "IntegerList", "Kind", "NameList", "NewFolder", "OPTIONAL_COUNT", "OPTIONAL_PROCESSES", "OutputFile",
-           "OutputFolder", "PROCESSES", "Real", "SEED", "Text", "kind_of"]
+           "OutputFolder", "OPTIONAL_SECONDS", "PROCESSES", "Real", "SECONDS", "SEED", "Text", "kind_of"]

@@ -221,7 +221,7 @@ def check_vectors(root, impl, *, isolate: bool = False, timeout: float | None = 
                     continue
                 rows += _run_case(root, manifest, case, adapter, caps, dtype, refused)
         finally:
-            if adapter is not impl:
+            if adapter is not impl and getattr(adapter, "_adapter", None) is not impl:  # one it built (bounded)
                 close = getattr(adapter, "close", None)
                 if callable(close):
                     close()
