@@ -58,6 +58,7 @@ reported as "not supported" too, never as passed.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import inspect
@@ -180,6 +181,21 @@ process protocol (`mmtp.conformance.process`, docs/protocol.md); COMMAND is spli
 shell would split it."""
 
 
+@contextlib.contextmanager
+def _starting(start_timeout: float | None, what: str):
+    """User code that builds an in-process adapter (importing its module, calling its factory),
+    bounded by `start_timeout` (default: the process protocol's hello limit): past it, an `AdapterError`."""
+    from mmtp.spec.bounds import TimeLimitExceeded, deadline
+
+    from .process import DEFAULT_START_TIMEOUT
+
+    try:
+        with deadline(DEFAULT_START_TIMEOUT if start_timeout is None else start_timeout, what, "--start-timeout"):
+            yield
+    except TimeLimitExceeded as exc:
+        raise AdapterError(str(exc)) from None
+
+
 def resolve_factory(spec: str, *, timeout: float | None = None,
                     start_timeout: float | None = None) -> tuple[str, Callable[[Config], Any]]:
     """A built-in name, "package.module:callable" or "exec:COMMAND" -> (the resolved target, the factory).
@@ -197,8 +213,9 @@ def resolve_factory(spec: str, *, timeout: float | None = None,
                          f"'{EXEC_SCHEME}COMMAND'")
     module_name, _, attr = target.partition(":")
     try:
-        module = importlib.import_module(module_name)
-    except KeyboardInterrupt:
+        with _starting(start_timeout, f"--impl {spec!r}: importing {module_name!r}"):
+            module = importlib.import_module(module_name)
+    except (KeyboardInterrupt, AdapterError):
         raise
     except BaseException as exc:  # noqa: B036  not found, or the module raises (SystemExit included) on import
         raise AdapterError(f"--impl {spec!r}: cannot import {module_name!r} ({type(exc).__name__}: {exc})") from exc
@@ -230,7 +247,10 @@ def load_adapter(impl: Any, config: Config, *, isolate: bool = False, timeout: f
     protocol (`mmtp.conformance.process.server`), so that every call is bounded by `timeout`
     (its start by `start_timeout`) and a crash or an exit of the adapter fails the call
     instead of ending the caller. Without it, an in-process adapter's calls are bounded by
-    `timeout` all the same, by the interpreter's alarm (`BoundedAdapter`)."""
+    `timeout` all the same, by the interpreter's alarm (`BoundedAdapter`), and importing its module
+    and calling its factory by `start_timeout` (seconds; None: the process protocol's defaults;
+    0: unbounded)."""
+    in_child = isolate or isinstance(impl, str) and impl.startswith(EXEC_SCHEME)  # bounds its own start
     if isolate and not (isinstance(impl, str) and impl.startswith(EXEC_SCHEME)):
         if not isinstance(impl, str):
             raise AdapterError(f"isolate: a child process builds the adapter from its name; expected a built-in "
@@ -247,14 +267,15 @@ def load_adapter(impl: Any, config: Config, *, isolate: bool = False, timeout: f
             factory = impl
         else:
             raise AdapterError(f"impl: expected a name, 'module:callable', a factory or an adapter, got {impl!r}")
+        label = f"--impl {impl!r}" if isinstance(impl, str) else f"impl {factory!r}"
         try:
-            adapter = factory(config)
+            with contextlib.nullcontext() if in_child else _starting(start_timeout, f"{label}: the factory"):
+                adapter = factory(config)
         except KeyboardInterrupt:
             raise
-        except AdapterError:  # already names what could not be loaded
+        except AdapterError:  # already names what could not be loaded (the limit included)
             raise
         except BaseException as exc:  # noqa: B036  SystemExit(0) from a factory is a load error, not exit 0
-            label = f"--impl {impl!r}" if isinstance(impl, str) else f"impl {factory!r}"
             raise AdapterError(f"{label}: the factory raised {type(exc).__name__}: {exc}") from exc
     validate_adapter(adapter)
     from .process import ProcessAdapter
@@ -264,14 +285,14 @@ def load_adapter(impl: Any, config: Config, *, isolate: bool = False, timeout: f
     return BoundedAdapter(adapter, timeout)
 
 
-CALLS = ("load_weights", "forward", "loss", "metrics", "loss_gradients", "model_gradients", "parameter_gradients")
-"""The methods through which the suite calls into an implementation."""
+CALLS = tuple(name for name, value in vars(Adapter).items() if inspect.isfunction(value) and not name.startswith("_"))
+"""Every method through which the suite calls into an implementation: the protocol's (`Adapter`'s)."""
 
 
 class BoundedAdapter:
-    """An in-process adapter whose every call (`CALLS`) has a time limit (`mmtp.spec.bounds.deadline`:
-    the interpreter's alarm): a call past it is a `PortTimeout`, which ends its check as an error,
-    unshrunk, and the run goes on to a verdict. Every other attribute is the adapter's own.
+    """An in-process adapter whose every call (`CALLS`) has a time limit (`mmtp.spec.bounds.deadline`,
+    the interpreter's alarm, in the main thread): a call past it raises `CallTimeout`, which ends its
+    check as an error, unshrunk, and the run goes on to a verdict. Every other attribute is the adapter's.
 
     A hang in compiled code that never returns to the interpreter is out of its reach:
     `--isolate` runs the adapter in a child process, which is killed."""
@@ -282,22 +303,26 @@ class BoundedAdapter:
         self._adapter = adapter
         self.timeout = DEFAULT_TIMEOUT if timeout is None else float(timeout)
 
+    @property
+    def wrapped(self) -> Any:
+        """The adapter whose calls are bounded."""
+        return self._adapter
+
     def __getattr__(self, name: str) -> Any:
         value = getattr(self._adapter, name)
         if name not in CALLS or not callable(value):
             return value
         from mmtp.spec.bounds import TimeLimitExceeded, deadline
 
-        from .process.errors import PortTimeout
+        from .process.errors import CallTimeout
 
         @functools.wraps(value)
         def bounded(*args, **kwargs):
             try:
-                with deadline(self.timeout, f"{getattr(self._adapter, 'name', 'the adapter')}: {name}()"):
+                with deadline(self.timeout, f"{getattr(self._adapter, 'name', 'the adapter')}: {name}()", "--timeout"):
                     return value(*args, **kwargs)
             except TimeLimitExceeded as exc:
-                raise PortTimeout(f"{exc} (--timeout; --isolate also bounds a hang in compiled code)",
-                                  request=name) from None
+                raise CallTimeout(f"{exc}; --isolate also bounds a hang in compiled code", request=name) from None
         return bounded
 
     def __repr__(self) -> str:

@@ -53,7 +53,8 @@ def add_process_options(parser) -> None:
                         help="seconds each request to a port in a child process (exec:, c or --isolate) may take, "
                              "its reply included, and each call into an in-process adapter (default 60)")
     parser.add_argument("--start-timeout", type=SECONDS, metavar="S",
-                        help="seconds such a port may take to start and say hello (default 120)")
+                        help="seconds such a port may take to start and say hello, and an in-process adapter its "
+                             "module's import and its factory (default 120)")
 
 
 def _conform(args: argparse.Namespace) -> int:

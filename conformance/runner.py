@@ -73,6 +73,19 @@ for _profile in PROFILES.values():
         suppress_health_check=list(HealthCheck),
     )
 
+
+def _given(strategy, body):
+    """`given(strategy)(body)`, also when the suite runs inside a hypothesis test (a user's property
+    test calling `run_suite`): hypothesis refuses a nested @given by the *default* settings' health
+    checks at decoration time, so the check's own suppressions are made the default while it is built."""
+    try:
+        from hypothesis._settings import local_settings  # not public; without it, nesting is refused as before
+    except ImportError:
+        return given(strategy)(body)
+    with local_settings(settings(settings.default, suppress_health_check=list(HealthCheck))):
+        return given(strategy)(body)
+
+
 # ---- selection ---------------------------------------------------------------------------------
 
 def matches(pattern: str, name: str) -> bool:
@@ -191,7 +204,7 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
 
     start = time.perf_counter()
     try:
-        test = given(check.strategy(ctx))(body)  # inside the try: a check that cannot build its inputs is an error
+        test = _given(check.strategy(ctx), body)  # inside the try: a check that cannot build its inputs is an error
         explicit = check.examples(ctx) if check.examples else []
         explicit_ids.update(id(e) for e in explicit)
         for one in reversed(explicit):
@@ -212,7 +225,7 @@ def run_check(check: Check, ctx: Context, *, profile: Profile, seed: int = 0, sh
         result.falsifying_example = _example_repr(exc.example)
         result.reproduce = reproduce
     except _PortAbort as exc:
-        result.status, result.message = "error", f"port {exc.failure.kind}: {exc.failure}"
+        result.status, result.message = "error", f"{exc.failure.label}: {exc.failure}"
         result.falsifying_example = _example_repr(exc.example)
         result.reproduce = reproduce
     except KeyboardInterrupt:

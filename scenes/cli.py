@@ -21,12 +21,12 @@ import sys
 import numpy as np
 
 from mmtp.spec import CONFIG_METAVAR, WINDOWS, Config, named_configs_help, validate_batch, windows_help
-from mmtp.spec.bounds import deadline
-from mmtp.spec.flags import (COUNT, FACTORY, OPTIONAL_COUNT, OPTIONAL_SECONDS, PROCESSES, SEED, ConfigArg, InputPath, Integer,
-                             OutputFolder, Text)
+from mmtp.spec.bounds import TimeLimitExceeded, deadline
+from mmtp.spec.flags import (COUNT, FACTORY, OPTIONAL_COUNT, OPTIONAL_SECONDS, PROCESSES, SEED, ConfigArg, InputPath,
+                             Integer, OutputFolder, Text)
 
 from .encoding import STEP_MODES, TARGET_MODES, EncodingOptions, SceneEncoder, stack_samples
-from .pipeline import DEFAULT_ITEM_TIMEOUT
+from .pipeline import DEFAULT_ITEM_TIMEOUT, ITEM_WORK, check_load_options_within
 from . import sources, synthetic
 from .sources import describe_kinds, detect, discover, load_item, parse_shard, synthetic_items
 
@@ -146,10 +146,15 @@ def _inspect(args: argparse.Namespace) -> int:
                              f"{describe_kinds(on_disk=True)})")
         print(f"{args.path}: " + ", ".join(f"{v} {k}" for k, v in kinds.items()) +
               f"; inspecting the first {len(items)}")
+    check_load_options_within(args.item_timeout, av1_map=args.av1_map, allow_empty_map=args.allow_empty_map,
+                              on_bad_lane="skip" if args.skip_bad_lanes else "error")
     summaries = []
     for item in items:  # user code (a reader, an --av1-map factory) bounded as in an encode
-        with deadline(args.item_timeout or None, f"item {item.key} (--item-timeout)"):
-            summaries.append(_item_summary(item, args, config, options))
+        try:
+            with deadline(args.item_timeout or None, ITEM_WORK, "--item-timeout"):
+                summaries.append(_item_summary(item, args, config, options))
+        except TimeLimitExceeded as exc:  # as any bad item: an error naming it
+            raise ValueError(f"item {item.key} ({item.path}): {exc}") from None
     if args.json:
         print(json.dumps(summaries if len(summaries) != 1 else summaries[0], indent=2))
     else:

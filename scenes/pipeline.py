@@ -65,7 +65,7 @@ from pathlib import Path
 from typing import Any
 
 from mmtp.spec import Config
-from mmtp.spec.bounds import deadline
+from mmtp.spec.bounds import TimeLimitExceeded, deadline
 
 from mmtp.spec.files import (HOST, FolderLocked, append_line, clean_temporaries, folder_lock,
                              read_json, write_json)
@@ -77,6 +77,7 @@ from .sources import SourceItem, check_load_options, discover, load_item, select
 
 MAX_IN_FLIGHT_PER_WORKER = 4
 DEFAULT_ITEM_TIMEOUT = 600.0  # seconds: a sensor log of thousands of samples takes well under a minute
+ITEM_WORK = "reading and encoding it (its reader, an --av1-map factory included)"  # what an item's limit bounds
 _OUTPUT_ERRORS = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
                   errno.EROFS: "the output folder became read-only"}
 
@@ -116,7 +117,7 @@ def encode_item(item: SourceItem, out_dir: str, settings: EncodeSettings) -> Ite
     start = time.perf_counter()
     result = ItemResult(item.key, item.path)
     try:
-        with deadline(settings.item_timeout, f"item {item.key} (--item-timeout)"):  # user code: bounded
+        with deadline(settings.item_timeout, ITEM_WORK, "--item-timeout"):  # user code (reader, map): bounded
             scene = load_item(item, settings.config, av1_map=settings.av1_map,
                               allow_empty_map=settings.allow_empty_map, on_bad_lane=settings.on_bad_lane)
             encoder = SceneEncoder(scene, settings.config, settings.options)
@@ -127,6 +128,8 @@ def encode_item(item: SourceItem, out_dir: str, settings: EncodeSettings) -> Ite
             save_samples(Path(out_dir) / f"{item.key}.npz", encoder.iter_samples(pairs), settings.config, meta=meta,
                          dtype=settings.dtype, compress=settings.compress, count=len(pairs), clean=False)
         result.samples = len(pairs)
+    except TimeLimitExceeded as exc:  # the message says what and the flag
+        result.error = str(exc)
     except (Exception, SystemExit) as exc:  # noqa: BLE001 -- one item's failure of any kind (a user's
         # --av1-map factory calling sys.exit included) is recorded, and the run goes on; Ctrl-C is not caught
         result.error = f"{type(exc).__name__}: {exc}"
@@ -281,6 +284,18 @@ def _run_pool(todo: list[SourceItem], out: str, settings: EncodeSettings, worker
                                                             "(a crash in a library, or killed by the system)"))
 
 
+def check_load_options_within(seconds: float | None, **options) -> None:
+    """`sources.check_load_options` (user code: each reader's `check_options`, importing an
+    `--av1-map` module), made once per run within `seconds` (None or 0: unbounded): past them,
+    a ValueError saying so."""
+    try:
+        with deadline(seconds or None, "checking the load options (each reader's, importing the --av1-map "
+                                       "module)", "--item-timeout"):
+            check_load_options(**options)
+    except TimeLimitExceeded as exc:
+        raise ValueError(str(exc)) from None
+
+
 def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Path, config: Config | None = None,
                    options: EncodingOptions | None = None, *, workers: int = 1, limit: int | None = None,
                    shard: tuple[int, int] | None = None, dtype: str = "float32", compress: bool = False,
@@ -296,7 +311,7 @@ def encode_dataset(source: str | Path | Iterable[SourceItem], out_dir: str | Pat
         raise ValueError(f"dtype: expected one of {DTYPES}, got {dtype!r}")
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers (--workers): expected an int >= 1, got {workers!r}")
-    check_load_options(av1_map=av1_map, allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
+    check_load_options_within(item_timeout, av1_map=av1_map, allow_empty_map=allow_empty_map, on_bad_lane=on_bad_lane)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: is a file; the output is a folder (one cache file per scenario)")

@@ -3,12 +3,18 @@ scene reader): the interpreter's own alarm (`signal.setitimer`, SIGALRM), so a c
 waits on a socket or loops in Python ends as `TimeLimitExceeded` after its limit, and whoever
 made the call records a clear failure and goes on to a verdict.
 
-    with deadline(seconds, what): ...      the block, bounded (None or 0: unbounded)
+    with deadline(seconds, what, flag): ...    the block, bounded (None or 0: unbounded); past
+                                               it: "WHAT did not finish within S s (FLAG sets the limit)"
+
+`TimeLimitExceeded` is a BaseException, as KeyboardInterrupt is: user code's `except Exception`
+does not swallow it, nor does a layer that turns a library's errors into messages; whoever set
+the limit catches it. Should the block swallow it all the same, it is raised again every second.
 
 What it cannot bound: a call that never returns to the interpreter (a loop inside compiled
 code); only a child process that can be killed bounds that (`mmtp conform --isolate`, an
-encode's worker processes). It works in the main thread of a POSIX process (elsewhere it
-bounds nothing, and says so through `available()`); limits nest, the inner one holding.
+encode's worker processes). It works in the main thread of a POSIX process only: elsewhere
+(a thread, Windows) the block runs unbounded, and `available()` says so. The previous SIGALRM
+handler and timer are restored on the way out; limits nest, the one that ends first holding.
 
 Standard library only.
 """
@@ -22,7 +28,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 
-class TimeLimitExceeded(TimeoutError):
+class TimeLimitExceeded(BaseException):
     """A bounded call ran past its limit; the message names what it was and the limit."""
 
 
@@ -32,18 +38,19 @@ def available() -> bool:
 
 
 @contextmanager
-def deadline(seconds: float | None, what: str) -> Iterator[None]:
+def deadline(seconds: float | None, what: str, flag: str | None = None) -> Iterator[None]:
     """Run the block with a limit of `seconds` (None or 0: none); past it, `TimeLimitExceeded`
-    naming `what` is raised inside the block (again every second, should the block swallow it)."""
-    if not seconds or not available():
+    ("`what` did not finish within `seconds` s (`flag` sets the limit)") is raised inside the block."""
+    if seconds is not None and not (isinstance(seconds, (int, float)) and seconds >= 0):
+        raise ValueError(f"deadline: expected a number of seconds >= 0 or None, got {seconds!r}")
+    previous_left = signal.getitimer(signal.ITIMER_REAL)[0] if available() else 0.0
+    if not seconds or not available() or 0 < previous_left <= seconds:  # unbounded, or an outer limit ends first
         yield
         return
-    if not seconds > 0:
-        raise ValueError(f"deadline: expected a number of seconds > 0, got {seconds!r}")
     start = time.monotonic()
 
     def expire(signum, frame):
-        raise TimeLimitExceeded(f"{what} did not finish within {seconds:g} s (it ran {time.monotonic() - start:.1f} s)")
+        raise TimeLimitExceeded(f"{what} did not finish within {seconds:g} s" + (f" ({flag} sets the limit)" if flag else ""))
 
     previous_handler = signal.signal(signal.SIGALRM, expire)
     previous_left, previous_interval = signal.setitimer(signal.ITIMER_REAL, seconds, 1.0)
@@ -52,7 +59,7 @@ def deadline(seconds: float | None, what: str) -> Iterator[None]:
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous_handler)
-        if previous_left:  # an outer limit: what is left of it runs on
+        if previous_left:  # an outer timer: what is left of it runs on
             left = max(previous_left - (time.monotonic() - start), 1e-3)
             signal.setitimer(signal.ITIMER_REAL, left, previous_interval)
 

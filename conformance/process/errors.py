@@ -11,6 +11,7 @@ that a report names what happened:
     PortBadReply    a well-formed reply of the wrong content: a missing, unknown, wrongly
                     shaped or wrongly typed tensor, a capability it did not say hello with
     PortAbandoned   the port is not restarted any more (it failed to start, or failed too often)
+    CallTimeout     not a port's: a call into an in-process adapter ran past its `--timeout`
 
 The runner ends the check at the first one (no shrinking: every further example would wait
 for the same timeout) and reports it as an error; the next check gets a fresh process.
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 
 class PortFailure(Exception):
-    """A port in a child process broke the protocol; `kind` names how."""
+    """A port in a child process broke the protocol; `kind` names how, `label` how a report says it."""
 
     kind = "failure"
 
@@ -28,9 +29,22 @@ class PortFailure(Exception):
         super().__init__(message)
         self.request = request
 
+    @property
+    def label(self) -> str:
+        return f"port {self.kind}"
+
 
 class PortTimeout(PortFailure):
     kind = "timeout"
+
+
+class CallTimeout(PortTimeout):
+    """A call into an in-process adapter ran past its `--timeout` (the interpreter's alarm,
+    `mmtp.conformance.adapter.BoundedAdapter`): no port, but it ends its check the same way."""
+
+    @property
+    def label(self) -> str:
+        return "timeout"
 
 
 class PortExited(PortFailure):
@@ -53,4 +67,4 @@ class RemoteError(RuntimeError):
     """The port replied with status "error" and an error type the client has no class for."""
 
 
-__all__ = ["PortAbandoned", "PortBadReply", "PortExited", "PortFailure", "PortMalformed", "PortTimeout", "RemoteError"]
+__all__ = ["CallTimeout", "PortAbandoned", "PortBadReply", "PortExited", "PortFailure", "PortMalformed", "PortTimeout", "RemoteError"]

@@ -126,7 +126,8 @@ class Session:
         if frame.get("protocol") != PROTOCOL:
             raise ValueError(f"protocol {frame.get('protocol')!r}: this server speaks {PROTOCOL!r}")
         self.config = Config.from_json(frame.get("config", ""))
-        self.adapter = load_adapter(self.spec, self.config)
+        # unbounded here: the client bounds each request (and this start) by killing this process
+        self.adapter = load_adapter(self.spec, self.config, timeout=0, start_timeout=0)
         a = self.adapter
         return {"protocol": PROTOCOL, "name": str(a.name), "version": str(a.version), "dtype": np.dtype(a.dtype).name,
                 "capabilities": " ".join(sorted(a.capabilities))}

@@ -26,7 +26,7 @@ import numpy as np
 from mmtp.spec import INPUT_KEYS, Config, load_weights
 from mmtp.spec.files import write_json
 
-from ..adapter import CAPABILITIES, NotSupported, load_adapter
+from ..adapter import CAPABILITIES, BoundedAdapter, NotSupported, load_adapter
 from .format import read_case_arrays, read_manifest, safe_path, verify_files
 
 SECTIONS = {  # output section -> the capability it needs
@@ -221,7 +221,7 @@ def check_vectors(root, impl, *, isolate: bool = False, timeout: float | None = 
                     continue
                 rows += _run_case(root, manifest, case, adapter, caps, dtype, refused)
         finally:
-            if adapter is not impl and getattr(adapter, "_adapter", None) is not impl:  # one it built (bounded)
+            if adapter is not impl and not (isinstance(adapter, BoundedAdapter) and adapter.wrapped is impl):  # built here
                 close = getattr(adapter, "close", None)
                 if callable(close):
                     close()
