@@ -208,7 +208,7 @@ def _port(options: dict[str, Any], name: str, batch_size: int | None = None) -> 
 def _load_adapter(name: str, config: Config):
     from mmtp.conformance.adapter import load_adapter
 
-    return load_adapter(name, config)
+    return load_adapter(name, config, timeout=0, start_timeout=0)  # timed, not judged: a built-in, unbounded
 
 
 def _onnx_adapter(options: dict[str, Any], config: Config):

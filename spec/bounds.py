@@ -43,20 +43,27 @@ def deadline(seconds: float | None, what: str, flag: str | None = None) -> Itera
     ("`what` did not finish within `seconds` s (`flag` sets the limit)") is raised inside the block."""
     if seconds is not None and not (isinstance(seconds, (int, float)) and seconds >= 0):
         raise ValueError(f"deadline: expected a number of seconds >= 0 or None, got {seconds!r}")
-    previous_left = signal.getitimer(signal.ITIMER_REAL)[0] if available() else 0.0
+    previous_left, previous_interval = signal.getitimer(signal.ITIMER_REAL) if available() else (0.0, 0.0)
     if not seconds or not available() or 0 < previous_left <= seconds:  # unbounded, or an outer limit ends first
         yield
         return
     start = time.monotonic()
+    armed = [True]  # False from the moment the block is over: an alarm then is no longer the block's
 
     def expire(signum, frame):
-        raise TimeLimitExceeded(f"{what} did not finish within {seconds:g} s" + (f" ({flag} sets the limit)" if flag else ""))
+        if armed[0]:
+            raise TimeLimitExceeded(f"{what} did not finish within {seconds:g} s"
+                                    + (f" ({flag} sets the limit)" if flag else ""))
 
     previous_handler = signal.signal(signal.SIGALRM, expire)
-    previous_left, previous_interval = signal.setitimer(signal.ITIMER_REAL, seconds, 1.0)
     try:
-        yield
-    finally:
+        try:
+            signal.setitimer(signal.ITIMER_REAL, seconds, 1.0)  # again every second, should it be swallowed
+            yield
+        finally:
+            armed[0] = False
+    finally:  # reached even if the alarm went off just as the block ended (then that is what propagates)
+        armed[0] = False
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous_handler)
         if previous_left:  # an outer timer: what is left of it runs on
