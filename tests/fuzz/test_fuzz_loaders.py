@@ -25,6 +25,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 import pyarrow.parquet as pq
 from conftest import examples, probe
+from entry_points import READERS
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -178,7 +179,7 @@ def _encode_a_few(scene) -> None:
 
 
 @examples(short=36, long=6000)
-@given(st.sampled_from(["argoverse2", "sensor_log", "argoverse1"]), st.data())
+@given(st.sampled_from(list(READERS)), st.data())  # every dataset reader (entry_points.READERS)
 def test_loaders_on_mutated_copies_of_real_files(tmp_path_factory, kind, data):
     source = pristine(str(tmp_path_factory.getbasetemp()))[kind]
     folder = tmp_path_factory.mktemp("item")

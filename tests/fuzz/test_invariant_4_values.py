@@ -287,6 +287,11 @@ def _poisoned_cache_folder(samples, folder: Path, poison: str, seed: int) -> Pat
     return root
 
 
+STORED_ENTRY_POINTS = ["load_cache_file", "EncodedDataset", "consolidate", "ConsolidatedDataset", "mmtp evaluate",
+                       "mmtp predict"]
+LONG_STORED_ENTRY_POINTS = ["mmtp train"]  # too slow for the default run
+
+
 @examples(short=12, long=1500)
 @given(data=st.data())
 def test_stored_values_outside_their_domain_are_refused_where_they_enter(samples, scratch, capsys, data):
@@ -296,8 +301,7 @@ def test_stored_values_outside_their_domain_are_refused_where_they_enter(samples
 
     poison = data.draw(st.sampled_from(sorted(POISONS)), label="poison")
     seed = data.draw(st.integers(0, 100), label="where")
-    entry = data.draw(st.sampled_from(["load_cache_file", "EncodedDataset", "consolidate", "ConsolidatedDataset",
-                                       "mmtp evaluate", "mmtp predict"] + (["mmtp train"] if LONG else [])),
+    entry = data.draw(st.sampled_from(STORED_ENTRY_POINTS + (LONG_STORED_ENTRY_POINTS if LONG else [])),
                       label="entry point")
     folder = scratch()
     root = _poisoned_cache_folder(samples, folder, poison, seed)
@@ -357,6 +361,7 @@ def _poisoned_consolidated(samples, folder: Path, poison: str, seed: int, names)
 
 # ---- integers --------------------------------------------------------------------------------------------
 
+INTEGER_ENTRY_POINTS = ["validate_batch", "batch_to_tensors", "batch_to_tensors(config)", "collate", "save_samples"]
 INT_DTYPES = ("int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64")
 
 
@@ -380,8 +385,7 @@ def test_integers_never_wrap(data):
     from mmtp.spec import validate_batch
     from mmtp.torch_impl.batch import batch_to_tensors
 
-    entry = data.draw(st.sampled_from(["validate_batch", "batch_to_tensors", "batch_to_tensors(config)", "collate",
-                                       "save_samples"]), label="entry point")
+    entry = data.draw(st.sampled_from(INTEGER_ENTRY_POINTS), label="entry point")
     dtype = data.draw(st.sampled_from(INT_DTYPES), label="dtype")
     value = data.draw(integer_value(dtype), label="value")
     padded = data.draw(st.booleans(), label="in a padded lane")
