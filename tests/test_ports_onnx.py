@@ -103,7 +103,8 @@ def test_onnxruntime_agrees_with_the_reference_at_other_shapes(exported, sizes):
 
 def test_export_cli_refuses_bad_arguments(tmp_path, capsys):
     assert mmtp_main(["export", "onnx", str(tmp_path / "missing" / "m.onnx")]) == 2
-    assert "existing folder" in capsys.readouterr().err
+    last = capsys.readouterr().err.strip().splitlines()[-1]  # argparse's usage, then the refusal naming the folder
+    assert "m.onnx" in last and f"its folder {str(tmp_path / 'missing')!r} does not exist" in last
     assert mmtp_main(["export", "onnx", str(tmp_path / "m.onnx"), "--weights", "w.npz", "--seed", "1"]) == 2
     assert "without --config and --seed" in capsys.readouterr().err
 
