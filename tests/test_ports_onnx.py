@@ -105,7 +105,11 @@ def test_export_cli_refuses_bad_arguments(tmp_path, capsys):
     assert mmtp_main(["export", "onnx", str(tmp_path / "missing" / "m.onnx")]) == 2
     last = capsys.readouterr().err.strip().splitlines()[-1]  # argparse's usage, then the refusal naming the folder
     assert "m.onnx" in last and f"its folder {str(tmp_path / 'missing')!r} does not exist" in last
-    assert mmtp_main(["export", "onnx", str(tmp_path / "m.onnx"), "--weights", "w.npz", "--seed", "1"]) == 2
+    from mmtp.spec import init_weights, save_weights, small_config
+
+    weights = tmp_path / "w.npz"
+    save_weights(weights, init_weights(small_config(), 0), small_config())
+    assert mmtp_main(["export", "onnx", str(tmp_path / "m.onnx"), "--weights", str(weights), "--seed", "1"]) == 2
     assert "without --config and --seed" in capsys.readouterr().err
 
 
