@@ -23,6 +23,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import signal
+import os
 import sys
 import textwrap
 import threading
@@ -124,7 +125,13 @@ def hanging_ports(tmp_path_factory):
         f"make_{m} = hanging({m!r}, {m if m in CAPABILITIES else None!r})\n" for m in CALLS)
     (folder / "hanging_ports.py").write_text(text)
     sys.path.insert(0, str(folder))
+    before = os.environ.get("PYTHONPATH")  # --isolate's child process imports the module too
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(folder)] + ([before] if before else []))
     yield "hanging_ports"
+    if before is None:
+        os.environ.pop("PYTHONPATH", None)
+    else:
+        os.environ["PYTHONPATH"] = before
     sys.path.remove(str(folder))
     sys.modules.pop("hanging_ports", None)
 
@@ -136,9 +143,14 @@ def test_a_hanging_adapter_call_fails_its_check_and_the_run_goes_on(hanging_port
     --timeout; a check that does not make it runs to its own verdict; the run ends FAILED."""
     method = data.draw(st.sampled_from(CALLS), label="hanging call")
     checks = all_checks()
-    hanging = data.draw(st.sampled_from([c.name for c in checks if method in _calls_of(c)]), label="check")
-    other = data.draw(st.sampled_from([c.name for c in checks if method not in _calls_of(c) and not c.uses_model
-                                       and set(c.requires) <= ReferenceAdapter.capabilities]), label="other check")
+    supported = ReferenceAdapter.capabilities | {method}  # what the hanging port declares
+    hanging = data.draw(st.sampled_from([c.name for c in checks if method in _calls_of(c)
+                                         and set(c.requires) <= supported]), label="check")
+    # the other check calls nothing that reaches the hanging method: not it, and not a method the
+    # reference adapter computes through it (its loss_gradients differentiates its own loss)
+    other = data.draw(st.sampled_from([c.name for c in checks if not any(m.startswith(method) for m in _calls_of(c))
+                                       and not c.uses_model and set(c.requires) <= ReferenceAdapter.capabilities]),
+                      label="other check")
     isolate = data.draw(st.booleans(), label="--isolate") if LONG else False
     argv = ["conform", "--impl", f"{hanging_ports}:make_{method}", "--check", hanging, "--check", other,
             "--timeout", str(CALL_LIMIT_S), "--quiet", "--no-shrink"] + (["--isolate"] if isolate else [])
