@@ -167,6 +167,19 @@ class _Path(Kind):
         extra = [*self.names] + ([f"an item such as {self.example}"] if self.text_items is not None else [])
         return what + (f" or one of {', '.join(extra)}" if extra else "")
 
+    def existing(self, text: str, *, folder: bool) -> str:
+        """`text` if it is one of the special names, or an existing folder (`folder`) or file;
+        else the refusal naming it and what was expected."""
+        if self.special(text):
+            return text
+        path = Path(text)
+        what, other = ("folder", "file") if folder else ("file", "folder")
+        if not path.exists():
+            raise _refuse(f"no such {what}: {text!r}")
+        if path.is_dir() != folder:
+            raise _refuse(f"{text!r} is a {other}; expected a {what} ({self.describe()})")
+        return text
+
 
 class InputFile(_Path):
     """An existing file (not a folder) of one of `formats`."""
@@ -174,14 +187,7 @@ class InputFile(_Path):
     kind = "input file"
 
     def __call__(self, text: str) -> str:
-        if self.special(text):
-            return text
-        path = Path(text)
-        if not path.exists():
-            raise _refuse(f"no such file: {text!r}")
-        if path.is_dir():
-            raise _refuse(f"{text!r} is a folder; expected a file ({self.describe()})")
-        return text
+        return self.existing(text, folder=False)
 
 
 class InputFolder(_Path):
@@ -190,14 +196,7 @@ class InputFolder(_Path):
     kind = "input folder"
 
     def __call__(self, text: str) -> str:
-        if self.special(text):
-            return text
-        path = Path(text)
-        if not path.exists():
-            raise _refuse(f"no such folder: {text!r}")
-        if not path.is_dir():
-            raise _refuse(f"{text!r} is a file; expected a folder ({self.describe()})")
-        return text
+        return self.existing(text, folder=True)
 
 
 class InputPath(_Path):
